@@ -1,0 +1,1 @@
+"""MAVSDK user scripts, in the style of MAVSDK's own examples; each is importable (`run(...)`)."""

@@ -1,0 +1,95 @@
+"""What every MAVSDK user script here does first: connect, find the autopilot, wait for health.
+
+Written against MAVSDK-Python 4.x (`mavsdk.asyncio`, the native binding, no
+mavsdk_server), following the flow of MAVSDK's own examples.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import time
+from dataclasses import dataclass, field
+
+from mavsdk.asyncio import ComponentType, Configuration, Mavsdk, System
+from mavsdk.asyncio.plugins.telemetry import TelemetryAsync
+
+DEFAULT_ADDRESS = "udpin://0.0.0.0:14540"
+
+
+async def connect(address: str = DEFAULT_ADDRESS, timeout_s: float = 30.0) -> tuple[Mavsdk, System]:
+    """Open `address` and return the first autopilot that shows up there."""
+    mavsdk = Mavsdk(Configuration.create_with_component_type(ComponentType.GROUND_STATION))
+    await mavsdk.add_any_connection(address)
+    print(f"Waiting for a drone on {address} ...")
+    drone = await mavsdk.first_autopilot(timeout_s)
+    if drone is None:
+        mavsdk.destroy()
+        raise TimeoutError(f"no autopilot answered on {address} within {timeout_s:.0f} s")
+    print(f"-- Connected to system {await drone.get_system_id()}")
+    return mavsdk, drone
+
+
+async def wait_healthy(telemetry: TelemetryAsync, timeout_s: float = 30.0) -> None:
+    print("Waiting for global position estimate and home position ...")
+
+    async def _wait() -> None:
+        async for ok in telemetry.subscribe_health_all_ok():
+            if ok:
+                return
+
+    await asyncio.wait_for(_wait(), timeout_s)
+    print("-- Health all OK")
+
+
+@dataclass
+class Watch:
+    """The latest telemetry, kept fresh by background subscriptions."""
+
+    telemetry: TelemetryAsync
+    north: float = 0.0
+    east: float = 0.0
+    down: float = 0.0
+    vel: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    yaw_deg: float = 0.0
+    armed: bool = False
+    in_air: bool = False
+    flight_mode: str = "UNKNOWN"
+    log: list[tuple[float, float, float, float, float]] = field(default_factory=list)  # t, n, e, d, vn
+    _tasks: list[asyncio.Task] = field(default_factory=list)
+
+    async def __aenter__(self) -> "Watch":
+        t = self.telemetry
+        self._tasks = [
+            asyncio.create_task(self._follow(t.subscribe_position_velocity_ned(), self._on_pv)),
+            asyncio.create_task(self._follow(t.subscribe_armed(), lambda v: setattr(self, "armed", v))),
+            asyncio.create_task(self._follow(t.subscribe_in_air(), lambda v: setattr(self, "in_air", v))),
+            asyncio.create_task(self._follow(t.subscribe_flight_mode(), lambda v: setattr(self, "flight_mode", v.name))),
+            asyncio.create_task(self._follow(t.subscribe_attitude_euler(), lambda v: setattr(self, "yaw_deg", v.yaw_deg))),
+        ]
+        await asyncio.sleep(0.5)
+        return self
+
+    async def __aexit__(self, *exc: object) -> None:
+        for task in self._tasks:
+            task.cancel()
+        await asyncio.gather(*self._tasks, return_exceptions=True)
+
+    @staticmethod
+    async def _follow(gen, on_value) -> None:
+        async for value in gen:
+            on_value(value)
+
+    def _on_pv(self, pv) -> None:
+        p, v = pv.position, pv.velocity
+        self.north, self.east, self.down = p.north_m, p.east_m, p.down_m
+        self.vel = (v.north_m_s, v.east_m_s, v.down_m_s)
+        self.log.append((time.monotonic(), p.north_m, p.east_m, p.down_m, v.north_m_s))
+
+    async def until(self, condition, timeout_s: float, what: str) -> float:
+        """Wait until condition(self) holds; returns the seconds it took."""
+        start = time.monotonic()
+        while not condition(self):
+            if time.monotonic() - start > timeout_s:
+                raise TimeoutError(f"{what} did not happen within {timeout_s:.0f} s")
+            await asyncio.sleep(0.05)
+        return time.monotonic() - start

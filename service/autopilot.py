@@ -1,0 +1,703 @@
+"""The autopilot: flight modes, arming, failsafes and the navigator, after PX4's commander.
+
+`Autopilot.update` runs at the autopilot rate: it takes the state estimate,
+decides what the vehicle should do in its current mode, checks the failsafes
+and returns the four ESC commands. Everything a ground station or companion
+computer can ask for is a typed method here (`arm`, `set_mode`, `takeoff`,
+`set_offboard_setpoint`, ...) returning a `CommandResult`; the MAVLink
+endpoint only translates messages into these calls, and the training
+environment calls them directly.
+"""
+
+from __future__ import annotations
+
+import math
+from collections import deque
+from dataclasses import dataclass
+from enum import IntEnum
+
+from service.control import (
+    NAN,
+    ControlGains,
+    MulticopterController,
+    TrajectorySetpoint,
+    esc_from_thrust,
+)
+from service.mission import Cmd, Frame, MissionItem, MissionType
+from service.modes import FlightMode
+from service.params import ParamStore
+from sim.geometry import LocalFrame, Vec3, wrap_pi
+from sim.vehicle import VehicleState
+
+FORCE_MAGIC = 21196  # MAV_CMD_COMPONENT_ARM_DISARM param2 that forces (dis)arming
+MANUAL_TIMEOUT_US = 500_000
+MANUAL_VEL_MAX = 5.0
+
+
+class CommandResult(IntEnum):
+    """MAV_RESULT values."""
+
+    ACCEPTED = 0
+    TEMPORARILY_REJECTED = 1
+    DENIED = 2
+    UNSUPPORTED = 3
+    FAILED = 4
+    IN_PROGRESS = 5
+
+
+class Severity(IntEnum):
+    """MAV_SEVERITY values."""
+
+    EMERGENCY = 0
+    ALERT = 1
+    CRITICAL = 2
+    ERROR = 3
+    WARNING = 4
+    NOTICE = 5
+    INFO = 6
+
+
+class LandedState(IntEnum):
+    """MAV_LANDED_STATE values."""
+
+    ON_GROUND = 1
+    IN_AIR = 2
+    TAKEOFF = 3
+    LANDING = 4
+
+
+class OffboardFrame(IntEnum):
+    """MAV_FRAME values PX4 accepts for SET_POSITION_TARGET_LOCAL_NED."""
+
+    LOCAL_NED = 1
+    LOCAL_OFFSET_NED = 7
+    BODY_NED = 8
+    BODY_OFFSET_NED = 9
+
+
+@dataclass(frozen=True, slots=True)
+class OffboardSetpoint:
+    """A decoded SET_POSITION_TARGET_LOCAL_NED: None means the field is ignored."""
+
+    frame: OffboardFrame
+    position: Vec3 | None = None
+    velocity: Vec3 | None = None
+    yaw: float | None = None
+    yaw_rate: float | None = None
+
+
+class OffboardSetpointError(ValueError):
+    """A setpoint PX4 would drop: it says which field was bad."""
+
+
+def validate_offboard(sp: OffboardSetpoint) -> None:
+    if sp.position is None and sp.velocity is None:
+        raise OffboardSetpointError("neither position nor velocity is set (only these are supported)")
+    for name, vec in (("position", sp.position), ("velocity", sp.velocity)):
+        if vec is not None and not all(math.isfinite(v) for v in vec):
+            raise OffboardSetpointError(f"{name} {vec} is not finite")
+    for name, val in (("yaw", sp.yaw), ("yaw_rate", sp.yaw_rate)):
+        if val is not None and not math.isfinite(val):
+            raise OffboardSetpointError(f"{name} {val} is not finite")
+
+
+class RtlPhase(IntEnum):
+    CLIMB = 0
+    RETURN = 1
+    DESCEND = 2
+    LOITER = 3
+    LAND = 4
+
+
+class Autopilot:
+    """PX4's multicopter behaviour over a state estimate; returns ESC commands."""
+
+    def __init__(self, params: ParamStore, rate_hz: float, home: LocalFrame) -> None:
+        self.params = params
+        self.rate_hz = rate_hz
+        self.dt = 1.0 / rate_hz
+        self.home = home
+        self.controller = MulticopterController(ControlGains.from_params(params), self.dt)
+        self.statustexts: deque[tuple[Severity, str]] = deque(maxlen=64)
+        self.reached: deque[int] = deque(maxlen=64)
+
+        self.armed = False
+        self.mode = FlightMode.HOLD
+        self.landed = True
+        self.time_us = 0
+        self.state: VehicleState | None = None
+        self.terminated = False
+
+        self._arm_time_us = 0
+        self._took_off = False
+        self._landed_since_us = 0
+        self._land_candidate_us: int | None = None
+        self._hold: Vec3 = (0.0, 0.0, 0.0)
+        self._yaw_sp = 0.0
+        self._takeoff_alt = 0.0  # down coordinate to take off to
+        self._land_xy = (0.0, 0.0)
+        self._rtl_phase = RtlPhase.CLIMB
+        self._rtl_alt = 0.0
+        self._phase_since_us = 0
+        self.offboard: OffboardSetpoint | None = None
+        self._offboard_rx_us: int | None = None
+        self._offboard_hold: Vec3 | None = None
+        self._manual: tuple[float, float, float, float] | None = None
+        self._manual_rx_us = 0
+        self._battery_stage = 0  # 0 ok, 1 low, 2 critical, 3 emergency
+        self._fence_breached = False
+        self._thrusts = [0.0, 0.0, 0.0, 0.0]
+        self.esc = [0.0, 0.0, 0.0, 0.0]
+
+        self.missions: dict[int, list[MissionItem]] = {t: [] for t in MissionType}
+        self.mission_current = 0
+        self.mission_finished = False
+        self._mission_speed: float | None = None
+        self._item_arrived_us: int | None = None
+        self._mission_takeoff_done = False
+        self._mission_climb: Vec3 | None = None
+
+    # ------------------------------------------------------------------ helpers
+
+    def say(self, severity: Severity, text: str) -> None:
+        self.statustexts.append((severity, text[:50]))
+
+    def params_changed(self) -> None:
+        self.controller.gains = ControlGains.from_params(self.params)
+
+    @property
+    def landed_state(self) -> LandedState:
+        if self.landed:
+            return LandedState.ON_GROUND
+        if self.mode is FlightMode.TAKEOFF:
+            return LandedState.TAKEOFF
+        if self.mode is FlightMode.LAND or (self.mode is FlightMode.RTL and self._rtl_phase is RtlPhase.LAND):
+            return LandedState.LANDING
+        return LandedState.IN_AIR
+
+    @property
+    def prearm_ok(self) -> bool:
+        return self._prearm_failure() is None
+
+    def _prearm_failure(self) -> str | None:
+        if self.terminated:
+            return "flight terminated, restart the vehicle"
+        if not self.landed:
+            return "vehicle is not landed"
+        s = self.state
+        if s is not None and s.battery_charge < self.params["BAT_LOW_THR"]:
+            return f"low battery ({s.battery_charge:.0%})"
+        return None
+
+    def _here(self) -> Vec3:
+        return self.state.position if self.state else (0.0, 0.0, 0.0)
+
+    def _yaw(self) -> float:
+        return self.state.euler[2] if self.state else 0.0
+
+    def _latch_hold(self) -> None:
+        """Hold where we are, braking first: aim a little ahead along the velocity."""
+        s = self.state
+        if s is None:
+            self._hold = (0.0, 0.0, 0.0)
+            return
+        lead = 0.3
+        self._hold = (
+            s.position[0] + s.velocity[0] * lead,
+            s.position[1] + s.velocity[1] * lead,
+            s.position[2] + s.velocity[2] * lead,
+        )
+        self._yaw_sp = s.euler[2]
+
+    # ------------------------------------------------------------------ commands
+
+    def arm(self, force: bool = False) -> CommandResult:
+        if self.armed:
+            return CommandResult.ACCEPTED
+        failure = self._prearm_failure()
+        if failure and not (force and not self.terminated):
+            self.say(Severity.CRITICAL, f"Arming denied: {failure}")
+            return CommandResult.TEMPORARILY_REJECTED
+        self.armed = True
+        self._arm_time_us = self.time_us
+        self._took_off = False
+        self.controller.reset()
+        self._yaw_sp = self._yaw()
+        self._latch_hold()
+        self.say(Severity.INFO, "Armed by external command")
+        return CommandResult.ACCEPTED
+
+    def disarm(self, force: bool = False, reason: str = "external command") -> CommandResult:
+        if not self.armed:
+            return CommandResult.ACCEPTED
+        if not self.landed and not force:
+            self.say(Severity.CRITICAL, "Disarming denied: not landed")
+            return CommandResult.TEMPORARILY_REJECTED
+        self.armed = False
+        self.controller.reset()
+        self.say(Severity.INFO, f"Disarmed by {reason}")
+        return CommandResult.ACCEPTED
+
+    def terminate(self) -> CommandResult:
+        self.terminated = True
+        self.armed = False
+        self.say(Severity.EMERGENCY, "Flight termination active")
+        return CommandResult.ACCEPTED
+
+    def set_mode(self, mode: FlightMode, *, reason: str | None = None) -> CommandResult:
+        """Switch mode as PX4's commander does; refuse modes that cannot run now."""
+        if mode is FlightMode.OFFBOARD and not self._offboard_fresh():
+            self.say(Severity.CRITICAL, "Switching to Offboard is currently not available")
+            return CommandResult.TEMPORARILY_REJECTED
+        if mode is FlightMode.MISSION and not self.missions[MissionType.MISSION]:
+            self.say(Severity.CRITICAL, "Mode switch rejected: no valid mission")
+            return CommandResult.TEMPORARILY_REJECTED
+        if mode is self.mode and mode is not FlightMode.TAKEOFF:
+            return CommandResult.ACCEPTED
+        self._enter(mode)
+        if reason:
+            self.say(Severity.WARNING, f"Failsafe: {reason}, activating {mode.label}")
+        return CommandResult.ACCEPTED
+
+    def _enter(self, mode: FlightMode) -> None:
+        previous = self.mode
+        self.mode = mode
+        self._phase_since_us = self.time_us
+        here = self._here()
+        if mode in (FlightMode.HOLD, FlightMode.POSCTL):
+            self._latch_hold()
+        elif mode is FlightMode.TAKEOFF:
+            self._latch_hold()
+            self._takeoff_alt = -self.params["MIS_TAKEOFF_ALT"]
+        elif mode is FlightMode.LAND:
+            self._land_xy = (here[0], here[1])
+            self._yaw_sp = self._yaw()
+        elif mode is FlightMode.RTL:
+            self._enter_rtl_phases()
+        elif mode is FlightMode.MISSION:
+            if previous is not FlightMode.MISSION:
+                if self.mission_finished:
+                    self.mission_current = 0
+                    self.mission_finished = False
+                self._start_item()
+        elif mode is FlightMode.OFFBOARD:
+            self._offboard_hold = None
+            self._yaw_sp = self._yaw()
+
+    def takeoff(self, altitude_amsl: float = NAN) -> CommandResult:
+        if not self.armed:
+            self.say(Severity.CRITICAL, "Takeoff denied: vehicle not armed")
+            return CommandResult.TEMPORARILY_REJECTED
+        if not self.landed and self.mode is not FlightMode.TAKEOFF:
+            self.say(Severity.WARNING, "Takeoff denied: already in air")
+            return CommandResult.TEMPORARILY_REJECTED
+        self._enter(FlightMode.TAKEOFF)
+        if math.isfinite(altitude_amsl):
+            self._takeoff_alt = self.home.alt_m - altitude_amsl
+        return CommandResult.ACCEPTED
+
+    def land(self) -> CommandResult:
+        return self.set_mode(FlightMode.LAND)
+
+    def return_to_launch(self) -> CommandResult:
+        return self.set_mode(FlightMode.RTL)
+
+    def reposition(self, lat_deg: float, lon_deg: float, alt_amsl: float) -> CommandResult:
+        """MAV_CMD_DO_REPOSITION (goto): fly there and hold (NaN keeps the current value)."""
+        if not self.armed or self.landed:
+            return CommandResult.TEMPORARILY_REJECTED
+        here = self._here()
+        n, e, d = here
+        if math.isfinite(lat_deg) and math.isfinite(lon_deg):
+            n, e, _ = self.home.to_ned(lat_deg, lon_deg, self.home.alt_m)
+        if math.isfinite(alt_amsl):
+            d = self.home.alt_m - alt_amsl
+        self._enter(FlightMode.HOLD)
+        self._hold = (n, e, d)
+        return CommandResult.ACCEPTED
+
+    def set_offboard_setpoint(self, sp: OffboardSetpoint) -> None:
+        """Accept a setpoint (raises OffboardSetpointError for one PX4 would drop)."""
+        validate_offboard(sp)
+        self.offboard = sp
+        self._offboard_rx_us = self.time_us
+
+    def set_manual_control(self, x: float, y: float, z: float, r: float) -> None:
+        """MANUAL_CONTROL sticks, each -1..1 (z 0..1 with 0.5 centred), as PX4 normalises them."""
+        vals = (x, y, z, r)
+        if not all(math.isfinite(v) for v in vals):
+            raise ValueError(f"manual control {vals} is not finite")
+        self._manual = (max(-1.0, min(1.0, x)), max(-1.0, min(1.0, y)), max(0.0, min(1.0, z)), max(-1.0, min(1.0, r)))
+        self._manual_rx_us = self.time_us
+
+    def set_mission(self, mission_type: int, items: list[MissionItem]) -> None:
+        self.missions[mission_type] = list(items)
+        if mission_type == MissionType.MISSION:
+            self.mission_current = 0
+            self.mission_finished = False
+            if self.mode is FlightMode.MISSION:
+                self._start_item()
+
+    def set_mission_current(self, seq: int) -> CommandResult:
+        items = self.missions[MissionType.MISSION]
+        if not 0 <= seq < len(items):
+            return CommandResult.DENIED
+        self.mission_current = seq
+        self.mission_finished = False
+        if self.mode is FlightMode.MISSION:
+            self._start_item()
+        return CommandResult.ACCEPTED
+
+    def _offboard_fresh(self) -> bool:
+        return (
+            self._offboard_rx_us is not None
+            and self.time_us - self._offboard_rx_us <= self.params["COM_OF_LOSS_T"] * 1e6
+        )
+
+    # ------------------------------------------------------------------ the loop
+
+    def update(self, time_us: int, state: VehicleState) -> list[float]:
+        """One autopilot step: returns the ESC commands (0..1) for the four motors."""
+        self.time_us = time_us
+        self.state = state
+        if not self.armed:
+            self.landed = True
+            self._land_candidate_us = None
+            self.esc = [0.0, 0.0, 0.0, 0.0]
+            return self.esc
+
+        self._check_failsafes(state)
+        if not self.armed:  # a failsafe may have disarmed
+            self.esc = [0.0, 0.0, 0.0, 0.0]
+            return self.esc
+
+        sp, xy_limit = self._setpoint(state)
+        wants_to_climb = (math.isfinite(sp.velocity[2]) and sp.velocity[2] < -0.2) or (
+            math.isfinite(sp.position[2]) and sp.position[2] < state.position[2] - 0.3
+        )
+        if self.landed and not wants_to_climb:
+            # Sitting on the ground: spin at idle, keep integrators clean (PX4's spool-up state).
+            self.controller.reset()
+            self._yaw_sp = state.euler[2]
+            thrusts = [0.0, 0.0, 0.0, 0.0]
+            self.controller.collective = 0.0
+        else:
+            thrusts = self.controller.update(state, sp, self._yaw_sp, xy_limit)
+        self._thrusts = thrusts
+        self._update_landed(state, wants_to_climb)
+        self.esc = esc_from_thrust(thrusts) if self.armed else [0.0] * 4
+        return self.esc
+
+    def _update_landed(self, s: VehicleState, wants_to_climb: bool) -> None:
+        p = self.params
+        if self.landed:
+            if wants_to_climb and (s.position[2] < -0.3 or s.velocity[2] < -0.3):
+                self.landed = False
+                self._took_off = True
+                self._land_candidate_us = None
+            elif (
+                p["COM_DISARM_PRFLT"] > 0
+                and not self._took_off
+                and self.time_us - self._arm_time_us > p["COM_DISARM_PRFLT"] * 1e6
+            ):
+                self.disarm(reason="auto preflight disarming")
+            elif (
+                p["COM_DISARM_LAND"] >= 0
+                and self._took_off
+                and self.time_us - self._landed_since_us > p["COM_DISARM_LAND"] * 1e6
+            ):
+                self.disarm(reason="auto disarm on land")
+            return
+        low_thrust = self.controller.collective < 0.6 * p["MPC_THR_HOVER"] or self.mode is FlightMode.LAND
+        still = abs(s.velocity[2]) < 0.15 and math.hypot(s.velocity[0], s.velocity[1]) < 0.5
+        descending_wanted = not wants_to_climb and self.controller.velocity_sp[2] > 0.1
+        if still and low_thrust and descending_wanted:
+            if self._land_candidate_us is None:
+                self._land_candidate_us = self.time_us
+            elif self.time_us - self._land_candidate_us > 500_000:
+                self.landed = True
+                self._landed_since_us = self.time_us
+                self._land_candidate_us = None
+                self.say(Severity.INFO, "Landing detected")
+                if self.mode in (FlightMode.LAND, FlightMode.RTL):
+                    self._enter(FlightMode.HOLD)
+                    self._hold = (s.position[0], s.position[1], s.position[2])
+        else:
+            self._land_candidate_us = None
+
+    # ------------------------------------------------------------------ failsafes
+
+    def _check_failsafes(self, s: VehicleState) -> None:
+        p = self.params
+        if self.mode is FlightMode.OFFBOARD and not self._offboard_fresh():
+            action = int(p["COM_OBL_RC_ACT"])
+            self._failsafe_action(
+                {0: "POSCTL", 1: "POSCTL", 2: "POSCTL", 3: "RTL", 4: "LAND", 5: "HOLD", 6: "TERM", 7: "DISARM"}[action],
+                "offboard signal lost",
+            )
+
+        # Battery: warn at low, act at critical and emergency (COM_LOW_BAT_ACT).
+        charge = s.battery_charge
+        stage = 3 if charge < p["BAT_EMERGEN_THR"] else 2 if charge < p["BAT_CRIT_THR"] else 1 if charge < p["BAT_LOW_THR"] else 0
+        if stage > self._battery_stage:
+            self._battery_stage = stage
+            act = int(p["COM_LOW_BAT_ACT"])
+            if stage == 1:
+                self.say(Severity.WARNING, f"Low battery level ({charge:.0%})")
+            elif stage == 2:
+                self.say(Severity.CRITICAL, f"Critical battery level ({charge:.0%})")
+                if not self.landed and act in (2, 3):
+                    self._failsafe_action("RTL" if act == 3 else "LAND", "critical battery")
+            elif stage == 3:
+                self.say(Severity.EMERGENCY, f"Emergency battery level ({charge:.0%})")
+                if not self.landed and act in (2, 3):
+                    self._failsafe_action("LAND", "emergency battery")
+
+        # Geofence: a cylinder around home (GF_MAX_HOR_DIST, GF_MAX_VER_DIST).
+        hor, ver = p["GF_MAX_HOR_DIST"], p["GF_MAX_VER_DIST"]
+        dist = math.hypot(s.position[0], s.position[1])
+        height = -s.position[2]
+        breach = (hor > 0 and dist > hor) or (ver > 0 and height > ver)
+        if breach and not self._fence_breached and not self.landed:
+            self._fence_breached = True
+            what = f"horizontal {dist:.0f} m > {hor:g} m" if hor > 0 and dist > hor else f"height {height:.0f} m > {ver:g} m"
+            action = int(p["GF_ACTION"])
+            self.say(Severity.CRITICAL, f"Geofence breached: {what}")
+            self._failsafe_action({0: "NONE", 1: "NONE", 2: "HOLD", 3: "RTL", 4: "TERM", 5: "LAND"}[action], "geofence breached")
+        elif not breach:
+            self._fence_breached = False
+
+    def _failsafe_action(self, action: str, reason: str) -> None:
+        if action == "NONE":
+            return
+        if action == "TERM":
+            self.say(Severity.EMERGENCY, f"Failsafe: {reason}, terminating")
+            self.terminate()
+            return
+        if action == "DISARM":
+            self.say(Severity.EMERGENCY, f"Failsafe: {reason}, disarming")
+            self.disarm(force=True, reason="failsafe")
+            return
+        mode = {"POSCTL": FlightMode.POSCTL, "RTL": FlightMode.RTL, "LAND": FlightMode.LAND, "HOLD": FlightMode.HOLD}[action]
+        if self.landed and mode is not FlightMode.HOLD:
+            mode = FlightMode.HOLD
+        self._enter(mode)
+        self.say(Severity.WARNING, f"Failsafe: {reason}, activating {mode.label}")
+
+    # ------------------------------------------------------------------ setpoints per mode
+
+    def _setpoint(self, s: VehicleState) -> tuple[TrajectorySetpoint, float | None]:
+        mode = self.mode
+        if mode is FlightMode.POSCTL:
+            return self._posctl_setpoint(s), None
+        if mode is FlightMode.HOLD:
+            return TrajectorySetpoint(position=self._hold), None
+        if mode is FlightMode.TAKEOFF:
+            return self._takeoff_setpoint(s), None
+        if mode is FlightMode.LAND:
+            return self._land_setpoint(s, self._land_xy), None
+        if mode is FlightMode.RTL:
+            return self._rtl_setpoint(s)
+        if mode is FlightMode.MISSION:
+            return self._mission_setpoint(s)
+        return self._offboard_setpoint(s), None
+
+    def _climb_to(self, s: VehicleState, xy: tuple[float, float], down: float) -> TrajectorySetpoint:
+        p = self.params
+        vz = p["MPC_Z_P"] * (down - s.position[2])
+        vz = max(-p["MPC_TKO_SPEED"], min(p["MPC_Z_VEL_MAX_DN"], vz))
+        return TrajectorySetpoint(position=(xy[0], xy[1], NAN), velocity=(NAN, NAN, vz))
+
+    def _takeoff_setpoint(self, s: VehicleState) -> TrajectorySetpoint:
+        if abs(s.position[2] - self._takeoff_alt) < 0.3 and not self.landed:
+            self.say(Severity.INFO, "Takeoff finished, holding")
+            self._enter(FlightMode.HOLD)
+            self._hold = (self._hold[0], self._hold[1], self._takeoff_alt)
+            return TrajectorySetpoint(position=self._hold)
+        return self._climb_to(s, (self._hold[0], self._hold[1]), self._takeoff_alt)
+
+    def _land_setpoint(self, s: VehicleState, xy: tuple[float, float]) -> TrajectorySetpoint:
+        p = self.params
+        height = -s.position[2]
+        vz = p["MPC_LAND_SPEED"] if height < p["MPC_LAND_ALT1"] else p["MPC_Z_VEL_MAX_DN"]
+        return TrajectorySetpoint(position=(xy[0], xy[1], NAN), velocity=(NAN, NAN, vz))
+
+    def _posctl_setpoint(self, s: VehicleState) -> TrajectorySetpoint:
+        m = self._manual
+        if m is None or self.time_us - self._manual_rx_us > MANUAL_TIMEOUT_US:
+            return TrajectorySetpoint(position=self._hold)
+        x, y, z, r = m
+        deadzone = 0.05
+        x = 0.0 if abs(x) < deadzone else x
+        y = 0.0 if abs(y) < deadzone else y
+        vz = 0.0 if abs(z - 0.5) < deadzone else (0.5 - z) * 2.0
+        r = 0.0 if abs(r) < deadzone else r
+        if x == y == vz == r == 0.0:
+            return TrajectorySetpoint(position=self._hold)
+        yaw = s.euler[2]
+        c, sn = math.cos(yaw), math.sin(yaw)
+        vx, vy = x * MANUAL_VEL_MAX, y * MANUAL_VEL_MAX
+        vz_lim = self.params["MPC_Z_VEL_MAX_UP"] if vz < 0 else self.params["MPC_Z_VEL_MAX_DN"]
+        yawspeed = r * math.radians(self.params["MPC_MAN_Y_MAX"])
+        self._yaw_sp = wrap_pi(self._yaw_sp + yawspeed * self.dt)
+        self._hold = (s.position[0], s.position[1], s.position[2])
+        return TrajectorySetpoint(velocity=(c * vx - sn * vy, sn * vx + c * vy, vz * vz_lim), yawspeed=yawspeed)
+
+    def _offboard_setpoint(self, s: VehicleState) -> TrajectorySetpoint:
+        sp = self.offboard
+        assert sp is not None  # OFFBOARD is only entered with a fresh setpoint
+        body = sp.frame in (OffboardFrame.BODY_NED, OffboardFrame.BODY_OFFSET_NED)
+        yaw = s.euler[2]
+        c, sn = math.cos(yaw), math.sin(yaw)
+        pos = (NAN, NAN, NAN)
+        vel = (NAN, NAN, NAN)
+        if sp.position is not None:
+            x, y, z = sp.position
+            if body:  # PX4 rotates body-frame setpoints by heading only
+                x, y = c * x - sn * y, sn * x + c * y
+            if sp.frame is not OffboardFrame.LOCAL_NED:
+                x, y, z = x + s.position[0], y + s.position[1], z + s.position[2]
+                # an offset setpoint is relative to where we were when it arrived
+                if self._offboard_hold is None:
+                    self._offboard_hold = (x, y, z)
+                x, y, z = self._offboard_hold
+            pos = (x, y, z)
+        if sp.velocity is not None:
+            vx, vy, vz = sp.velocity
+            if body:
+                vx, vy = c * vx - sn * vy, sn * vx + c * vy
+            vel = (vx, vy, vz)
+        yawspeed = 0.0
+        if sp.yaw is not None:
+            self._yaw_sp = wrap_pi(sp.yaw + (yaw if body else 0.0)) if body else wrap_pi(sp.yaw)
+        elif sp.yaw_rate is not None:
+            yawspeed = max(-math.radians(self.params["MC_YAWRATE_MAX"]), min(math.radians(self.params["MC_YAWRATE_MAX"]), sp.yaw_rate))
+            self._yaw_sp = wrap_pi(self._yaw_sp + yawspeed * self.dt)
+            # never let the setpoint run away from a yaw the vehicle cannot follow
+            err = wrap_pi(self._yaw_sp - yaw)
+            if abs(err) > 0.5:
+                self._yaw_sp = wrap_pi(yaw + math.copysign(0.5, err))
+        return TrajectorySetpoint(position=pos, velocity=vel, yawspeed=yawspeed)
+
+    def _yaw_towards(self, s: VehicleState, target: tuple[float, float]) -> None:
+        dn, de = target[0] - s.position[0], target[1] - s.position[1]
+        if math.hypot(dn, de) > 2.0:
+            desired = math.atan2(de, dn)
+            step = math.radians(self.params["MPC_YAWRAUTO_MAX"]) * self.dt
+            err = wrap_pi(desired - self._yaw_sp)
+            self._yaw_sp = wrap_pi(self._yaw_sp + max(-step, min(step, err)))
+
+    def _rtl_setpoint(self, s: VehicleState) -> tuple[TrajectorySetpoint, float | None]:
+        p = self.params
+        phase = self._rtl_phase
+        if phase is RtlPhase.CLIMB:
+            if s.position[2] <= self._rtl_alt + 0.5:
+                self._rtl_phase = RtlPhase.RETURN
+            return self._climb_to(s, (self._hold[0], self._hold[1]), self._rtl_alt), None
+        if phase is RtlPhase.RETURN:
+            self._yaw_towards(s, (0.0, 0.0))
+            if math.hypot(s.position[0], s.position[1]) < p["NAV_ACC_RAD"]:
+                self._rtl_phase = RtlPhase.DESCEND
+                self._rtl_alt = max(self._rtl_alt, -p["RTL_DESCEND_ALT"])
+            return TrajectorySetpoint(position=(0.0, 0.0, self._rtl_alt)), p["MPC_XY_CRUISE"]
+        if phase is RtlPhase.DESCEND:
+            down = max(self._rtl_alt, -p["RTL_DESCEND_ALT"])
+            if abs(s.position[2] - down) < 0.5:
+                self._rtl_phase = RtlPhase.LOITER
+                self._phase_since_us = self.time_us
+            return TrajectorySetpoint(position=(0.0, 0.0, down)), p["MPC_XY_CRUISE"]
+        if phase is RtlPhase.LOITER:
+            delay = p["RTL_LAND_DELAY"]
+            if delay >= 0 and self.time_us - self._phase_since_us >= delay * 1e6:
+                self._rtl_phase = RtlPhase.LAND
+            return TrajectorySetpoint(position=(0.0, 0.0, s.position[2])), None
+        return self._land_setpoint(s, (0.0, 0.0)), None
+
+    # ------------------------------------------------------------------ mission
+
+    def _item_target(self, item: MissionItem) -> Vec3:
+        here = self._here()
+        if item.has_position:
+            n, e, _ = self.home.to_ned(item.lat_deg, item.lon_deg, self.home.alt_m)
+        else:
+            n, e = here[0], here[1]
+        if item.frame in (Frame.GLOBAL_RELATIVE_ALT, Frame.GLOBAL_RELATIVE_ALT_INT):
+            d = -item.z
+        else:
+            d = self.home.alt_m - item.z
+        return (n, e, d)
+
+    def _start_item(self) -> None:
+        self._item_arrived_us = None
+        self._mission_takeoff_done = False
+        self._mission_climb = None
+        items = self.missions[MissionType.MISSION]
+        if self.mission_current < len(items):
+            item = items[self.mission_current]
+            if item.command == Cmd.NAV_LAND:
+                self._land_xy = self._item_target(item)[:2]
+            elif item.command == Cmd.NAV_RETURN_TO_LAUNCH:
+                self._enter_rtl_phases()
+
+    def _enter_rtl_phases(self) -> None:
+        here = self._here()
+        self._latch_hold()
+        self._rtl_phase = RtlPhase.CLIMB
+        self._rtl_alt = min(here[2], -self.params["RTL_RETURN_ALT"])
+        if math.hypot(here[0], here[1]) < self.params["NAV_ACC_RAD"]:
+            self._rtl_phase = RtlPhase.DESCEND  # already home: no climb
+            self._rtl_alt = here[2]
+
+    def _advance_item(self) -> None:
+        items = self.missions[MissionType.MISSION]
+        self.reached.append(self.mission_current)
+        if self.mission_current + 1 >= len(items):
+            self.mission_finished = True
+            self.say(Severity.INFO, "Mission finished, loitering")
+            self._enter(FlightMode.HOLD)
+            return
+        self.mission_current += 1
+        self._start_item()
+
+    def _mission_setpoint(self, s: VehicleState) -> tuple[TrajectorySetpoint, float | None]:
+        p = self.params
+        items = self.missions[MissionType.MISSION]
+        if self.mission_finished or self.mission_current >= len(items):
+            return TrajectorySetpoint(position=self._hold), None
+        item = items[self.mission_current]
+        cmd = item.command
+        speed = self._mission_speed or p["MPC_XY_CRUISE"]
+        if cmd == Cmd.DO_CHANGE_SPEED:
+            if item.param2 > 0:
+                self._mission_speed = item.param2
+            self._advance_item()
+            return TrajectorySetpoint(position=self._here()), speed
+        if cmd == Cmd.NAV_LAND:
+            return self._land_setpoint(s, self._land_xy), None
+        if cmd == Cmd.NAV_RETURN_TO_LAUNCH:
+            return self._rtl_setpoint(s)
+        target = self._item_target(item)
+        if cmd == Cmd.NAV_TAKEOFF or (self.landed and not self._mission_takeoff_done):
+            # PX4 takes off vertically before flying a mission that starts on the ground.
+            if self._mission_climb is None:
+                down = target[2] if cmd == Cmd.NAV_TAKEOFF or target[2] < -1.0 else -p["MIS_TAKEOFF_ALT"]
+                self._mission_climb = (s.position[0], s.position[1], down)
+            n, e, down = self._mission_climb
+            if not self.landed and abs(s.position[2] - down) < p["NAV_MC_ALT_RAD"]:
+                self._mission_takeoff_done = True
+                self._mission_climb = None
+                if cmd == Cmd.NAV_TAKEOFF:
+                    self._advance_item()
+                return TrajectorySetpoint(position=(n, e, down)), speed
+            return self._climb_to(s, (n, e), down), speed
+        self._yaw_towards(s, (target[0], target[1]))
+        dist = math.hypot(target[0] - s.position[0], target[1] - s.position[1])
+        accept = item.param2 if cmd == Cmd.NAV_WAYPOINT and item.param2 > 0 else p["NAV_ACC_RAD"]
+        arrived = dist < accept and abs(target[2] - s.position[2]) < p["NAV_MC_ALT_RAD"]
+        if arrived and self._item_arrived_us is None:
+            self._item_arrived_us = self.time_us
+        if self._item_arrived_us is not None and cmd != Cmd.NAV_LOITER_UNLIM and item.autocontinue:
+            hold_s = item.param1 if math.isfinite(item.param1) else 0.0
+            if self.time_us - self._item_arrived_us >= hold_s * 1e6:
+                self._advance_item()
+        return TrajectorySetpoint(position=target), speed

@@ -1,0 +1,113 @@
+"""The SITL process's configuration: one typed object, filled from a TOML file,
+environment variables (`SKYTRACK_...`, nested with `__`, as compose sets them)
+and CLI flags, in rising order of precedence. Bad values are refused at start
+with the field and the reason."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+from pydantic import BaseModel, ConfigDict, Field, model_validator
+from pydantic_settings import BaseSettings, PydanticBaseSettingsSource, SettingsConfigDict, TomlConfigSettingsSource
+
+from sim.config import VehicleConfig
+
+
+class _Model(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+
+
+class MavlinkConfig(_Model):
+    """Links laid out as PX4 SITL lays them out (see service/links.py)."""
+
+    system_id: int = Field(1, ge=1, le=250, description="MAVLink system id of the vehicle.")
+    target_host: str = Field("127.0.0.1", description="Host the UDP links send to (ground station, offboard API).")
+    bind_host: str = Field("0.0.0.0", description="Address the local ports bind to.")
+    gcs_port: int = Field(14550, ge=1, le=65535, description="Ground-station port the SITL sends to.")
+    gcs_local_port: int = Field(18570, ge=1, le=65535, description="Local port of the ground-station link.")
+    api_port: int = Field(14540, ge=1, le=65535, description="Offboard-API port the SITL sends to (MAVSDK).")
+    api_local_port: int = Field(14580, ge=1, le=65535, description="Local port of the offboard-API link.")
+    tcp_port: int = Field(5760, ge=0, le=65535, description="TCP server port (0: no TCP server).")
+
+
+class TelemetryConfig(_Model):
+    """Default stream rates in Hz (0 disables); SET_MESSAGE_INTERVAL changes them at run time."""
+
+    heartbeat_hz: float = Field(1.0, ge=0)
+    sys_status_hz: float = Field(2.0, ge=0)
+    extended_sys_state_hz: float = Field(5.0, ge=0)
+    attitude_hz: float = Field(20.0, ge=0)
+    attitude_quaternion_hz: float = Field(20.0, ge=0)
+    local_position_hz: float = Field(30.0, ge=0)
+    global_position_hz: float = Field(30.0, ge=0)
+    gps_raw_hz: float = Field(5.0, ge=0)
+    home_position_hz: float = Field(0.5, ge=0)
+    battery_status_hz: float = Field(1.0, ge=0)
+    vfr_hud_hz: float = Field(4.0, ge=0)
+    altitude_hz: float = Field(10.0, ge=0)
+    mission_current_hz: float = Field(1.0, ge=0)
+
+
+class SitlConfig(BaseSettings):
+    """Everything `skytrack sitl` needs."""
+
+    model_config = SettingsConfigDict(
+        env_prefix="SKYTRACK_", env_nested_delimiter="__", extra="forbid", toml_file=None
+    )
+
+    seed: int = Field(0, ge=0, description="Seeds wind gusts, sensor noise and (later) the world.")
+    speed: float = Field(1.0, gt=0, le=1000, description="Real-time factor: 2 runs twice as fast as the wall clock.")
+    autopilot_rate_hz: float = Field(250.0, gt=0, description="Autopilot (control loop) rate; must divide the physics rate.")
+    run_dir: Path = Field(Path("runs"), description="Folder for flight logs (.tlog).")
+    params_file: Path | None = Field(
+        Path("runs/params.json"), description="Where parameters persist across restarts (none: not saved)."
+    )
+    vehicle: VehicleConfig = Field(default_factory=VehicleConfig)
+    mavlink: MavlinkConfig = Field(default_factory=MavlinkConfig)
+    telemetry: TelemetryConfig = Field(default_factory=TelemetryConfig)
+
+    @model_validator(mode="after")
+    def _rates_divide(self) -> "SitlConfig":
+        ratio = self.vehicle.physics_rate_hz / self.autopilot_rate_hz
+        if abs(ratio - round(ratio)) > 1e-9 or round(ratio) < 1:
+            raise ValueError(
+                f"autopilot_rate_hz={self.autopilot_rate_hz} must divide "
+                f"vehicle.physics_rate_hz={self.vehicle.physics_rate_hz}"
+            )
+        return self
+
+    @classmethod
+    def settings_customise_sources(
+        cls,
+        settings_cls: type[BaseSettings],
+        init_settings: PydanticBaseSettingsSource,
+        env_settings: PydanticBaseSettingsSource,
+        dotenv_settings: PydanticBaseSettingsSource,
+        file_secret_settings: PydanticBaseSettingsSource,
+    ) -> tuple[PydanticBaseSettingsSource, ...]:
+        toml = settings_cls.model_config.get("toml_file")
+        sources: tuple[PydanticBaseSettingsSource, ...] = (init_settings, env_settings)
+        if toml:
+            sources += (TomlConfigSettingsSource(settings_cls, toml_file=toml),)
+        return sources
+
+    @classmethod
+    def load(cls, toml_file: Path | None = None, **overrides: Any) -> "SitlConfig":
+        """TOML < environment < explicit overrides (CLI flags); None overrides are skipped."""
+        if toml_file is not None and not toml_file.is_file():
+            raise FileNotFoundError(f"config file {toml_file} does not exist")
+
+        class _FromFile(cls):  # type: ignore[misc, valid-type]
+            model_config = SettingsConfigDict(**{**cls.model_config, "toml_file": toml_file})
+
+        nested: dict[str, Any] = {}
+        for key, value in overrides.items():
+            if value is None:
+                continue
+            node = nested
+            *parents, leaf = key.split("__")
+            for part in parents:
+                node = node.setdefault(part, {})
+            node[leaf] = value
+        return cls.model_validate(_FromFile(**nested).model_dump())

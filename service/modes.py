@@ -1,0 +1,76 @@
+"""PX4 flight modes and their MAVLink custom-mode encoding.
+
+PX4 packs its mode into HEARTBEAT.custom_mode as main_mode << 16 |
+sub_mode << 24 (px4_custom_mode.h); ground stations decode it that way.
+"""
+
+from __future__ import annotations
+
+from enum import Enum
+
+
+class MainMode:
+    MANUAL = 1
+    ALTCTL = 2
+    POSCTL = 3
+    AUTO = 4
+    ACRO = 5
+    OFFBOARD = 6
+    STABILIZED = 7
+
+
+class AutoSubMode:
+    READY = 1
+    TAKEOFF = 2
+    LOITER = 3
+    MISSION = 4
+    RTL = 5
+    LAND = 6
+
+
+class FlightMode(Enum):
+    """The modes this autopilot flies, each with its (main, sub) PX4 mode."""
+
+    POSCTL = (MainMode.POSCTL, 0)
+    TAKEOFF = (MainMode.AUTO, AutoSubMode.TAKEOFF)
+    HOLD = (MainMode.AUTO, AutoSubMode.LOITER)
+    MISSION = (MainMode.AUTO, AutoSubMode.MISSION)
+    RTL = (MainMode.AUTO, AutoSubMode.RTL)
+    LAND = (MainMode.AUTO, AutoSubMode.LAND)
+    OFFBOARD = (MainMode.OFFBOARD, 0)
+
+    @property
+    def custom_mode(self) -> int:
+        main, sub = self.value
+        return (main << 16) | (sub << 24)
+
+    @property
+    def label(self) -> str:
+        return _LABELS[self]
+
+    @classmethod
+    def from_px4(cls, main: int, sub: int) -> "FlightMode | None":
+        """The mode for a PX4 (main, sub) pair, or None if this autopilot lacks it."""
+        if main == MainMode.AUTO and sub == AutoSubMode.READY:
+            sub = AutoSubMode.LOITER
+        if main in (MainMode.POSCTL, MainMode.OFFBOARD):
+            sub = 0  # PX4 ignores the sub mode of these (POSCTL's ORBIT/SLOW not emulated)
+        for mode in cls:
+            if mode.value == (main, sub):
+                return mode
+        return None
+
+    @classmethod
+    def from_custom_mode(cls, custom_mode: int) -> "FlightMode | None":
+        return cls.from_px4((custom_mode >> 16) & 0xFF, (custom_mode >> 24) & 0xFF)
+
+
+_LABELS = {
+    FlightMode.POSCTL: "Position",
+    FlightMode.TAKEOFF: "Takeoff",
+    FlightMode.HOLD: "Hold",
+    FlightMode.MISSION: "Mission",
+    FlightMode.RTL: "Return",
+    FlightMode.LAND: "Land",
+    FlightMode.OFFBOARD: "Offboard",
+}

@@ -1,0 +1,106 @@
+"""The SITL: vehicle, autopilot and MAVLink endpoint on one simulated clock.
+
+`Sitl.step(n)` advances in lockstep (tests, training, benchmarks); `Sitl.run()`
+paces the same steps against the wall clock with a speed factor and services
+MAVLink in between. One thread does it all, so a run is deterministic for a
+seed whatever the machine's load, given the same inputs at the same steps.
+"""
+
+from __future__ import annotations
+
+import logging
+import signal
+import time
+from datetime import datetime
+from pathlib import Path
+
+from service.autopilot import Autopilot
+from service.config import SitlConfig
+from service.endpoint import MavlinkEndpoint
+from service.params import ParamStore
+from sim.clock import SimClock
+from sim.vehicle import Multicopter
+
+log = logging.getLogger("skytrack.sitl")
+MAX_CATCHUP_STEPS = 50  # if the host stalls, slow down rather than lurch
+
+
+class Sitl:
+    def __init__(self, config: SitlConfig, *, with_mavlink: bool = True, tlog_path: Path | None = None) -> None:
+        self.config = config
+        self.clock = SimClock(config.vehicle.physics_rate_hz)
+        self.vehicle = Multicopter(config.vehicle, seed=config.seed)
+        self.params = ParamStore(config.params_file)
+        self.autopilot = Autopilot(self.params, config.autopilot_rate_hz, self.vehicle.frame)
+        self._ap_every = int(round(config.vehicle.physics_rate_hz / config.autopilot_rate_hz))
+        self.endpoint: MavlinkEndpoint | None = None
+        self.tlog_path: Path | None = None
+        if with_mavlink:
+            if tlog_path is None:
+                stamp = datetime.now().strftime("%Y%m%d-%H%M%S")
+                tlog_path = config.run_dir / f"flight-{stamp}.tlog"
+            self.tlog_path = tlog_path
+            self.endpoint = MavlinkEndpoint(
+                self.autopilot, config.mavlink, config.telemetry, tlog_path, config.vehicle.battery.cells
+            )
+        self._stop = False
+        self._autopilot_step()  # telemetry has a state to report from the first packet on
+
+    @property
+    def time_s(self) -> float:
+        return self.clock.time_s
+
+    def _autopilot_step(self) -> None:
+        esc = self.autopilot.update(self.clock.time_us, self.vehicle.estimate())
+        self.vehicle.set_esc(esc)
+
+    def step(self, n: int = 1) -> None:
+        """Advance n physics steps, running the autopilot and MAVLink at their own rates."""
+        for _ in range(n):
+            self.vehicle.step()
+            self.clock.advance()
+            if self.clock.steps % self._ap_every == 0:
+                self._autopilot_step()
+                if self.endpoint is not None:
+                    self.endpoint.poll(0.0)
+                    self.endpoint.service(self.clock.time_us)
+
+    def stop(self) -> None:
+        self._stop = True
+
+    def run(self, duration_s: float | None = None) -> None:
+        """Fly in real time (times `speed`) until stopped, a signal arrives, or duration_s of sim time."""
+        previous = {sig: signal.signal(sig, lambda *_: self.stop()) for sig in (signal.SIGINT, signal.SIGTERM)}
+        try:
+            self._run(duration_s)
+        finally:
+            for sig, handler in previous.items():
+                signal.signal(sig, handler)
+            self.close()
+
+    def _run(self, duration_s: float | None) -> None:
+        speed = self.config.speed
+        dt = self.clock.dt
+        start_wall = time.monotonic()
+        start_steps = self.clock.steps
+        end_steps = None if duration_s is None else start_steps + int(round(duration_s / dt))
+        while not self._stop and (end_steps is None or self.clock.steps < end_steps):
+            due = start_steps + int((time.monotonic() - start_wall) * speed / dt)
+            behind = due - self.clock.steps
+            if behind > MAX_CATCHUP_STEPS:
+                # Shift the schedule instead of running a burst: sim time stays smooth.
+                start_wall += (behind - MAX_CATCHUP_STEPS) * dt / speed
+                behind = MAX_CATCHUP_STEPS
+            if behind > 0:
+                self.step(behind)
+                continue
+            wait = (self.clock.steps + 1 - start_steps) * dt / speed - (time.monotonic() - start_wall)
+            if self.endpoint is not None:
+                self.endpoint.poll(max(0.0, wait))
+            elif wait > 0:
+                time.sleep(wait)
+
+    def close(self) -> None:
+        if self.endpoint is not None:
+            self.endpoint.close()
+            self.endpoint = None

@@ -1,0 +1,20 @@
+"""The simulated world and vehicle.
+
+`sim` owns physics and time: JSBSim's F450 multirotor, wind, battery and
+sensor noise, stepped by a seeded clock. It knows nothing of MAVLink; the
+autopilot in `service` drives it through its ESC inputs.
+"""
+
+from sim.clock import SimClock
+from sim.config import BatteryConfig, NoiseConfig, VehicleConfig, WindConfig
+from sim.vehicle import Multicopter, VehicleState
+
+__all__ = [
+    "BatteryConfig",
+    "Multicopter",
+    "NoiseConfig",
+    "SimClock",
+    "VehicleConfig",
+    "VehicleState",
+    "WindConfig",
+]

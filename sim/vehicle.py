@@ -1,0 +1,208 @@
+"""JSBSim's F450 quadcopter as a steppable vehicle.
+
+The model is the one shipped in the `jsbsim` package (aircraft/F450: 1.4 kg,
+four DJI E305 motors with 9450 propellers, ground contacts). We drive it only
+through its four ESC inputs (`fcs/cmd??_ext_nd`, 0..1) with JSBSim's own
+stability augmentation switched off, so the autopilot in `service` closes
+every loop itself. Motor order is PX4's quad-X: front-right, rear-left,
+front-left, rear-right.
+"""
+
+from __future__ import annotations
+
+import os
+from dataclasses import dataclass, replace
+
+import jsbsim
+import numpy as np
+
+from sim.config import VehicleConfig
+from sim.environment import HP_TO_W, Battery, Wind
+from sim.geometry import LocalFrame, Quat, quat_from_euler, wrap_pi
+
+FT = 0.3048
+ESC_PROPERTIES = ("fcs/cmdFR_ext_nd", "fcs/cmdAL_ext_nd", "fcs/cmdFL_ext_nd", "fcs/cmdAR_ext_nd")
+MOTOR_COUNT = 4
+SETTLE_STEPS = 250  # let the gear springs settle before time zero
+
+
+@dataclass(slots=True)
+class VehicleState:
+    """Where the vehicle is and how it moves, in the local NED frame at home."""
+
+    time_us: int
+    position: tuple[float, float, float]  # m, NED from home
+    velocity: tuple[float, float, float]  # m/s, NED
+    attitude: Quat  # body -> NED
+    euler: tuple[float, float, float]  # roll, pitch, yaw, rad
+    rates: tuple[float, float, float]  # body p, q, r, rad/s
+    lat_deg: float
+    lon_deg: float
+    alt_m: float  # MSL
+    on_ground: bool
+    battery_voltage_v: float
+    battery_current_a: float
+    battery_charge: float  # 0..1
+    battery_consumed_mah: float
+
+
+class _Silenced:
+    """JSBSim prints model-loading chatter on the C stdout; keep the terminal clean."""
+
+    def __enter__(self) -> None:
+        self._saved = os.dup(1)
+        devnull = os.open(os.devnull, os.O_WRONLY)
+        os.dup2(devnull, 1)
+        os.close(devnull)
+
+    def __exit__(self, *exc: object) -> None:
+        os.dup2(self._saved, 1)
+        os.close(self._saved)
+
+
+class Multicopter:
+    """The F450 in JSBSim with wind, battery and a noisy state estimate."""
+
+    def __init__(self, config: VehicleConfig, seed: int = 0) -> None:
+        self.config = config
+        self.dt = 1.0 / config.physics_rate_hz
+        self.frame = LocalFrame(config.home_lat_deg, config.home_lon_deg, config.home_alt_m)
+        self._rng = np.random.default_rng(seed)
+        self._noise_rng = np.random.default_rng([seed, 1])
+        self.wind = Wind(config.wind, self._rng, self.dt)
+        self.battery = Battery(config.battery)
+
+        with _Silenced():
+            fdm = jsbsim.FGFDMExec(None)
+            fdm.set_debug_level(0)
+            if not fdm.load_model("F450"):
+                raise RuntimeError("JSBSim could not load its F450 model")
+        fdm.set_dt(self.dt)
+        fdm["simulation/randomseed"] = seed
+        fdm["ic/lat-geod-deg"] = config.home_lat_deg
+        fdm["ic/long-gc-deg"] = config.home_lon_deg
+        fdm["ic/terrain-elevation-ft"] = config.home_alt_m / FT
+        fdm["ic/h-agl-ft"] = 0.5
+        fdm["ic/psi-true-deg"] = config.home_heading_deg
+        with _Silenced():
+            fdm.run_ic()
+        self.fdm = fdm
+        pm = fdm.get_property_manager()
+        node = pm.get_node
+        self._esc = [node(p) for p in ESC_PROPERTIES]
+        self._wind_nodes = [
+            node("atmosphere/wind-north-fps"),
+            node("atmosphere/wind-east-fps"),
+            node("atmosphere/wind-down-fps"),
+        ]
+        self._power = [node(f"propulsion/engine[{i}]/power-hp") for i in range(MOTOR_COUNT)]
+        self._n = {
+            name: node(path)
+            for name, path in {
+                "lat": "position/lat-geod-deg",
+                "lon": "position/long-gc-deg",
+                "agl": "position/h-agl-ft",
+                "vn": "velocities/v-north-fps",
+                "ve": "velocities/v-east-fps",
+                "vd": "velocities/v-down-fps",
+                "phi": "attitude/phi-rad",
+                "theta": "attitude/theta-rad",
+                "psi": "attitude/psi-rad",
+                "p": "velocities/p-rad_sec",
+                "q": "velocities/q-rad_sec",
+                "r": "velocities/r-rad_sec",
+                "wow0": "gear/unit[0]/WOW",
+                "wow1": "gear/unit[1]/WOW",
+                "wow2": "gear/unit[2]/WOW",
+            }.items()
+        }
+        self.esc = [0.0] * MOTOR_COUNT
+        self.steps = 0
+        for _ in range(SETTLE_STEPS):
+            fdm.run()
+        self._rest_agl_m = self._n["agl"].get_double_value() * FT
+
+    @property
+    def time_us(self) -> int:
+        return self.steps * int(round(self.dt * 1e6))
+
+    def set_esc(self, commands: list[float]) -> None:
+        """Set the four ESC inputs, each clipped to 0..1 (NaN counts as 0)."""
+        for i, node in enumerate(self._esc):
+            u = commands[i]
+            u = 0.0 if not (u > 0.0) else (1.0 if u > 1.0 else u)
+            self.esc[i] = u
+            node.set_double_value(u)
+
+    def step(self) -> None:
+        wn, we, wd = self.wind.step()
+        nodes = self._wind_nodes
+        nodes[0].set_double_value(wn / FT)
+        nodes[1].set_double_value(we / FT)
+        nodes[2].set_double_value(wd / FT)
+        if not self.fdm.run():
+            raise RuntimeError("JSBSim stopped integrating")
+        shaft_w = sum(p.get_double_value() for p in self._power) * HP_TO_W
+        self.battery.step(shaft_w, self.dt)
+        self.steps += 1
+
+    def state(self) -> VehicleState:
+        """The true state, read from JSBSim."""
+        n = self._n
+        lat = n["lat"].get_double_value()
+        lon = n["lon"].get_double_value()
+        agl = n["agl"].get_double_value() * FT
+        alt = self.config.home_alt_m + agl - self._rest_agl_m
+        north, east, down = self.frame.to_ned(lat, lon, alt)
+        roll = n["phi"].get_double_value()
+        pitch = n["theta"].get_double_value()
+        yaw = wrap_pi(n["psi"].get_double_value())
+        b = self.battery
+        return VehicleState(
+            time_us=self.time_us,
+            position=(north, east, down),
+            velocity=(
+                n["vn"].get_double_value() * FT,
+                n["ve"].get_double_value() * FT,
+                n["vd"].get_double_value() * FT,
+            ),
+            attitude=quat_from_euler(roll, pitch, yaw),
+            euler=(roll, pitch, yaw),
+            rates=(n["p"].get_double_value(), n["q"].get_double_value(), n["r"].get_double_value()),
+            lat_deg=lat,
+            lon_deg=lon,
+            alt_m=alt,
+            on_ground=bool(
+                n["wow0"].get_double_value()
+                or n["wow1"].get_double_value()
+                or n["wow2"].get_double_value()
+            ),
+            battery_voltage_v=b.voltage_v,
+            battery_current_a=b.current_a,
+            battery_charge=b.charge,
+            battery_consumed_mah=b.consumed_mah,
+        )
+
+    def estimate(self) -> VehicleState:
+        """The state as the autopilot's estimator would report it: truth plus sensor noise."""
+        s = self.state()
+        c = self.config.noise
+        w = self._noise_rng.standard_normal(12).tolist()
+        pos = tuple(s.position[i] + c.position_m * w[i] for i in range(3))
+        vel = tuple(s.velocity[i] + c.velocity_mps * w[3 + i] for i in range(3))
+        roll = s.euler[0] + c.attitude_rad * w[6]
+        pitch = s.euler[1] + c.attitude_rad * w[7]
+        yaw = wrap_pi(s.euler[2] + c.attitude_rad * w[8])
+        rates = tuple(s.rates[i] + c.gyro_rps * w[9 + i] for i in range(3))
+        lat, lon, alt = self.frame.to_global(*pos)
+        return replace(
+            s,
+            position=pos,
+            velocity=vel,
+            euler=(roll, pitch, yaw),
+            attitude=quat_from_euler(roll, pitch, yaw),
+            rates=rates,
+            lat_deg=lat,
+            lon_deg=lon,
+            alt_m=alt,
+        )

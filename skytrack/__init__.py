@@ -1,0 +1,1 @@
+"""The `skytrack` command: composes sim, service and agent into processes."""

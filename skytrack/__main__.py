@@ -1,0 +1,3 @@
+from skytrack.cli import app
+
+app()

@@ -1,0 +1,146 @@
+"""`skytrack`: the command-line entry point.
+
+    skytrack sitl    the simulated vehicle behind its PX4-compatible MAVLink endpoint
+    skytrack demo    start the SITL and fly the MAVSDK demonstration against it
+    skytrack bench   print the lockstep real-time factor of physics + autopilot
+"""
+
+from __future__ import annotations
+
+import asyncio
+import logging
+import os
+import subprocess
+import sys
+import time
+from pathlib import Path
+from typing import Optional
+
+import typer
+from pydantic import ValidationError
+from rich.console import Console
+
+app = typer.Typer(add_completion=False, no_args_is_help=True, help=__doc__.splitlines()[0])
+console = Console(stderr=True)
+
+
+def _fail(message: str) -> None:
+    console.print(f"[bold red]error:[/] {message}")
+    raise typer.Exit(2)
+
+
+@app.command()
+def sitl(
+    config: Optional[Path] = typer.Option(None, "--config", "-c", help="TOML file with any SitlConfig fields."),
+    speed: Optional[float] = typer.Option(None, help="Real-time factor (default 1)."),
+    seed: Optional[int] = typer.Option(None, help="Seed for gusts and sensor noise (default 0)."),
+    wind_north: Optional[float] = typer.Option(None, help="Steady wind towards north, m/s."),
+    wind_east: Optional[float] = typer.Option(None, help="Steady wind towards east, m/s."),
+    gust: Optional[float] = typer.Option(None, help="Gust standard deviation per axis, m/s."),
+    target_host: Optional[str] = typer.Option(None, help="Host the UDP links send to (default 127.0.0.1)."),
+    gcs_port: Optional[int] = typer.Option(None, help="Ground-station UDP port to send to (default 14550)."),
+    api_port: Optional[int] = typer.Option(None, help="Offboard-API UDP port to send to (default 14540)."),
+    gcs_local_port: Optional[int] = typer.Option(None, help="Local port of the ground-station link (default 18570)."),
+    api_local_port: Optional[int] = typer.Option(None, help="Local port of the offboard-API link (default 14580)."),
+    tcp_port: Optional[int] = typer.Option(None, help="TCP server port, 0 for none (default 5760)."),
+    physics_rate: Optional[float] = typer.Option(None, help="Physics rate, Hz (default 250)."),
+    autopilot_rate: Optional[float] = typer.Option(None, help="Autopilot rate, Hz (default 250)."),
+    run_dir: Optional[Path] = typer.Option(None, help="Folder for .tlog flight logs (default runs/)."),
+    params_file: Optional[Path] = typer.Option(None, help="Parameter storage (default runs/params.json)."),
+    duration: Optional[float] = typer.Option(None, help="Stop after this many simulated seconds."),
+    verbose: bool = typer.Option(False, "--verbose", "-v", help="Log MAVLink handling details."),
+) -> None:
+    """Run the simulated F450 behind its PX4-compatible MAVLink endpoint until Ctrl-C.
+
+    Also configurable through SKYTRACK_* environment variables (nested with __,
+    for example SKYTRACK_VEHICLE__WIND__NORTH_MPS=3).
+    """
+    from service.config import SitlConfig
+    from service.sitl import Sitl
+
+    logging.basicConfig(level=logging.DEBUG if verbose else logging.INFO, format="%(name)s: %(message)s")
+    try:
+        cfg = SitlConfig.load(
+            config,
+            speed=speed,
+            seed=seed,
+            autopilot_rate_hz=autopilot_rate,
+            run_dir=run_dir,
+            params_file=params_file,
+            vehicle__physics_rate_hz=physics_rate,
+            vehicle__wind__north_mps=wind_north,
+            vehicle__wind__east_mps=wind_east,
+            vehicle__wind__gust_std_mps=gust,
+            mavlink__target_host=target_host,
+            mavlink__gcs_port=gcs_port,
+            mavlink__api_port=api_port,
+            mavlink__gcs_local_port=gcs_local_port,
+            mavlink__api_local_port=api_local_port,
+            mavlink__tcp_port=tcp_port,
+        )
+    except (ValidationError, FileNotFoundError, ValueError) as exc:
+        _fail(f"bad configuration: {exc}")
+    try:
+        sim = Sitl(cfg)
+    except OSError as exc:
+        _fail(f"cannot open the MAVLink ports: {exc}")
+    m = cfg.mavlink
+    console.print(
+        f"skytrack sitl: UDP {m.gcs_local_port}->{m.target_host}:{m.gcs_port}, "
+        f"{m.api_local_port}->{m.target_host}:{m.api_port}, TCP {m.tcp_port or 'off'}; "
+        f"speed x{cfg.speed}, seed {cfg.seed}; log {sim.tlog_path}"
+    )
+    sim.run(duration)
+    console.print(f"skytrack sitl: stopped at t={sim.time_s:.1f} s; flight log {sim.tlog_path}")
+
+
+@app.command()
+def demo(
+    run_dir: Path = typer.Option(Path("runs/demo"), help="Folder for the demo's flight log."),
+    speed: float = typer.Option(1.0, help="Real-time factor of the SITL."),
+) -> None:
+    """Start `skytrack sitl` and fly the MAVSDK demonstration: take off, a square in offboard, land."""
+    from scripts.offboard_square import run as fly_square
+
+    run_dir.mkdir(parents=True, exist_ok=True)
+    cmd = [
+        sys.executable, "-m", "skytrack", "sitl", "--run-dir", str(run_dir),
+        "--params-file", str(run_dir / "params.json"), "--speed", str(speed),
+    ]
+    proc = subprocess.Popen(cmd, env={**os.environ, "PYTHONUNBUFFERED": "1"})
+    try:
+        time.sleep(1.0)
+        if proc.poll() is not None:
+            _fail(f"the SITL exited at start with code {proc.returncode}")
+        figures = asyncio.run(fly_square())
+    finally:
+        proc.terminate()
+        proc.wait(timeout=20)
+    console.print("[bold green]demo finished[/]")
+    for key, value in figures.items():
+        print(f"{key:>22}: {value:.2f}" if isinstance(value, float) else f"{key:>22}: {value}")
+    logs = sorted(run_dir.glob("*.tlog"))
+    if logs:
+        print(f"{'flight_log':>22}: {logs[-1]}")
+
+
+@app.command()
+def bench(
+    seconds: float = typer.Option(60.0, help="Simulated seconds to fly."),
+    repeats: int = typer.Option(3, help="Runs; the best is reported."),
+) -> None:
+    """Lockstep real-time factor of physics + autopilot (no camera, no MAVLink), on one core."""
+    from service.bench import realtime_factor
+
+    results = [realtime_factor(seconds) for _ in range(repeats)]
+    best = max(results, key=lambda r: r["realtime_factor"])
+    for r in results:
+        console.print(f"  run: {r['realtime_factor']:.1f}x real time ({r['us_per_step']:.1f} us per physics step)")
+    print(
+        f"lockstep physics+autopilot: {best['realtime_factor']:.1f}x real time "
+        f"({best['us_per_step']:.1f} us per 250 Hz physics step, {seconds:.0f} s simulated hover+flight)"
+    )
+
+
+if __name__ == "__main__":
+    app()
