@@ -361,7 +361,9 @@ class Autopilot:
         self.time_us = time_us
         self.state = state
         if not self.armed:
-            self.landed = True
+            # Disarmed, the land detector can only go by motion: a vehicle that is
+            # falling (force-disarmed in the air) is not landed and may not arm.
+            self.landed = math.sqrt(sum(v * v for v in state.velocity)) < 0.5
             self._land_candidate_us = None
             self.esc = [0.0, 0.0, 0.0, 0.0]
             return self.esc

@@ -1,0 +1,176 @@
+"""Shared fixtures: a real `skytrack sitl` process on free loopback ports, and a pymavlink client."""
+
+from __future__ import annotations
+
+import os
+import signal
+import socket
+import subprocess
+import sys
+import time
+from contextlib import closing
+from pathlib import Path
+
+import pytest
+from pymavlink import mavutil
+
+from service.config import SitlConfig
+from service.sitl import Sitl
+
+REPO = Path(__file__).resolve().parents[1]
+
+
+def free_udp_port() -> int:
+    with closing(socket.socket(socket.AF_INET, socket.SOCK_DGRAM)) as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def free_tcp_port() -> int:
+    with closing(socket.socket(socket.AF_INET, socket.SOCK_STREAM)) as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+class SitlProcess:
+    """`python -m skytrack sitl` on its own ports; stopped with SIGTERM like a user's Ctrl-C."""
+
+    def __init__(self, tmp: Path, speed: float = 1.0, env: dict[str, str] | None = None, default_ports: bool = False) -> None:
+        self.tmp = tmp
+        self.run_dir = tmp / "runs"
+        self.params_file = tmp / "params.json"
+        if default_ports:
+            self.gcs_port, self.api_port, self.gcs_local, self.api_local, self.tcp_port = 14550, 14540, 18570, 14580, 5760
+        else:
+            self.gcs_port, self.api_port = free_udp_port(), free_udp_port()
+            self.gcs_local, self.api_local = free_udp_port(), free_udp_port()
+            self.tcp_port = free_tcp_port()
+        self.speed = speed
+        self.env = {**os.environ, "PYTHONUNBUFFERED": "1", **(env or {})}
+        self.proc: subprocess.Popen | None = None
+        self.log = tmp / "sitl.log"
+
+    def start(self) -> "SitlProcess":
+        cmd = [
+            sys.executable, "-m", "skytrack", "sitl",
+            "--speed", str(self.speed),
+            "--run-dir", str(self.run_dir), "--params-file", str(self.params_file),
+            "--gcs-port", str(self.gcs_port), "--api-port", str(self.api_port),
+            "--gcs-local-port", str(self.gcs_local), "--api-local-port", str(self.api_local),
+            "--tcp-port", str(self.tcp_port),
+        ]
+        self.proc = subprocess.Popen(cmd, cwd=REPO, env=self.env, stdout=open(self.log, "ab"), stderr=subprocess.STDOUT)
+        return self
+
+    def stop(self) -> int:
+        if self.proc and self.proc.poll() is None:
+            self.proc.send_signal(signal.SIGTERM)
+            try:
+                return self.proc.wait(timeout=15)
+            except subprocess.TimeoutExpired:
+                self.proc.kill()
+                return self.proc.wait()
+        return self.proc.returncode if self.proc else 0
+
+    def tlogs(self) -> list[Path]:
+        return sorted(self.run_dir.glob("*.tlog"))
+
+
+class MavClient:
+    """A pymavlink ground station with the few helpers the tests need."""
+
+    def __init__(self, url: str, source_system: int = 255) -> None:
+        self.conn = mavutil.mavlink_connection(url, source_system=source_system, source_component=190, dialect="common")
+        self.mav = self.conn.mav
+        self.statustexts: list[str] = []
+        self.last: dict[str, object] = {}  # the latest message of each type seen, skipped or not
+
+    def close(self) -> None:
+        self.conn.close()
+
+    def recv(self, types: str | list[str] | None = None, timeout: float = 5.0, cond=None):
+        """The next message of `types` satisfying cond, or None after timeout (records STATUSTEXT)."""
+        end = time.monotonic() + timeout
+        want = [types] if isinstance(types, str) else types
+        while time.monotonic() < end:
+            msg = self.conn.recv_match(blocking=True, timeout=0.1)
+            if msg is None:
+                continue
+            self.last[msg.get_type()] = msg
+            if msg.get_type() == "STATUSTEXT":
+                self.statustexts.append(msg.text)
+            if want and msg.get_type() not in want:
+                continue
+            if cond is None or cond(msg):
+                return msg
+        return None
+
+    def heartbeat(self) -> None:
+        self.mav.heartbeat_send(mavutil.mavlink.MAV_TYPE_GCS, mavutil.mavlink.MAV_AUTOPILOT_INVALID, 0, 0, 0)
+
+    def wait_ready(self, timeout: float = 30.0) -> None:
+        end = time.monotonic() + timeout
+        while time.monotonic() < end:
+            self.heartbeat()
+            if self.recv("HEARTBEAT", timeout=1.0) is not None:
+                return
+        raise TimeoutError("no HEARTBEAT from the SITL")
+
+    def command(self, command: int, *params: float, timeout: float = 5.0, target_component: int = 1):
+        p = list(params) + [0.0] * (7 - len(params))
+        self.mav.command_long_send(1, target_component, command, 0, *p)
+        ack = self.recv("COMMAND_ACK", timeout, cond=lambda m: m.command == command)
+        return None if ack is None else ack.result
+
+    def set_mode(self, main: int, sub: int = 0):
+        return self.command(
+            mavutil.mavlink.MAV_CMD_DO_SET_MODE, mavutil.mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, main, sub
+        )
+
+    def mode(self, timeout: float = 3.0) -> tuple[int, int] | None:
+        hb = self.recv("HEARTBEAT", timeout, cond=lambda m: m.get_srcComponent() == 1)
+        if hb is None:
+            return None
+        return ((hb.custom_mode >> 16) & 0xFF, (hb.custom_mode >> 24) & 0xFF)
+
+    def wait_for(self, predicate, timeout: float, what: str, types: str | list[str] = "LOCAL_POSITION_NED"):
+        msg = self.recv(types, timeout, cond=predicate)
+        assert msg is not None, f"timed out waiting for {what}; statustexts: {self.statustexts[-5:]}"
+        return msg
+
+    def velocity_setpoint(self, vn: float, ve: float, vd: float, frame: int = 1, yaw_rate: float = 0.0) -> None:
+        mask = 0b0000_1101_1100_0111  # ignore position, acceleration and yaw; use velocity and yaw rate
+        self.mav.set_position_target_local_ned_send(0, 1, 1, frame, mask, 0, 0, 0, vn, ve, vd, 0, 0, 0, 0, yaw_rate)
+
+
+@pytest.fixture
+def sitl_process(tmp_path):
+    procs: list[SitlProcess] = []
+
+    def start(speed: float = 1.0, env: dict[str, str] | None = None, default_ports: bool = False) -> SitlProcess:
+        p = SitlProcess(tmp_path, speed, env, default_ports).start()
+        procs.append(p)
+        return p
+
+    yield start
+    for p in procs:
+        p.stop()
+
+
+@pytest.fixture
+def client_for(request):
+    clients: list[MavClient] = []
+
+    def make(url: str) -> MavClient:
+        c = MavClient(url)
+        clients.append(c)
+        return c
+
+    yield make
+    for c in clients:
+        c.close()
+
+
+def lockstep_sitl(**overrides) -> Sitl:
+    """An in-process SITL without MAVLink, for control and determinism tests."""
+    return Sitl(SitlConfig(params_file=None, **overrides), with_mavlink=False)

@@ -1,0 +1,26 @@
+"""Our enums carry MAVLink's numbers: checked against pymavlink's generated dialect."""
+
+from pymavlink.dialects.v20 import common as M
+
+from service.autopilot import CommandResult, LandedState, Severity
+from service.mission import MissionResult
+from service.modes import FlightMode
+
+
+def test_enums_match_mavlink():
+    for e in MissionResult:
+        assert getattr(M, "MAV_MISSION_" + e.name) == e.value, e
+    for e in CommandResult:
+        assert getattr(M, "MAV_RESULT_" + e.name) == e.value, e
+    for e in Severity:
+        assert getattr(M, "MAV_SEVERITY_" + e.name) == e.value, e
+    for e in LandedState:
+        assert getattr(M, "MAV_LANDED_STATE_" + e.name) == e.value, e
+
+
+def test_px4_custom_mode_encoding():
+    assert FlightMode.HOLD.custom_mode == (4 << 16) | (3 << 24)
+    assert FlightMode.OFFBOARD.custom_mode == 6 << 16
+    for mode in FlightMode:
+        assert FlightMode.from_custom_mode(mode.custom_mode) is mode
+    assert FlightMode.from_custom_mode(1 << 16) is None  # MANUAL is not emulated
