@@ -1,0 +1,24 @@
+"""MAVSDK 4.x (the native binding) flies `skytrack sitl` over loopback, as it flies PX4 SITL.
+
+The flow of MAVSDK's own takeoff_and_land and offboard_velocity_ned examples,
+on the standard `udpin://0.0.0.0:14540`: connect, health all-ok, arm, take
+off, offboard velocity in NED and body frame, stop offboard -> Hold, land,
+auto-disarm. The script is the one the README's demo runs.
+"""
+
+from __future__ import annotations
+
+import asyncio
+
+from scripts.offboard_square import run as fly_square
+
+
+def test_mavsdk_takeoff_offboard_square_land(sitl_process):
+    sitl = sitl_process(speed=1.0, default_ports=True)
+    figures = asyncio.run(asyncio.wait_for(fly_square(side_m=6.0, speed_mps=2.0, altitude_m=5.0), 150))
+    assert figures["mode_after_offboard"] == "HOLD"
+    assert figures["disarmed"] == "yes"
+    assert figures["takeoff_max_alt_m"] < 5.0 + 0.5
+    assert figures["corner_error_m"] < 1.5  # velocity legs timed by the client's clock
+    assert sitl.stop() == 0
+    assert sitl.tlogs()
