@@ -218,13 +218,8 @@ class MavlinkEndpoint:
             data = key.data
             if data == "accept":
                 assert self.tcp is not None
-                self.tcp.accept()
-                for conn in self.tcp.peers:
-                    if conn.fileno() != -1 and conn not in self.selector.get_map().values():
-                        try:
-                            self.selector.register(conn, selectors.EVENT_READ, ("tcp", conn))
-                        except KeyError:
-                            pass
+                for conn in self.tcp.accept():
+                    self.selector.register(conn, selectors.EVENT_READ, ("tcp", conn))
                 continue
             if isinstance(data, tuple):
                 assert self.tcp is not None

@@ -101,15 +101,18 @@ class TcpServer:
         self.sock.setblocking(False)
         self.peers: dict[socket.socket, Peer] = {}
 
-    def accept(self) -> None:
+    def accept(self) -> list[socket.socket]:
+        """Accept every pending connection; returns the new ones."""
+        new = []
         while True:
             try:
                 conn, addr = self.sock.accept()
             except (BlockingIOError, OSError):
-                return
+                return new
             conn.setblocking(False)
             conn.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
             self.peers[conn] = Peer(self, addr, sock=conn)
+            new.append(conn)
 
     def receive(self, conn: socket.socket) -> list[tuple[Peer, bytes]]:
         peer = self.peers.get(conn)

@@ -46,6 +46,14 @@ def _takeoff(gcs, alt: float = 5.0):
     gcs.wait_for(lambda m: m.get_srcComponent() == 1 and (m.custom_mode >> 24) & 0xFF == LOITER, 10, "hold after takeoff", "HEARTBEAT")
 
 
+def _start_offboard(gcs):
+    """Stream a few hover setpoints first, as PX4 requires, then switch to OFFBOARD."""
+    for _ in range(5):
+        gcs.velocity_setpoint(0, 0, 0)
+        time.sleep(0.05)
+    assert gcs.set_mode(OFFBOARD) == ACCEPTED
+
+
 def test_parameters_protocol_and_persistence(sitl_process, client_for):
     sitl, gcs = _gcs(sitl_process, client_for)
     gcs.mav.param_request_list_send(1, 1)
@@ -101,10 +109,7 @@ def test_mode_changes_and_refusals(sitl_process, client_for):
     for main, sub in ((POSCTL, 0), (AUTO, LOITER), (AUTO, RTL), (AUTO, LOITER)):
         assert gcs.set_mode(main, sub) == ACCEPTED
         gcs.wait_for(lambda m: m.get_srcComponent() == 1 and m.custom_mode == (main << 16 | sub << 24), 3, f"mode {main}/{sub}", "HEARTBEAT")
-    for _ in range(3):
-        gcs.velocity_setpoint(0, 0, 0)
-        time.sleep(0.05)
-    assert gcs.set_mode(OFFBOARD) == ACCEPTED
+    _start_offboard(gcs)
     assert gcs.command(M.MAV_CMD_COMPONENT_ARM_DISARM, 0) == TEMP_REJECTED  # no disarm in the air
     assert gcs.set_mode(AUTO, LAND) == ACCEPTED
     gcs.wait_for(lambda m: not m.base_mode & M.MAV_MODE_FLAG_SAFETY_ARMED and m.get_srcComponent() == 1, 40, "auto-disarm after landing", "HEARTBEAT")
@@ -113,10 +118,7 @@ def test_mode_changes_and_refusals(sitl_process, client_for):
 def test_offboard_loss_failsafe_holds_and_says_so(sitl_process, client_for):
     _, gcs = _gcs(sitl_process, client_for, speed=2.0)
     _takeoff(gcs)
-    for _ in range(5):
-        gcs.velocity_setpoint(0, 0, 0)
-        time.sleep(0.05)
-    assert gcs.set_mode(OFFBOARD) == ACCEPTED
+    _start_offboard(gcs)
     t0 = time.monotonic()
     while time.monotonic() - t0 < 1.5:
         gcs.velocity_setpoint(1.0, 0, 0)
@@ -137,10 +139,7 @@ def test_geofence_breach_triggers_action(sitl_process, client_for):
     _param_set(gcs, "GF_MAX_HOR_DIST", 8.0, M.MAV_PARAM_TYPE_REAL32)
     _param_set(gcs, "GF_ACTION", 3, M.MAV_PARAM_TYPE_INT32)  # Return
     _takeoff(gcs)
-    for _ in range(5):
-        gcs.velocity_setpoint(0, 0, 0)
-        time.sleep(0.05)
-    assert gcs.set_mode(OFFBOARD) == ACCEPTED
+    _start_offboard(gcs)
     t0 = time.monotonic()
     mode = None
     while time.monotonic() - t0 < 15:
