@@ -13,7 +13,7 @@ from __future__ import annotations
 
 import math
 from collections import deque
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from enum import IntEnum
 
 from service.control import (
@@ -141,7 +141,6 @@ class Autopilot:
         self._phase_since_us = 0
         self.offboard: OffboardSetpoint | None = None
         self._offboard_rx_us: int | None = None
-        self._offboard_hold: Vec3 | None = None
         self._manual: tuple[float, float, float, float] | None = None
         self._manual_rx_us = 0
         self._battery_stage = 0  # 0 ok, 1 low, 2 critical, 3 emergency
@@ -281,7 +280,6 @@ class Autopilot:
                     self.mission_finished = False
                 self._start_item()
         elif mode is FlightMode.OFFBOARD:
-            self._offboard_hold = None
             self._yaw_sp = self._yaw()
 
     def takeoff(self, altitude_amsl: float = NAN) -> CommandResult:
@@ -317,10 +315,32 @@ class Autopilot:
         return CommandResult.ACCEPTED
 
     def set_offboard_setpoint(self, sp: OffboardSetpoint) -> None:
-        """Accept a setpoint (raises OffboardSetpointError for one PX4 would drop)."""
+        """Accept a setpoint (raises OffboardSetpointError for one PX4 would drop).
+
+        Offset frames are relative to where the vehicle is when the setpoint
+        arrives, so they are made absolute here, once.
+        """
         validate_offboard(sp)
+        if sp.position is not None and sp.frame in (OffboardFrame.LOCAL_OFFSET_NED, OffboardFrame.BODY_OFFSET_NED):
+            x, y, z = sp.position
+            if sp.frame is OffboardFrame.BODY_OFFSET_NED:
+                c, sn = math.cos(self._yaw()), math.sin(self._yaw())
+                x, y = c * x - sn * y, sn * x + c * y
+            here = self._here()
+            frame = OffboardFrame.LOCAL_NED if sp.frame is OffboardFrame.LOCAL_OFFSET_NED else OffboardFrame.BODY_NED
+            sp = replace(sp, frame=frame, position=(here[0] + x, here[1] + y, here[2] + z))
+            if frame is OffboardFrame.BODY_NED:
+                # the position is now absolute; only the velocity still needs the body rotation
+                yaw = None if sp.yaw is None else wrap_pi(sp.yaw + self._yaw())
+                sp = replace(sp, frame=OffboardFrame.LOCAL_NED, velocity=self._body_to_ned(sp.velocity), yaw=yaw)
         self.offboard = sp
         self._offboard_rx_us = self.time_us
+
+    def _body_to_ned(self, v: Vec3 | None) -> Vec3 | None:
+        if v is None:
+            return None
+        c, sn = math.cos(self._yaw()), math.sin(self._yaw())
+        return (c * v[0] - sn * v[1], sn * v[0] + c * v[1], v[2])
 
     def set_manual_control(self, x: float, y: float, z: float, r: float) -> None:
         """MANUAL_CONTROL sticks, each -1..1 (z 0..1 with 0.5 centred), as PX4 normalises them."""
@@ -548,32 +568,18 @@ class Autopilot:
     def _offboard_setpoint(self, s: VehicleState) -> TrajectorySetpoint:
         sp = self.offboard
         assert sp is not None  # OFFBOARD is only entered with a fresh setpoint
-        body = sp.frame in (OffboardFrame.BODY_NED, OffboardFrame.BODY_OFFSET_NED)
         yaw = s.euler[2]
-        c, sn = math.cos(yaw), math.sin(yaw)
-        pos = (NAN, NAN, NAN)
-        vel = (NAN, NAN, NAN)
-        if sp.position is not None:
-            x, y, z = sp.position
-            if body:  # PX4 rotates body-frame setpoints by heading only
-                x, y = c * x - sn * y, sn * x + c * y
-            if sp.frame is not OffboardFrame.LOCAL_NED:
-                x, y, z = x + s.position[0], y + s.position[1], z + s.position[2]
-                # an offset setpoint is relative to where we were when it arrived
-                if self._offboard_hold is None:
-                    self._offboard_hold = (x, y, z)
-                x, y, z = self._offboard_hold
-            pos = (x, y, z)
-        if sp.velocity is not None:
-            vx, vy, vz = sp.velocity
-            if body:
-                vx, vy = c * vx - sn * vy, sn * vx + c * vy
-            vel = (vx, vy, vz)
+        body = sp.frame is OffboardFrame.BODY_NED
+        pos = sp.position or (NAN, NAN, NAN)
+        if body and sp.position is not None:  # PX4 rotates body-frame setpoints by heading only
+            pos = (*self._body_to_ned(pos)[:2], pos[2])
+        vel = (NAN, NAN, NAN) if sp.velocity is None else (self._body_to_ned(sp.velocity) if body else sp.velocity)
         yawspeed = 0.0
         if sp.yaw is not None:
-            self._yaw_sp = wrap_pi(sp.yaw + (yaw if body else 0.0)) if body else wrap_pi(sp.yaw)
+            self._yaw_sp = wrap_pi(sp.yaw + yaw) if body else wrap_pi(sp.yaw)
         elif sp.yaw_rate is not None:
-            yawspeed = max(-math.radians(self.params["MC_YAWRATE_MAX"]), min(math.radians(self.params["MC_YAWRATE_MAX"]), sp.yaw_rate))
+            limit = math.radians(self.params["MC_YAWRATE_MAX"])
+            yawspeed = max(-limit, min(limit, sp.yaw_rate))
             self._yaw_sp = wrap_pi(self._yaw_sp + yawspeed * self.dt)
             # never let the setpoint run away from a yaw the vehicle cannot follow
             err = wrap_pi(self._yaw_sp - yaw)

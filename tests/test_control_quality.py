@@ -70,3 +70,27 @@ def test_velocity_step_response():
     print(f"0->2 m/s step: 90 % after {t90:.2f} s, steady-state error {ss_error:.3f} m/s, overshoot {overshoot:.3f} m/s")
     assert t90 < 1.5 * 0.8
     assert ss_error < 0.1 * 0.5
+
+
+def test_offboard_position_and_offset_frames():
+    sim = lockstep_sitl()
+    _takeoff(sim, 10.0)
+    ap = sim.autopilot
+    ap.set_offboard_setpoint(OffboardSetpoint(OffboardFrame.LOCAL_NED, position=(5.0, -3.0, -8.0), yaw=math.pi / 2))
+    assert ap.set_mode(FlightMode.OFFBOARD) == 0
+    for i in range(12 * 250):
+        if i % 12 == 0:
+            ap.set_offboard_setpoint(ap.offboard)
+        sim.step()
+    s = sim.vehicle.state()
+    assert math.dist(s.position, (5.0, -3.0, -8.0)) < 0.2
+    assert abs(s.euler[2] - math.pi / 2) < 0.05
+    # body offset: 4 m forward while facing east is 4 m east of here
+    ap.set_offboard_setpoint(OffboardSetpoint(OffboardFrame.BODY_OFFSET_NED, position=(4.0, 0.0, 0.0), yaw=0.0))
+    for i in range(10 * 250):
+        if i % 12 == 0:
+            ap.set_offboard_setpoint(ap.offboard)
+        sim.step()
+    s = sim.vehicle.state()
+    assert math.dist(s.position, (5.0, 1.0, -8.0)) < 0.3, s.position
+    assert abs(s.euler[2] - math.pi / 2) < 0.05  # body-frame yaw 0 keeps the heading
