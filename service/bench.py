@@ -12,7 +12,7 @@ from service.sitl import Sitl
 
 def realtime_factor(seconds: float = 60.0) -> dict[str, float]:
     """Fly a takeoff, then offboard velocity legs, in lockstep; time only the stepping."""
-    sim = Sitl(SitlConfig(params_file=None), with_mavlink=False)
+    sim = Sitl(SitlConfig(params_file=None, camera=False), with_mavlink=False)
     ap = sim.autopilot
     ap.arm()
     ap.takeoff()

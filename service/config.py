@@ -12,6 +12,7 @@ from pydantic import BaseModel, ConfigDict, Field, model_validator
 from pydantic_settings import BaseSettings, PydanticBaseSettingsSource, SettingsConfigDict, TomlConfigSettingsSource
 
 from sim.config import VehicleConfig
+from skytrack.zenoh_io import ZenohConfig
 
 
 class _Model(BaseModel):
@@ -47,6 +48,7 @@ class TelemetryConfig(_Model):
     vfr_hud_hz: float = Field(4.0, ge=0)
     altitude_hz: float = Field(10.0, ge=0)
     mission_current_hz: float = Field(1.0, ge=0)
+    gimbal_hz: float = Field(10.0, ge=0, description="GIMBAL_DEVICE_ATTITUDE_STATUS rate.")
 
 
 class SitlConfig(BaseSettings):
@@ -63,18 +65,23 @@ class SitlConfig(BaseSettings):
     params_file: Path | None = Field(
         Path("runs/params.json"), description="Where parameters persist across restarts (none: not saved)."
     )
+    scenario: str = Field("car-turns", description="Built-in scenario name or path of a scenario TOML file.")
+    camera: bool = Field(True, description="Render the gimbal camera and publish it on Zenoh.")
+    world_rate_hz: float = Field(50.0, gt=0, description="Rate the targets and the gimbal move at; must divide the physics rate.")
+    vehicle_name: str = Field("vehicle1", pattern=r"^[A-Za-z0-9_-]+$", description="<vehicle> in the Zenoh keys.")
     vehicle: VehicleConfig = Field(default_factory=VehicleConfig)
+    zenoh: ZenohConfig = Field(default_factory=ZenohConfig)
     mavlink: MavlinkConfig = Field(default_factory=MavlinkConfig)
     telemetry: TelemetryConfig = Field(default_factory=TelemetryConfig)
 
     @model_validator(mode="after")
     def _rates_divide(self) -> "SitlConfig":
-        ratio = self.vehicle.physics_rate_hz / self.autopilot_rate_hz
-        if abs(ratio - round(ratio)) > 1e-9 or round(ratio) < 1:
-            raise ValueError(
-                f"autopilot_rate_hz={self.autopilot_rate_hz} must divide "
-                f"vehicle.physics_rate_hz={self.vehicle.physics_rate_hz}"
-            )
+        for name in ("autopilot_rate_hz", "world_rate_hz"):
+            ratio = self.vehicle.physics_rate_hz / getattr(self, name)
+            if abs(ratio - round(ratio)) > 1e-9 or round(ratio) < 1:
+                raise ValueError(
+                    f"{name}={getattr(self, name)} must divide vehicle.physics_rate_hz={self.vehicle.physics_rate_hz}"
+                )
         return self
 
     @classmethod

@@ -37,6 +37,8 @@ from service.links import Peer, TcpServer, UdpLink
 from service.mission import MAX_ITEMS, MissionItem, MissionResult, MissionType, validate_item
 from service.modes import FlightMode, MainMode
 from service.params import ParamError, ParamType, decode_bytewise, encode_bytewise
+from sim.camera import Gimbal
+from sim.geometry import quat_from_euler
 from sim.vehicle import VehicleState
 
 log = logging.getLogger("skytrack.mavlink")
@@ -133,8 +135,10 @@ class MavlinkEndpoint:
         telemetry: TelemetryConfig,
         tlog_path: Path | None = None,
         battery_cells: int = 3,
+        gimbal: Gimbal | None = None,
     ) -> None:
         self.autopilot = autopilot
+        self.gimbal = gimbal
         self.battery_cells = battery_cells
         self.config = config
         self.sysid = config.system_id
@@ -170,6 +174,9 @@ class MavlinkEndpoint:
             M.MAVLINK_MSG_ID_ALTITUDE: _interval(telemetry.altitude_hz),
             M.MAVLINK_MSG_ID_MISSION_CURRENT: _interval(telemetry.mission_current_hz),
         }
+        if gimbal is not None:
+            self._default_intervals[M.MAVLINK_MSG_ID_GIMBAL_DEVICE_ATTITUDE_STATUS] = _interval(telemetry.gimbal_hz)
+            self._default_intervals[M.MAVLINK_MSG_ID_GIMBAL_MANAGER_STATUS] = _interval(1.0)
         self._builders = {
             M.MAVLINK_MSG_ID_HEARTBEAT: self._heartbeat,
             M.MAVLINK_MSG_ID_SYS_STATUS: self._sys_status,
@@ -186,6 +193,10 @@ class MavlinkEndpoint:
             M.MAVLINK_MSG_ID_MISSION_CURRENT: self._mission_current,
             M.MAVLINK_MSG_ID_AUTOPILOT_VERSION: self._autopilot_version,
         }
+        if gimbal is not None:
+            self._builders[M.MAVLINK_MSG_ID_GIMBAL_DEVICE_ATTITUDE_STATUS] = self._gimbal_attitude
+            self._builders[M.MAVLINK_MSG_ID_GIMBAL_MANAGER_STATUS] = self._gimbal_manager_status
+            self._builders[M.MAVLINK_MSG_ID_GIMBAL_MANAGER_INFORMATION] = self._gimbal_manager_information
         self._next_due: dict[int, int] = {}
         self._param_queue: list[int] = []
         self._upload: _Upload | None = None
@@ -456,6 +467,48 @@ class MavlinkEndpoint:
             0x5359_5452_4143_4B00 | self.sysid,
         )
 
+    def _gimbal_attitude(self) -> mavlink.MAVLink_message:
+        g = self.gimbal
+        assert g is not None
+        flags = M.GIMBAL_DEVICE_FLAGS_ROLL_LOCK | M.GIMBAL_DEVICE_FLAGS_PITCH_LOCK
+        if g.yaw_lock:
+            flags |= M.GIMBAL_DEVICE_FLAGS_YAW_LOCK
+        q = quat_from_euler(0.0, g.pitch, g.yaw)  # yaw relative to the vehicle (the device frame)
+        nan = float("nan")
+        return self.mav.gimbal_device_attitude_status_encode(
+            0, 0, self._boot_ms(), flags, list(q), nan, nan, nan, 0, nan, nan, 1
+        )
+
+    def _gimbal_manager_status(self) -> mavlink.MAVLink_message:
+        g = self.gimbal
+        assert g is not None
+        flags = M.GIMBAL_MANAGER_FLAGS_YAW_LOCK if g.yaw_lock else 0
+        return self.mav.gimbal_manager_status_encode(self._boot_ms(), flags, 1, 0, 0, 0, 0)
+
+    def _gimbal_manager_information(self) -> mavlink.MAVLink_message:
+        caps = (
+            M.GIMBAL_MANAGER_CAP_FLAGS_HAS_PITCH_AXIS | M.GIMBAL_MANAGER_CAP_FLAGS_HAS_YAW_AXIS
+            | M.GIMBAL_MANAGER_CAP_FLAGS_HAS_YAW_FOLLOW | M.GIMBAL_MANAGER_CAP_FLAGS_HAS_YAW_LOCK
+            | M.GIMBAL_MANAGER_CAP_FLAGS_HAS_ROLL_LOCK
+        )
+        return self.mav.gimbal_manager_information_encode(
+            self._boot_ms(), caps, 1, 0.0, 0.0, math.radians(-90), math.radians(30), -math.pi, math.pi
+        )
+
+    def _point_gimbal(self, pitch_rad: float, yaw_rad: float, yaw_lock: bool) -> CommandResult:
+        if self.gimbal is None:
+            return CommandResult.UNSUPPORTED
+        # NaN keeps an axis where it is; infinities and nonsense angles are refused
+        if math.isinf(pitch_rad) or math.isinf(yaw_rad) or (math.isnan(pitch_rad) and math.isnan(yaw_rad)):
+            return CommandResult.DENIED
+        if math.isfinite(pitch_rad) and abs(pitch_rad) > math.pi:
+            return CommandResult.DENIED
+        self.gimbal.set_target(pitch_rad, yaw_rad, yaw_lock)
+        return CommandResult.ACCEPTED
+
+    def _on_gimbal_manager_set_pitchyaw(self, msg: mavlink.MAVLink_message) -> None:
+        self._point_gimbal(msg.pitch, msg.yaw, bool(msg.flags & M.GIMBAL_MANAGER_FLAGS_YAW_LOCK))
+
     # ------------------------------------------------------------------ commands
 
     def _ack(self, msg: mavlink.MAVLink_message, result: int) -> None:
@@ -524,6 +577,11 @@ class MavlinkEndpoint:
             if not math.isfinite(p[0]):
                 return CommandResult.DENIED
             return ap.terminate() if p[0] > 0.5 else CommandResult.ACCEPTED
+        if command == c.MAV_CMD_DO_GIMBAL_MANAGER_PITCHYAW:
+            flags = int(p[4]) if math.isfinite(p[4]) else 0
+            return self._point_gimbal(math.radians(p[0]), math.radians(p[1]), bool(flags & c.GIMBAL_MANAGER_FLAGS_YAW_LOCK))
+        if command == c.MAV_CMD_DO_MOUNT_CONTROL:
+            return self._point_gimbal(math.radians(p[0]), math.radians(p[2]), False)
         if command == c.MAV_CMD_SET_MESSAGE_INTERVAL:
             return self._set_interval(p[0], p[1])
         if command == c.MAV_CMD_GET_MESSAGE_INTERVAL:

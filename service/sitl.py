@@ -14,22 +14,73 @@ import time
 from datetime import datetime
 from pathlib import Path
 
+from dataclasses import dataclass
+
+import numpy as np
+
 from service.autopilot import Autopilot
 from service.config import SitlConfig
 from service.endpoint import MavlinkEndpoint
 from service.params import ParamStore
+from sim.camera import CameraPose, Gimbal, Renderer, TargetTruth
 from sim.clock import SimClock
+from sim.scenario import Scenario, load_scenario
 from sim.vehicle import Multicopter
+from sim.world import World
 
 log = logging.getLogger("skytrack.sitl")
 MAX_CATCHUP_STEPS = 50  # if the host stalls, slow down rather than lurch
 
 
+@dataclass(slots=True)
+class CameraFrame:
+    time_us: int
+    image: np.ndarray  # BGR, height x width x 3
+    pose: CameraPose
+    truths: list[TargetTruth]
+
+
 class Sitl:
-    def __init__(self, config: SitlConfig, *, with_mavlink: bool = True, tlog_path: Path | None = None) -> None:
+    def __init__(
+        self,
+        config: SitlConfig,
+        *,
+        with_mavlink: bool = True,
+        with_zenoh: bool | None = None,
+        tlog_path: Path | None = None,
+        scenario: Scenario | None = None,
+    ) -> None:
         self.config = config
         self.clock = SimClock(config.vehicle.physics_rate_hz)
-        self.vehicle = Multicopter(config.vehicle, seed=config.seed)
+        self.scenario = scenario or load_scenario(config.scenario)
+        vehicle_cfg = config.vehicle
+        # The scenario sets the weather and sensor noise unless the configuration did.
+        updates = {}
+        if "wind" not in vehicle_cfg.model_fields_set:
+            updates["wind"] = self.scenario.wind
+        if "noise" not in vehicle_cfg.model_fields_set:
+            updates["noise"] = self.scenario.noise
+        vehicle_cfg = vehicle_cfg.model_copy(update=updates)
+        self.vehicle = Multicopter(vehicle_cfg, seed=config.seed)
+        self.world = World(self.scenario)
+        self._world_every = int(round(config.vehicle.physics_rate_hz / config.world_rate_hz))
+        self.gimbal = Gimbal(self.scenario.camera)
+        self.renderer: Renderer | None = None
+        self.publisher = None
+        self.frame: CameraFrame | None = None
+        self._frame_period_us = int(round(1e6 / self.scenario.camera.rate_hz))
+        self._next_frame_us = 0
+        if config.camera:
+            self.renderer = Renderer(self.world.city, self.scenario.lighting, self.scenario.camera, self.scenario.seed)
+            if with_zenoh is None:
+                with_zenoh = with_mavlink
+            if with_zenoh:
+                from sim.publisher import FramePublisher
+
+                self.publisher = FramePublisher(
+                    config.zenoh, self.renderer.k, self.scenario.camera.rate_hz, config.vehicle_name,
+                    jpeg_quality=self.scenario.camera.jpeg_quality,
+                )
         self.params = ParamStore(config.params_file)
         self.autopilot = Autopilot(self.params, config.autopilot_rate_hz, self.vehicle.frame)
         self._ap_every = int(round(config.vehicle.physics_rate_hz / config.autopilot_rate_hz))
@@ -41,7 +92,8 @@ class Sitl:
                 tlog_path = config.run_dir / f"flight-{stamp}.tlog"
             self.tlog_path = tlog_path
             self.endpoint = MavlinkEndpoint(
-                self.autopilot, config.mavlink, config.telemetry, tlog_path, config.vehicle.battery.cells
+                self.autopilot, config.mavlink, config.telemetry, tlog_path, config.vehicle.battery.cells,
+                gimbal=self.gimbal,
             )
         self._stop = False
         self._autopilot_step()  # telemetry has a state to report from the first packet on
@@ -55,15 +107,34 @@ class Sitl:
         self.vehicle.set_esc(esc)
 
     def step(self, n: int = 1) -> None:
-        """Advance n physics steps, running the autopilot and MAVLink at their own rates."""
+        """Advance n physics steps, running autopilot, world, camera and MAVLink at their own rates."""
         for _ in range(n):
             self.vehicle.step()
             self.clock.advance()
-            if self.clock.steps % self._ap_every == 0:
+            steps = self.clock.steps
+            if steps % self._world_every == 0:
+                dt = self._world_every * self.clock.dt
+                self.world.step(dt)
+                self.gimbal.step(dt, self.autopilot.state.euler[2] if self.autopilot.state else 0.0)
+            if steps % self._ap_every == 0:
                 self._autopilot_step()
+                if self.renderer is not None and self.clock.time_us >= self._next_frame_us:
+                    self._next_frame_us += self._frame_period_us
+                    self.capture()
                 if self.endpoint is not None:
                     self.endpoint.poll(0.0)
                     self.endpoint.service(self.clock.time_us)
+
+    def capture(self) -> CameraFrame:
+        """Render the camera now (and publish it, when publishing)."""
+        assert self.renderer is not None, "the camera is disabled in this configuration"
+        s = self.vehicle.state()
+        pose = self.gimbal.pose(s.position, s.euler[2])
+        image, truths = self.renderer.render(pose, self.world.target_states())
+        self.frame = CameraFrame(self.clock.time_us, image, pose, truths)
+        if self.publisher is not None:
+            self.publisher.publish(self.clock.time_us, image, pose, truths)
+        return self.frame
 
     def stop(self) -> None:
         self._stop = True
@@ -104,3 +175,6 @@ class Sitl:
         if self.endpoint is not None:
             self.endpoint.close()
             self.endpoint = None
+        if self.publisher is not None:
+            self.publisher.close()
+            self.publisher = None

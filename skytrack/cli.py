@@ -47,6 +47,12 @@ def sitl(
     autopilot_rate: Optional[float] = typer.Option(None, help="Autopilot rate, Hz (default 250)."),
     run_dir: Optional[Path] = typer.Option(None, help="Folder for .tlog flight logs (default runs/)."),
     params_file: Optional[Path] = typer.Option(None, help="Parameter storage (default runs/params.json)."),
+    scenario: Optional[str] = typer.Option(None, help="Built-in scenario name or scenario TOML file (default car-turns)."),
+    camera: Optional[bool] = typer.Option(None, "--camera/--no-camera", help="Render and publish the gimbal camera."),
+    zenoh_mode: Optional[str] = typer.Option(None, help="Zenoh mode: peer, client or router (default peer)."),
+    zenoh_connect: Optional[list[str]] = typer.Option(None, help="Zenoh endpoint to connect to (repeatable)."),
+    zenoh_listen: Optional[list[str]] = typer.Option(None, help="Zenoh endpoint to listen on (repeatable)."),
+    no_multicast_scouting: bool = typer.Option(False, help="Do not look for Zenoh peers by multicast."),
     duration: Optional[float] = typer.Option(None, help="Stop after this many simulated seconds."),
     verbose: bool = typer.Option(False, "--verbose", "-v", help="Log MAVLink handling details."),
 ) -> None:
@@ -77,18 +83,29 @@ def sitl(
             mavlink__gcs_local_port=gcs_local_port,
             mavlink__api_local_port=api_local_port,
             mavlink__tcp_port=tcp_port,
+            scenario=scenario,
+            camera=camera,
+            zenoh__mode=zenoh_mode,
+            zenoh__connect=zenoh_connect or None,
+            zenoh__listen=zenoh_listen or None,
+            zenoh__multicast_scouting=False if no_multicast_scouting else None,
         )
     except (ValidationError, FileNotFoundError, ValueError) as exc:
         _fail(f"bad configuration: {exc}")
+    from sim.scenario import ScenarioError
+
     try:
         sim = Sitl(cfg)
+    except ScenarioError as exc:
+        _fail(f"bad scenario: {exc}")
     except OSError as exc:
         _fail(f"cannot open the MAVLink ports: {exc}")
     m = cfg.mavlink
     console.print(
         f"skytrack sitl: UDP {m.gcs_local_port}->{m.target_host}:{m.gcs_port}, "
         f"{m.api_local_port}->{m.target_host}:{m.api_port}, TCP {m.tcp_port or 'off'}; "
-        f"speed x{cfg.speed}, seed {cfg.seed}; log {sim.tlog_path}"
+        f"speed x{cfg.speed}, seed {cfg.seed}; scenario {sim.scenario.name}; "
+        f"camera {'on' if sim.renderer else 'off'}; log {sim.tlog_path}"
     )
     sim.run(duration)
     console.print(f"skytrack sitl: stopped at t={sim.time_s:.1f} s; flight log {sim.tlog_path}")

@@ -172,5 +172,6 @@ def client_for(request):
 
 
 def lockstep_sitl(**overrides) -> Sitl:
-    """An in-process SITL without MAVLink, for control and determinism tests."""
+    """An in-process SITL without MAVLink or Zenoh (and without the camera unless asked)."""
+    overrides.setdefault("camera", False)
     return Sitl(SitlConfig(params_file=None, **overrides), with_mavlink=False)

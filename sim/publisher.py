@@ -1,0 +1,65 @@
+"""The camera on Zenoh: raw frames with a header, a JPEG twin, camera info and ground truth.
+
+Publishers drop rather than block (CongestionControl.DROP), so a slow or
+vanished subscriber never stalls the simulation and no queue grows without
+bound; the JPEG twin is only encoded while someone subscribes to it.
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from dataclasses import asdict
+
+import cv2
+import numpy as np
+
+from sim.camera import CameraPose, Intrinsics, TargetTruth
+from skytrack import wire
+from skytrack.zenoh_io import ZenohConfig, open_session
+
+
+class FramePublisher:
+    def __init__(self, config: ZenohConfig, intrinsics: Intrinsics, rate_hz: float, vehicle: str = "vehicle1",
+                 camera: str = "cam0", jpeg_quality: int = 80) -> None:
+        import zenoh
+
+        self.session = open_session(config)
+        drop = zenoh.CongestionControl.DROP
+        self.k = intrinsics
+        self.rate_hz = rate_hz
+        self.jpeg_quality = jpeg_quality
+        self._image = self.session.declare_publisher(wire.image_key(vehicle, camera), congestion_control=drop, express=True)
+        self._jpeg = self.session.declare_publisher(wire.jpeg_key(vehicle, camera), congestion_control=drop, express=True)
+        self._info = self.session.declare_publisher(wire.info_key(vehicle, camera), congestion_control=drop)
+        self._truth = self.session.declare_publisher(wire.truth_key(vehicle), congestion_control=drop, express=True)
+        self._info_payload = wire.CameraInfo(
+            intrinsics.width, intrinsics.height, intrinsics.fx, intrinsics.fy, intrinsics.cx, intrinsics.cy, rate_hz
+        ).to_json()
+        self._last_info = 0.0
+        self.seq = 0
+        self.sent_ns: dict[int, int] = {}  # seq -> wall time of the put, for latency benchmarks
+
+    def publish(self, time_us: int, image: np.ndarray, pose: CameraPose, truths: list[TargetTruth]) -> None:
+        k = self.k
+        header = wire.FrameHeader(
+            self.seq, time_us, k.width, k.height, wire.Encoding.BGR8, k.fx, k.fy, k.cx, k.cy,
+            tuple(float(v) for v in pose.position), pose.quaternion, pose.pitch, pose.yaw,
+        ).pack()
+        self.sent_ns[self.seq % 4096] = time.time_ns()
+        self._image.put(image.tobytes(), attachment=header)
+        if self._jpeg.matching_status.matching:
+            ok, jpg = cv2.imencode(".jpg", image, [cv2.IMWRITE_JPEG_QUALITY, self.jpeg_quality])
+            if ok:
+                self._jpeg.put(jpg.tobytes(), attachment=header)
+        self._truth.put(json.dumps({"seq": self.seq, "time_us": time_us, "targets": [asdict(t) for t in truths]}))
+        now = time.monotonic()
+        if now - self._last_info > 1.0:
+            self._last_info = now
+            self._info.put(self._info_payload)
+        self.seq += 1
+
+    def close(self) -> None:
+        for p in (self._image, self._jpeg, self._info, self._truth):
+            p.undeclare()
+        self.session.close()
