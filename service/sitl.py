@@ -129,7 +129,9 @@ class Sitl:
         """Render the camera now (and publish it, when publishing)."""
         assert self.renderer is not None, "the camera is disabled in this configuration"
         s = self.vehicle.state()
-        pose = self.gimbal.pose(s.position, s.euler[2])
+        # local down is zero at the resting centre of gravity; the city's ground is zero
+        n, e, d = s.position
+        pose = self.gimbal.pose((n, e, d - self.vehicle.rest_height_m), s.euler[2])
         image, truths = self.renderer.render(pose, self.world.target_states())
         self.frame = CameraFrame(self.clock.time_us, image, pose, truths)
         if self.publisher is not None:

@@ -123,6 +123,11 @@ class Multicopter:
         self._rest_agl_m = self._n["agl"].get_double_value() * FT
 
     @property
+    def rest_height_m(self) -> float:
+        """Height of the centre of gravity above the ground when the vehicle stands on its gear."""
+        return self._rest_agl_m
+
+    @property
     def time_us(self) -> int:
         return self.steps * int(round(self.dt * 1e6))
 

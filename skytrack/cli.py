@@ -141,6 +141,39 @@ def demo(
         print(f"{'flight_log':>22}: {logs[-1]}")
 
 
+def _zenoh(mode, connect, listen, no_multicast_scouting):
+    from skytrack.zenoh_io import ZenohConfig
+
+    try:
+        return ZenohConfig(
+            mode=mode, connect=connect or [], listen=listen or [], multicast_scouting=not no_multicast_scouting
+        )
+    except ValidationError as exc:
+        _fail(f"bad Zenoh configuration: {exc}")
+
+
+@app.command()
+def view(
+    port: int = typer.Option(8080, help="HTTP port of the viewer page."),
+    host: str = typer.Option("0.0.0.0", help="Address the HTTP server binds to."),
+    vehicle: str = typer.Option("vehicle1", help="<vehicle> in the Zenoh keys."),
+    record: Optional[Path] = typer.Option(None, help="Also write the annotated frames to this MP4 file."),
+    zenoh_mode: str = typer.Option("peer", help="Zenoh mode: peer, client or router."),
+    zenoh_connect: Optional[list[str]] = typer.Option(None, help="Zenoh endpoint to connect to (repeatable)."),
+    zenoh_listen: Optional[list[str]] = typer.Option(None, help="Zenoh endpoint to listen on (repeatable)."),
+    no_multicast_scouting: bool = typer.Option(False, help="Do not look for Zenoh peers by multicast."),
+    duration: Optional[float] = typer.Option(None, help="Stop after this many seconds."),
+) -> None:
+    """Serve the live camera (MJPEG over HTTP) with truth and agent boxes drawn on top."""
+    from skytrack.viewer import run
+
+    zc = _zenoh(zenoh_mode, zenoh_connect, zenoh_listen, no_multicast_scouting)
+    console.print(f"skytrack view: http://{host}:{port}/ (Ctrl-C stops)")
+    stats = run(zc, host, port, vehicle, record, duration)
+    console.print(f"skytrack view: {stats['frames_received']} frames received, {stats['frames_served']} served"
+                  + (f", {stats['frames_recorded']} recorded to {record}" if record else ""))
+
+
 @app.command()
 def bench(
     seconds: float = typer.Option(60.0, help="Simulated seconds to fly."),

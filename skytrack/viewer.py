@@ -1,0 +1,239 @@
+"""`skytrack view`: the live camera in a browser, with truth and the agent's track drawn on top.
+
+Subscribes to the JPEG twin, the ground truth and the agent's track on Zenoh,
+draws the boxes and serves the result as MJPEG over HTTP (`/` is a page that
+shows it, `/stream.mjpg` the stream, `/stats` a JSON summary). With
+`--record FILE.mp4` it also writes the annotated frames to a video.
+"""
+
+from __future__ import annotations
+
+import json
+import signal
+import threading
+from collections import OrderedDict
+import time
+from http import HTTPStatus
+from http.server import BaseHTTPRequestHandler, ThreadingHTTPServer
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from skytrack import wire
+from skytrack.zenoh_io import ZenohConfig, open_session
+
+PAGE = """<!doctype html>
+<html><head><meta charset="utf-8"><title>skytrack view</title>
+<style>body{{background:#111;color:#ddd;font-family:sans-serif;margin:1em}}img{{border:1px solid #444}}</style>
+</head><body>
+<h3>skytrack &mdash; <span id="key">{key}</span></h3>
+<img id="live" src="/stream.mjpg" width="{w}" height="{h}" alt="live camera">
+<p>frames received: <span id="frames">0</span> &middot; sim time: <span id="time">-</span> s</p>
+<script>
+async function poll() {{
+  try {{
+    const s = await (await fetch('/stats')).json();
+    document.getElementById('frames').textContent = s.frames_received;
+    document.getElementById('time').textContent = (s.last_time_us / 1e6).toFixed(1);
+  }} catch (e) {{}}
+  setTimeout(poll, 250);
+}}
+poll();
+</script></body></html>
+"""
+
+TRUTH_COLOUR = (0, 255, 0)
+TRACK_COLOUR = (0, 200, 255)
+
+
+def annotate(image: np.ndarray, header: wire.FrameHeader, truth: dict | None, track: dict | None) -> np.ndarray:
+    """Draw truth boxes (green, with id and visible fraction) and the agent's box (orange)."""
+    out = image.copy()
+    if truth:
+        for t in truth.get("targets", []):
+            if t.get("box"):
+                x, y, w, h = (int(round(v)) for v in t["box"])
+                cv2.rectangle(out, (x, y), (x + w, y + h), TRUTH_COLOUR, 1)
+                cv2.putText(out, f"{t['id']} {t['visible_fraction']:.0%}", (x, max(10, y - 3)),
+                            cv2.FONT_HERSHEY_SIMPLEX, 0.4, TRUTH_COLOUR, 1, cv2.LINE_AA)
+    if track and track.get("box"):
+        x, y, w, h = (int(round(v)) for v in track["box"])
+        cv2.rectangle(out, (x, y), (x + w, y + h), TRACK_COLOUR, 2)
+        label = f"agent {track.get('confidence', 0):.2f} {track.get('action', '')}"
+        cv2.putText(out, label, (x, y + h + 12), cv2.FONT_HERSHEY_SIMPLEX, 0.4, TRACK_COLOUR, 1, cv2.LINE_AA)
+    cv2.putText(out, f"t={header.time_us / 1e6:7.2f}s #{header.seq}", (6, out.shape[0] - 8),
+                cv2.FONT_HERSHEY_SIMPLEX, 0.45, (255, 255, 255), 1, cv2.LINE_AA)
+    return out
+
+
+class Viewer:
+    """Zenoh in, annotated JPEG frames out (to HTTP clients and an optional MP4)."""
+
+    def __init__(self, zenoh: ZenohConfig, vehicle: str = "vehicle1", camera: str = "cam0",
+                 record: Path | None = None, record_fps: float = 30.0) -> None:
+        self.key = wire.jpeg_key(vehicle, camera)
+        self._cond = threading.Condition()
+        self.jpeg: bytes | None = None
+        self.frame_id = 0
+        self.frames_received = 0
+        self.frames_served = 0
+        self.bad_frames = 0
+        self.last_time_us = 0
+        self.size = (640, 480)
+        self._truths: OrderedDict[int, dict] = OrderedDict()  # by frame seq, the last few
+        self._track: dict | None = None
+        self._record_path = record
+        self._record_fps = record_fps
+        self._writer: cv2.VideoWriter | None = None
+        self.frames_recorded = 0
+        self.session = open_session(zenoh)
+        self._subs = [
+            self.session.declare_subscriber(self.key, self._on_frame),
+            self.session.declare_subscriber(wire.truth_key(vehicle), self._on_truth),
+            self.session.declare_subscriber(wire.track_key(vehicle), self._on_track),
+        ]
+
+    def _on_truth(self, sample) -> None:
+        try:
+            truth = json.loads(sample.payload.to_bytes())
+            self._truths[int(truth["seq"])] = truth
+        except (ValueError, KeyError, TypeError):
+            return
+        while len(self._truths) > 16:
+            self._truths.popitem(last=False)
+
+    def _on_track(self, sample) -> None:
+        try:
+            self._track = json.loads(sample.payload.to_bytes())
+        except ValueError:
+            pass
+
+    def _on_frame(self, sample) -> None:
+        try:
+            if sample.attachment is None:
+                raise wire.WireError("frame without header attachment")
+            header = wire.FrameHeader.unpack(sample.attachment.to_bytes())
+            image = cv2.imdecode(np.frombuffer(sample.payload.to_bytes(), np.uint8), cv2.IMREAD_COLOR)
+            if image is None:
+                raise wire.WireError(f"frame {header.seq}: JPEG did not decode")
+        except wire.WireError:
+            self.bad_frames += 1
+            return
+        truth = self._truths.get(header.seq) or (next(reversed(self._truths.values())) if self._truths else None)
+        out = annotate(image, header, truth, self._track)
+        ok, jpg = cv2.imencode(".jpg", out, [cv2.IMWRITE_JPEG_QUALITY, 80])
+        if not ok:
+            return
+        if self._record_path is not None:
+            self._record(out)
+        with self._cond:
+            self.jpeg = jpg.tobytes()
+            self.frame_id += 1
+            self.frames_received += 1
+            self.last_time_us = header.time_us
+            self.size = (header.width, header.height)
+            self._cond.notify_all()
+
+    def _record(self, frame: np.ndarray) -> None:
+        if self._writer is None:
+            self._record_path.parent.mkdir(parents=True, exist_ok=True)
+            h, w = frame.shape[:2]
+            self._writer = cv2.VideoWriter(str(self._record_path), cv2.VideoWriter_fourcc(*"mp4v"), self._record_fps, (w, h))
+            if not self._writer.isOpened():
+                raise RuntimeError(f"cannot write video {self._record_path}")
+        self._writer.write(frame)
+        self.frames_recorded += 1
+
+    def next_jpeg(self, after: int, timeout: float = 2.0) -> tuple[int, bytes | None]:
+        with self._cond:
+            self._cond.wait_for(lambda: self.frame_id > after, timeout)
+            return self.frame_id, self.jpeg
+
+    def stats(self) -> dict:
+        return {
+            "key": self.key, "frames_received": self.frames_received, "frames_served": self.frames_served,
+            "bad_frames": self.bad_frames, "last_time_us": self.last_time_us, "frames_recorded": self.frames_recorded,
+        }
+
+    def close(self) -> None:
+        for s in self._subs:
+            s.undeclare()
+        self.session.close()
+        if self._writer is not None:
+            self._writer.release()
+            self._writer = None
+
+
+def make_handler(viewer: Viewer):
+    class Handler(BaseHTTPRequestHandler):
+        def log_message(self, *args) -> None:  # keep the terminal for the viewer's own lines
+            pass
+
+        def do_GET(self) -> None:  # noqa: N802 (http.server's name)
+            if self.path == "/":
+                w, h = viewer.size
+                body = PAGE.format(key=viewer.key, w=w, h=h).encode()
+                self._send(HTTPStatus.OK, "text/html; charset=utf-8", body)
+            elif self.path == "/stats":
+                self._send(HTTPStatus.OK, "application/json", json.dumps(viewer.stats()).encode())
+            elif self.path == "/stream.mjpg":
+                self._stream()
+            elif self.path == "/frame.jpg":
+                _, jpg = viewer.next_jpeg(-1, 0.0)
+                if jpg is None:
+                    self._send(HTTPStatus.SERVICE_UNAVAILABLE, "text/plain", b"no frame yet\n")
+                else:
+                    self._send(HTTPStatus.OK, "image/jpeg", jpg)
+            else:
+                self._send(HTTPStatus.NOT_FOUND, "text/plain", b"not found\n")
+
+        def _send(self, status: HTTPStatus, ctype: str, body: bytes) -> None:
+            self.send_response(status)
+            self.send_header("Content-Type", ctype)
+            self.send_header("Content-Length", str(len(body)))
+            self.send_header("Cache-Control", "no-store")
+            self.end_headers()
+            self.wfile.write(body)
+
+        def _stream(self) -> None:
+            self.send_response(HTTPStatus.OK)
+            self.send_header("Content-Type", "multipart/x-mixed-replace; boundary=frame")
+            self.send_header("Cache-Control", "no-store")
+            self.end_headers()
+            last = -1
+            try:
+                while True:
+                    last, jpg = viewer.next_jpeg(last)
+                    if jpg is None:
+                        continue
+                    self.wfile.write(b"--frame\r\nContent-Type: image/jpeg\r\nContent-Length: "
+                                     + str(len(jpg)).encode() + b"\r\n\r\n" + jpg + b"\r\n")
+                    viewer.frames_served += 1
+            except (BrokenPipeError, ConnectionResetError):
+                return
+
+    return Handler
+
+
+def serve(viewer: Viewer, host: str, port: int) -> ThreadingHTTPServer:
+    server = ThreadingHTTPServer((host, port), make_handler(viewer))
+    server.daemon_threads = True
+    threading.Thread(target=server.serve_forever, name="viewer-http", daemon=True).start()
+    return server
+
+
+def run(zenoh: ZenohConfig, host: str, port: int, vehicle: str, record: Path | None, duration: float | None) -> dict:
+    viewer = Viewer(zenoh, vehicle, record=record)
+    server = serve(viewer, host, port)
+    start = time.monotonic()
+    stop = threading.Event()
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, lambda *_: stop.set())
+    try:
+        while not stop.is_set() and (duration is None or time.monotonic() - start < duration):
+            stop.wait(0.2)
+    finally:
+        server.shutdown()
+        viewer.close()
+    return viewer.stats()

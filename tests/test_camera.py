@@ -1,0 +1,149 @@
+"""The world and the gimbal camera: truth against pixels, occlusion, determinism, bad scenarios, gimbal control."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from sim.camera import Gimbal, Renderer
+from sim.scenario import CameraConfig, LightingSpec, Scenario, ScenarioError, TargetSpec, WorldSpec, load_scenario
+from sim.world import World
+
+
+def _bare_scenario(**target) -> Scenario:
+    spec = dict(id="car", kind="car", behaviour="static", colour=(255, 0, 0), start=(0.0, 2.0))
+    spec.update(target)
+    return Scenario(
+        seed=9,
+        world=WorldSpec(street_trees=False, parked_cars=0),
+        camera=CameraConfig(noise_std=0.0),
+        lighting=LightingSpec(time_of_day_h=12.0),
+        targets=[TargetSpec(**spec)],
+    )
+
+
+def _red_pixels(img: np.ndarray) -> np.ndarray:
+    b, g, r = (img[..., i].astype(int) for i in range(3))
+    return (r > 120) & (g < 70) & (b < 70)
+
+
+@pytest.mark.parametrize("pitch, offset_n, alt", [(-90, 0.0, 30.0), (-55, -25.0, 20.0), (-30, -40.0, 12.0)])
+def test_truth_box_agrees_with_rendered_pixels(pitch, offset_n, alt):
+    sc = _bare_scenario()
+    world = World(sc)
+    r = Renderer(world.city, sc.lighting, sc.camera, sc.seed)
+    g = Gimbal(sc.camera)
+    g.pitch = math.radians(pitch)
+    pose = g.pose((offset_n, 2.0, -alt), 0.0)
+    img, (truth,) = r.render(pose, world.target_states())
+    mask = _red_pixels(img)
+    ys, xs = np.nonzero(mask)
+    assert len(xs) > 50
+    x, y, w, h = truth.box
+    assert abs(xs.min() - x) <= 1 and abs(ys.min() - y) <= 1
+    assert abs(xs.max() - (x + w - 1)) <= 1 and abs(ys.max() - (y + h - 1)) <= 1
+    assert truth.visible_fraction > 0.99
+    cam_to_car = math.dist(pose.position, (0.0, 2.0, -0.75))
+    assert abs(truth.distance_m - cam_to_car) < 1e-6
+    # the car's centre projects where the pinhole model says
+    k = r.k
+    p = pose.rotation.T @ (np.array([0.0, 2.0, -0.75]) - pose.position)
+    u, v = k.fx * p[0] / p[2] + k.cx, k.fy * p[1] / p[2] + k.cy
+    assert x <= u <= x + w and y <= v <= y + h
+
+
+def test_occlusion_by_a_tree_gives_the_visible_fraction():
+    sc = _bare_scenario()
+    world = World(sc)
+    from sim.world import Tree
+
+    world.city.trees[:] = [Tree(0.0, 3.0, 5.0, 2.0, (30, 90, 30))]
+    r = Renderer(world.city, sc.lighting, sc.camera, sc.seed)
+    g = Gimbal(sc.camera)
+    g.pitch = math.radians(-90)
+    pose = g.pose((0.0, 2.0, -30.0), 0.0)
+    img, (truth,) = r.render(pose, world.target_states())
+    r_clear = Renderer(world.city, sc.lighting, sc.camera, sc.seed)
+    r_clear._trees, r_clear._tree_centres, r_clear._tree_radius = [], np.zeros((0, 3)), np.zeros(0)
+    clear, (unoccluded,) = r_clear.render(pose, world.target_states())
+    seen = _red_pixels(img).sum() / _red_pixels(clear).sum()
+    assert 0.05 < truth.visible_fraction < 0.95
+    assert abs(truth.visible_fraction - seen) < 0.05
+    assert unoccluded.visible_fraction > 0.99
+
+
+def test_target_out_of_view_has_no_box():
+    sc = _bare_scenario(start=(150.0, 2.0))
+    world = World(sc)
+    r = Renderer(world.city, sc.lighting, sc.camera, sc.seed)
+    g = Gimbal(sc.camera)
+    _, (truth,) = r.render(g.pose((0.0, 0.0, -30.0), math.pi), world.target_states())
+    assert truth.box is None and truth.visible_fraction == 0.0
+
+
+@pytest.mark.parametrize("name", ["car-turns", "look-alikes", "pedestrian-walk", "under-trees", "car-straight"])
+def test_same_seed_same_frames(name):
+    def frames(seed_offset=0):
+        sc = load_scenario(name)
+        sc = sc.model_copy(update={"seed": sc.seed + seed_offset})
+        world = World(sc)
+        r = Renderer(world.city, sc.lighting, sc.camera, sc.seed)
+        g = Gimbal(sc.camera)
+        out = []
+        for i in range(5):
+            world.step(0.5)
+            t = world.target_states()[0]
+            out.append(r.render(g.pose((t.north - 20, t.east, -25), 0.0), world.target_states())[0])
+        return out
+
+    a, b, c = frames(), frames(), frames(1)
+    assert all(np.array_equal(x, y) for x, y in zip(a, b))
+    assert not all(np.array_equal(x, y) for x, y in zip(a, c))
+
+
+def test_builtin_scenarios_load_and_move():
+    from sim.scenario import builtin_names
+
+    names = builtin_names()
+    assert {"car-straight", "car-turns", "pedestrian-walk", "under-trees", "look-alikes"} <= set(names)
+    for name in names:
+        world = World(load_scenario(name))
+        start = [(t.north, t.east) for t in world.target_states()]
+        for _ in range(500):
+            world.step(0.02)
+        for (n0, e0), t in zip(start, world.target_states()):
+            spec = next(s for s in world.scenario.targets if s.id == t.id)
+            moved = math.hypot(t.north - n0, t.east - e0)
+            assert spec.behaviour.value == "static" or moved > 1.0, (name, t.id)
+            limit = 15.0 if t.kind.value == "car" else 2.0
+            assert t.speed <= limit + 1e-6
+
+
+@pytest.mark.parametrize(
+    "text, field, reason",
+    [
+        ("seed = 'x'", "seed", "valid integer"),
+        ("[[targets]]\nid='p'\nkind='pedestrian'\nbehaviour='walk'\nspeed_mps=5", "targets.0", "pedestrian speed 5.0 m/s is outside 0.5..2"),
+        ("[[targets]]\nid='c'\nkind='car'\nbehaviour='route'\nroute=[[0,0]]", "targets.0", "at least two route points"),
+        ("[camera]\nfov_deg = 400", "camera.fov_deg", "less than 150"),
+        ("[world]\nbogus = 1", "world.bogus", "Extra inputs"),
+        ("primary_target = 'nobody'", "(top level)", "not one of the targets"),
+        ("this is [ not toml", None, "not valid TOML"),
+    ],
+)
+def test_bad_scenario_files_name_file_field_and_reason(tmp_path, text, field, reason):
+    path = tmp_path / "bad.toml"
+    path.write_text(text)
+    with pytest.raises(ScenarioError) as err:
+        load_scenario(path)
+    msg = str(err.value)
+    assert str(path) in msg and reason in msg
+    if field:
+        assert field in msg
+
+
+def test_unknown_scenario_name_lists_the_builtins():
+    with pytest.raises(ScenarioError, match="built in: car-straight"):
+        load_scenario("no-such-scenario")
