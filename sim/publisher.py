@@ -38,15 +38,13 @@ class FramePublisher:
         ).to_json()
         self._last_info = 0.0
         self.seq = 0
-        self.sent_ns: dict[int, int] = {}  # seq -> wall time of the put, for latency benchmarks
 
     def publish(self, time_us: int, image: np.ndarray, pose: CameraPose, truths: list[TargetTruth]) -> None:
         k = self.k
         header = wire.FrameHeader(
-            self.seq, time_us, k.width, k.height, wire.Encoding.BGR8, k.fx, k.fy, k.cx, k.cy,
+            self.seq, time_us, time.time_ns(), k.width, k.height, wire.Encoding.BGR8, k.fx, k.fy, k.cx, k.cy,
             tuple(float(v) for v in pose.position), pose.quaternion, pose.pitch, pose.yaw,
         ).pack()
-        self.sent_ns[self.seq % 4096] = time.time_ns()
         self._image.put(image.tobytes(), attachment=header)
         if self._jpeg.matching_status.matching:
             ok, jpg = cv2.imencode(".jpg", image, [cv2.IMWRITE_JPEG_QUALITY, self.jpeg_quality])

@@ -175,6 +175,23 @@ def view(
 
 
 @app.command()
+def probe(
+    seconds: float = typer.Option(5.0, help="How long to listen after the first frame."),
+    vehicle: str = typer.Option("vehicle1", help="<vehicle> in the Zenoh keys."),
+    stall: float = typer.Option(0.0, help="Sleep this long in the callback per frame (a slow subscriber)."),
+    zenoh_mode: str = typer.Option("peer", help="Zenoh mode: peer, client or router."),
+    zenoh_connect: Optional[list[str]] = typer.Option(None, help="Zenoh endpoint to connect to (repeatable)."),
+    zenoh_listen: Optional[list[str]] = typer.Option(None, help="Zenoh endpoint to listen on (repeatable)."),
+    no_multicast_scouting: bool = typer.Option(False, help="Do not look for Zenoh peers by multicast."),
+) -> None:
+    """Subscribe to the camera and print one JSON line: frames, rate, header checks, latency."""
+    from skytrack.probe import main_json
+
+    zc = _zenoh(zenoh_mode, zenoh_connect, zenoh_listen, no_multicast_scouting)
+    print(main_json(zenoh=zc, seconds=seconds, vehicle=vehicle, stall_s=stall))
+
+
+@app.command()
 def bench(
     seconds: float = typer.Option(60.0, help="Simulated seconds to fly."),
     repeats: int = typer.Option(3, help="Runs; the best is reported."),

@@ -4,14 +4,15 @@ Key expressions are versioned (`skytrack/v1/...`). Payloads:
 
 | key | payload | attachment |
 |---|---|---|
-| `skytrack/v1/<vehicle>/camera/<cam>/image` | raw pixels, row-major, `encoding` says the layout | `FrameHeader` (84 bytes) |
+| `skytrack/v1/<vehicle>/camera/<cam>/image` | raw pixels, row-major, `encoding` says the layout | `FrameHeader` (92 bytes) |
 | `skytrack/v1/<vehicle>/camera/<cam>/image/jpeg` | the same frame as JPEG, for viewers | `FrameHeader` |
 | `skytrack/v1/<vehicle>/camera/<cam>/info` | JSON `CameraInfo`, once a second | - |
 | `skytrack/v1/<vehicle>/truth/targets` | JSON `{"seq", "time_us", "targets": [...]}` per frame (simulation only) | - |
 | `skytrack/v1/<vehicle>/agent/track` | JSON `{"seq", "time_us", "box", "confidence", "action"}` | - |
 
 `FrameHeader` is little-endian: magic `b"STKF"`, version u16, encoding u16,
-seq u64, sim time us u64, width u32, height u32, fx fy cx cy f32, camera
+seq u64, sim time us u64, publish time u64 (wall clock, ns since the Unix
+epoch, for latency), width u32, height u32, fx fy cx cy f32, camera
 position north east down f32 (m, local NED at home), camera attitude
 quaternion w x y z f32 (camera -> NED; camera axes x right, y down, z
 forward), gimbal pitch and yaw f32 (rad, earth frame).
@@ -27,7 +28,7 @@ from enum import IntEnum
 PREFIX = "skytrack/v1"
 MAGIC = b"STKF"
 VERSION = 1
-_HEADER = struct.Struct("<4sHHQQII4f3f4f2f")
+_HEADER = struct.Struct("<4sHHQQQII4f3f4f2f")
 HEADER_SIZE = _HEADER.size
 
 
@@ -70,6 +71,7 @@ class WireError(ValueError):
 class FrameHeader:
     seq: int
     time_us: int
+    publish_ns: int
     width: int
     height: int
     encoding: Encoding
@@ -84,7 +86,7 @@ class FrameHeader:
 
     def pack(self) -> bytes:
         return _HEADER.pack(
-            MAGIC, VERSION, int(self.encoding), self.seq, self.time_us, self.width, self.height,
+            MAGIC, VERSION, int(self.encoding), self.seq, self.time_us, self.publish_ns, self.width, self.height,
             self.fx, self.fy, self.cx, self.cy, *self.position, *self.attitude, self.gimbal_pitch, self.gimbal_yaw,
         )
 
@@ -101,7 +103,7 @@ class FrameHeader:
             encoding = Encoding(f[2])
         except ValueError:
             raise WireError(f"unknown frame encoding {f[2]}") from None
-        return cls(f[3], f[4], f[5], f[6], encoding, *f[7:11], tuple(f[11:14]), tuple(f[14:18]), f[18], f[19])
+        return cls(f[3], f[4], f[5], f[6], f[7], encoding, *f[8:12], tuple(f[12:15]), tuple(f[15:19]), f[19], f[20])
 
     def payload_size(self) -> int | None:
         c = self.encoding.channels

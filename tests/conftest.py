@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import os
 import signal
 import socket
@@ -12,7 +13,9 @@ from contextlib import closing
 from pathlib import Path
 
 import pytest
-from pymavlink import mavutil
+
+os.environ.setdefault("MAVLINK20", "1")  # pymavlink clients speak MAVLink 2, as the SITL does
+from pymavlink import mavutil  # noqa: E402
 
 from service.config import SitlConfig
 from service.sitl import Sitl
@@ -35,7 +38,8 @@ def free_tcp_port() -> int:
 class SitlProcess:
     """`python -m skytrack sitl` on its own ports; stopped with SIGTERM like a user's Ctrl-C."""
 
-    def __init__(self, tmp: Path, speed: float = 1.0, env: dict[str, str] | None = None, default_ports: bool = False) -> None:
+    def __init__(self, tmp: Path, speed: float = 1.0, env: dict[str, str] | None = None, default_ports: bool = False,
+                 args: list[str] | None = None) -> None:
         self.tmp = tmp
         self.run_dir = tmp / "runs"
         self.params_file = tmp / "params.json"
@@ -46,6 +50,9 @@ class SitlProcess:
             self.gcs_local, self.api_local = free_udp_port(), free_udp_port()
             self.tcp_port = free_tcp_port()
         self.speed = speed
+        self.args = list(args or [])
+        self.zenoh_port = free_tcp_port()
+        self.zenoh = f"tcp/127.0.0.1:{self.zenoh_port}"
         self.env = {**os.environ, "PYTHONUNBUFFERED": "1", **(env or {})}
         self.proc: subprocess.Popen | None = None
         self.log = tmp / "sitl.log"
@@ -58,6 +65,7 @@ class SitlProcess:
             "--gcs-port", str(self.gcs_port), "--api-port", str(self.api_port),
             "--gcs-local-port", str(self.gcs_local), "--api-local-port", str(self.api_local),
             "--tcp-port", str(self.tcp_port),
+            "--zenoh-listen", self.zenoh, "--no-multicast-scouting", *self.args,
         ]
         self.proc = subprocess.Popen(cmd, cwd=REPO, env=self.env, stdout=open(self.log, "ab"), stderr=subprocess.STDOUT)
         return self
@@ -71,6 +79,22 @@ class SitlProcess:
                 self.proc.kill()
                 return self.proc.wait()
         return self.proc.returncode if self.proc else 0
+
+    def rss_mb(self) -> float:
+        for line in Path(f"/proc/{self.proc.pid}/status").read_text().splitlines():
+            if line.startswith("VmRSS:"):
+                return int(line.split()[1]) / 1024
+        return 0.0
+
+    def probe(self, seconds: float = 3.0, *extra: str, background: bool = False):
+        """`skytrack probe` in its own process, connected to this SITL's Zenoh endpoint."""
+        cmd = [sys.executable, "-m", "skytrack", "probe", "--seconds", str(seconds), "--zenoh-connect", self.zenoh,
+               "--no-multicast-scouting", *extra]
+        if background:
+            return subprocess.Popen(cmd, cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True)
+        out = subprocess.run(cmd, cwd=REPO, capture_output=True, text=True, timeout=seconds + 60)
+        assert out.returncode == 0, out.stderr
+        return json.loads(out.stdout.strip().splitlines()[-1])
 
     def tlogs(self) -> list[Path]:
         return sorted(self.run_dir.glob("*.tlog"))
@@ -104,6 +128,11 @@ class MavClient:
             if cond is None or cond(msg):
                 return msg
         return None
+
+    def drain(self) -> None:
+        """Drop what queued up while nobody read: it is stale."""
+        while self.conn.recv_match(blocking=False) is not None:
+            pass
 
     def heartbeat(self) -> None:
         self.mav.heartbeat_send(mavutil.mavlink.MAV_TYPE_GCS, mavutil.mavlink.MAV_AUTOPILOT_INVALID, 0, 0, 0)
@@ -147,8 +176,9 @@ class MavClient:
 def sitl_process(tmp_path):
     procs: list[SitlProcess] = []
 
-    def start(speed: float = 1.0, env: dict[str, str] | None = None, default_ports: bool = False) -> SitlProcess:
-        p = SitlProcess(tmp_path, speed, env, default_ports).start()
+    def start(speed: float = 1.0, env: dict[str, str] | None = None, default_ports: bool = False,
+              args: list[str] | None = None) -> SitlProcess:
+        p = SitlProcess(tmp_path, speed, env, default_ports, args).start()
         procs.append(p)
         return p
 

@@ -1,0 +1,155 @@
+"""The camera over a real Zenoh session, across processes; gimbal control over MAVLink; the viewer in Chromium."""
+
+from __future__ import annotations
+
+import math
+import os
+import shutil
+import signal
+import subprocess
+import sys
+import time
+import urllib.request
+
+import cv2
+import numpy as np
+import pytest
+from pymavlink import mavutil
+
+from tests.conftest import REPO, free_tcp_port
+
+M = mavutil.mavlink
+
+
+def test_subscriber_in_another_process_gets_frames_at_rate_with_headers(sitl_process):
+    sitl = sitl_process(speed=1.0)
+    r = sitl.probe(3.0)
+    assert r["errors"] == [] and r["frames"] >= 0.85 * 30 * 3
+    assert (r["width"], r["height"], r["encoding"]) == (640, 480, "BGR8")
+    assert abs(r["fx"] - 320 / math.tan(math.radians(40))) < 0.01
+    assert r["seq_increasing"] and r["sim_time_increasing"]
+    assert abs(r["rate_sim_hz"] - 30.0) < 0.5
+    assert abs(r["rate_wall_hz"] - 30.0) < 4.0
+    print(f"latency p50 {r['latency_ms_p50']:.2f} ms, p99 {r['latency_ms_p99']:.2f} ms")
+
+
+def _sim_rate(gcs, seconds: float) -> float:
+    """Sim seconds per wall second, from ATTITUDE.time_boot_ms."""
+    gcs.drain()
+    first = gcs.recv("ATTITUDE", 5)
+    t0 = time.monotonic()
+    last = first
+    while time.monotonic() - t0 < seconds:
+        m = gcs.recv("ATTITUDE", 1)
+        last = m or last
+    return (last.time_boot_ms - first.time_boot_ms) / 1000 / (time.monotonic() - t0)
+
+
+def test_stalled_and_vanished_subscribers_change_nothing(sitl_process, client_for):
+    sitl = sitl_process(speed=1.0)
+    gcs = client_for(f"udpin:127.0.0.1:{sitl.gcs_port}")
+    gcs.wait_ready()
+    baseline = _sim_rate(gcs, 3.0)
+    rss0 = sitl.rss_mb()
+    slow = sitl.probe(30.0, "--stall", "0.5", background=True)
+    frozen = sitl.probe(30.0, background=True)
+    time.sleep(3.0)
+    os.kill(frozen.pid, signal.SIGSTOP)  # a subscriber that stops reading altogether
+    try:
+        loaded = _sim_rate(gcs, 6.0)
+        fresh = sitl.probe(2.0)
+    finally:
+        os.kill(frozen.pid, signal.SIGKILL)
+        slow.kill()
+    grown = sitl.rss_mb() - rss0
+    print(f"sim rate {baseline:.3f} alone, {loaded:.3f} with a stalled and a frozen subscriber; RSS +{grown:.1f} MB")
+    assert abs(loaded - 1.0) < 0.08 and abs(baseline - 1.0) < 0.08
+    assert fresh["frames"] >= 0.8 * 30 * 2 and fresh["errors"] == []
+    assert grown < 60
+    # the frozen subscriber vanished: still fine
+    assert abs(_sim_rate(gcs, 2.0) - 1.0) < 0.1
+
+
+def test_gimbal_follows_mavlink_gimbal_commands(sitl_process, client_for):
+    sitl = sitl_process(speed=1.0)
+    gcs = client_for(f"udpin:127.0.0.1:{sitl.gcs_port}")
+    gcs.wait_ready()
+
+    def pitch_yaw():
+        gcs.drain()
+        m = gcs.recv("GIMBAL_DEVICE_ATTITUDE_STATUS", 3)
+        w, x, y, z = m.q
+        pitch = math.degrees(math.asin(max(-1, min(1, 2 * (w * y - z * x)))))
+        yaw = math.degrees(math.atan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z)))
+        return pitch, yaw
+
+    assert abs(pitch_yaw()[0] - (-60)) < 1.0
+    assert gcs.command(M.MAV_CMD_DO_GIMBAL_MANAGER_PITCHYAW, -80, 30, 0, 0, 0, 0, 0) == 0
+    time.sleep(1.0)  # slew at 90 deg/s
+    p, y = pitch_yaw()
+    assert abs(p - (-80)) < 1.5 and abs(y - 30) < 1.5
+    assert gcs.command(M.MAV_CMD_DO_MOUNT_CONTROL, -45, 0, 0, 0, 0, 0, 2) == 0
+    time.sleep(1.0)
+    assert abs(pitch_yaw()[0] - (-45)) < 1.5
+    gcs.mav.gimbal_manager_set_pitchyaw_send(1, 1, 0, 0, math.radians(-20), float("nan"), float("nan"), float("nan"))
+    time.sleep(0.8)
+    assert abs(pitch_yaw()[0] - (-20)) < 1.5
+    assert gcs.command(M.MAV_CMD_DO_GIMBAL_MANAGER_PITCHYAW, float("inf"), 0) == 2  # DENIED
+    assert gcs.command(M.MAV_CMD_REQUEST_MESSAGE, M.MAVLINK_MSG_ID_GIMBAL_MANAGER_INFORMATION) == 0
+
+
+def test_bad_scenario_refused_at_start(tmp_path):
+    bad = tmp_path / "bad.toml"
+    bad.write_text("[[targets]]\nid='c'\nkind='car'\nbehaviour='walk'\n")
+    out = subprocess.run([sys.executable, "-m", "skytrack", "sitl", "--scenario", str(bad)],
+                         capture_output=True, text=True, timeout=60, cwd=REPO)
+    assert out.returncode == 2
+    assert str(bad) in out.stderr and "targets.0" in out.stderr and "do not 'walk'" in out.stderr
+
+
+CHROMIUM = shutil.which("chromium") or shutil.which("chromium-browser")
+
+
+@pytest.mark.skipif(CHROMIUM is None and not os.environ.get("CI"), reason="Debian's chromium is not installed (.ci/run installs it)")
+def test_viewer_in_headless_chromium(sitl_process, tmp_path):
+    assert CHROMIUM, "chromium must be installed in CI"
+    sitl = sitl_process(speed=1.0, args=["--scenario", "look-alikes"])
+    port = free_tcp_port()
+    video = tmp_path / "view.mp4"
+    viewer = subprocess.Popen(
+        [sys.executable, "-m", "skytrack", "view", "--port", str(port), "--host", "127.0.0.1",
+         "--zenoh-connect", sitl.zenoh, "--no-multicast-scouting", "--record", str(video)],
+        cwd=REPO, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+    )
+    try:
+        url = f"http://127.0.0.1:{port}"
+        end = time.monotonic() + 30
+        while time.monotonic() < end:
+            try:
+                if b'"frames_received": 0' not in urllib.request.urlopen(url + "/stats", timeout=2).read():
+                    break
+            except OSError:
+                pass
+            time.sleep(0.3)
+        shot = tmp_path / "shot.png"
+        subprocess.run(
+            [CHROMIUM, "--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
+             "--disable-background-networking", "--disable-component-update", "--disable-sync",
+             f"--user-data-dir={tmp_path / 'chrome'}", "--window-size=720,620", "--virtual-time-budget=3000",
+             f"--screenshot={shot}", url + "/"],
+            capture_output=True, timeout=90,
+        )
+        stats = eval(urllib.request.urlopen(url + "/stats", timeout=2).read().decode().replace("true", "True").replace("false", "False"))
+        img = cv2.imread(str(shot))
+        assert img is not None, "chromium wrote no screenshot"
+        live = img[60:540, 10:650]  # where the <img> sits on the page
+        assert stats["frames_served"] > 0, stats  # the browser's MJPEG connection got frames
+        assert live.std() > 3 and not np.all(live == live[0, 0])
+    finally:
+        viewer.send_signal(signal.SIGTERM)
+        viewer.wait(timeout=20)
+    cap = cv2.VideoCapture(str(video))
+    frames = 0
+    while cap.read()[0]:
+        frames += 1
+    assert frames > 10
