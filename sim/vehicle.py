@@ -11,7 +11,7 @@ front-left, rear-right.
 from __future__ import annotations
 
 import os
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 
 import jsbsim
 import numpy as np
@@ -193,21 +193,20 @@ class Multicopter:
         s = self.state()
         c = self.config.noise
         w = self._noise_rng.standard_normal(12).tolist()
-        pos = tuple(s.position[i] + c.position_m * w[i] for i in range(3))
-        vel = tuple(s.velocity[i] + c.velocity_mps * w[3 + i] for i in range(3))
+        p, v, r = s.position, s.velocity, s.rates
+        pos = (p[0] + c.position_m * w[0], p[1] + c.position_m * w[1], p[2] + c.position_m * w[2])
         roll = s.euler[0] + c.attitude_rad * w[6]
         pitch = s.euler[1] + c.attitude_rad * w[7]
         yaw = wrap_pi(s.euler[2] + c.attitude_rad * w[8])
-        rates = tuple(s.rates[i] + c.gyro_rps * w[9 + i] for i in range(3))
         lat, lon, alt = self.frame.to_global(*pos)
-        return replace(
-            s,
-            position=pos,
-            velocity=vel,
-            euler=(roll, pitch, yaw),
-            attitude=quat_from_euler(roll, pitch, yaw),
-            rates=rates,
-            lat_deg=lat,
-            lon_deg=lon,
-            alt_m=alt,
+        # built directly: dataclasses.replace costs as much as the rest of this method
+        return VehicleState(
+            s.time_us,
+            pos,
+            (v[0] + c.velocity_mps * w[3], v[1] + c.velocity_mps * w[4], v[2] + c.velocity_mps * w[5]),
+            quat_from_euler(roll, pitch, yaw),
+            (roll, pitch, yaw),
+            (r[0] + c.gyro_rps * w[9], r[1] + c.gyro_rps * w[10], r[2] + c.gyro_rps * w[11]),
+            lat, lon, alt, s.on_ground,
+            s.battery_voltage_v, s.battery_current_a, s.battery_charge, s.battery_consumed_mah,
         )

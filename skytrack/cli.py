@@ -2,7 +2,9 @@
 
     skytrack sitl    the simulated vehicle behind its PX4-compatible MAVLink endpoint
     skytrack demo    start the SITL and fly the MAVSDK demonstration against it
-    skytrack bench   print the lockstep real-time factor of physics + autopilot
+    skytrack view    the live camera in a browser, truth and track drawn on top
+    skytrack probe   subscribe to the camera and print what arrives
+    skytrack bench   benchmarks: lockstep, render, latency, cpu
 """
 
 from __future__ import annotations
@@ -191,8 +193,18 @@ def probe(
     print(main_json(zenoh=zc, seconds=seconds, vehicle=vehicle, stall_s=stall))
 
 
-@app.command()
-def bench(
+bench_app = typer.Typer(help="Benchmarks that print figures (see README: Benchmarks).", no_args_is_help=True)
+app.add_typer(bench_app, name="bench")
+
+
+def _machine() -> str:
+    import platform
+
+    return f"{platform.processor() or platform.machine()}, {os.cpu_count()} cores"
+
+
+@bench_app.command("lockstep")
+def bench_lockstep(
     seconds: float = typer.Option(60.0, help="Simulated seconds to fly."),
     repeats: int = typer.Option(3, help="Runs; the best is reported."),
 ) -> None:
@@ -205,8 +217,44 @@ def bench(
         console.print(f"  run: {r['realtime_factor']:.1f}x real time ({r['us_per_step']:.1f} us per physics step)")
     print(
         f"lockstep physics+autopilot: {best['realtime_factor']:.1f}x real time "
-        f"({best['us_per_step']:.1f} us per 250 Hz physics step, {seconds:.0f} s simulated hover+flight)"
+        f"({best['us_per_step']:.1f} us per 250 Hz physics step, {seconds:.0f} s simulated) [{_machine()}]"
     )
+
+
+@bench_app.command("render")
+def bench_render(
+    frames: int = typer.Option(600, help="Frames to render."),
+    scenario: str = typer.Option("car-turns", help="Scenario to render."),
+) -> None:
+    """Camera render rate on one core, with and without pixel noise."""
+    from service.bench import render_rate
+
+    for noise in (True, False):
+        r = render_rate(frames, scenario, noise)
+        print(f"render {r['width']}x{r['height']} ({scenario}, noise {'on' if noise else 'off'}): "
+              f"{r['fps']:.0f} frames/s on one core ({r['ms_per_frame']:.2f} ms per frame) [{_machine()}]")
+
+
+@bench_app.command("latency")
+def bench_latency(seconds: float = typer.Option(20.0, help="Seconds to measure.")) -> None:
+    """Publish-to-receive latency of 640x480 frames across processes over Zenoh on loopback."""
+    from service.bench import zenoh_latency
+
+    r = zenoh_latency(seconds)
+    print(f"zenoh 640x480 BGR frames, SITL -> probe process: p50 {r['latency_ms_p50']:.2f} ms, "
+          f"p99 {r['latency_ms_p99']:.2f} ms, max {r['latency_ms_max']:.2f} ms over {r['frames']} frames "
+          f"({r['rate_wall_hz']:.1f} Hz, {r['dropped']} dropped) [{_machine()}]")
+
+
+@bench_app.command("cpu")
+def bench_cpu(seconds: float = typer.Option(20.0, help="Seconds to measure.")) -> None:
+    """CPU load of `skytrack sitl` in real time with the camera at 30 Hz and subscribers attached."""
+    from service.bench import sitl_cpu
+
+    for viewer in (False, True):
+        r = sitl_cpu(seconds, with_viewer=viewer)
+        what = "raw + JPEG subscribers" if viewer else "a raw-frame subscriber"
+        print(f"skytrack sitl, real time, camera 30 Hz, {what}: {r['cores']:.2f} cores [{_machine()}]")
 
 
 if __name__ == "__main__":

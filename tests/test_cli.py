@@ -46,6 +46,6 @@ def test_config_precedence_toml_env_flags(tmp_path, monkeypatch):
 
 
 def test_bench_prints_a_realtime_factor():
-    result = runner.invoke(app, ["bench", "--seconds", "2", "--repeats", "1"])
+    result = runner.invoke(app, ["bench", "lockstep", "--seconds", "2", "--repeats", "1"])
     assert result.exit_code == 0
     assert "x real time" in result.output

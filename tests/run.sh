@@ -1,0 +1,11 @@
+#!/usr/bin/env bash
+# Install what the tests need and run them: the README's test command, and what CI runs.
+# System packages (Debian's chromium for the viewer test) are installed when missing and we are root.
+set -euo pipefail
+cd "$(dirname "$0")/.."
+if ! command -v chromium >/dev/null 2>&1 && [ "$(id -u)" = 0 ] && command -v apt-get >/dev/null 2>&1; then
+    apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq chromium >/dev/null
+fi
+python3 -m venv .venv
+.venv/bin/pip install -q -e '.[test]'
+exec .venv/bin/pytest "$@"
