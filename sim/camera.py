@@ -389,7 +389,7 @@ class Renderer:
         total = int(mask.sum())
         if total == 0:
             return TargetTruth(box=None, visible_fraction=0.0, **base)
-        for d, occ_polys, circle in drawn[slot + 1:]:
+        for _, occ_polys, circle in drawn[slot + 1:]:
             for p in occ_polys:
                 cv2.fillConvexPoly(mask, p - offset, 0, cv2.LINE_8, SHIFT)
             if circle is not None:

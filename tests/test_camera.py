@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import math
 
+import cv2
 import numpy as np
 import pytest
 
@@ -147,3 +148,19 @@ def test_bad_scenario_files_name_file_field_and_reason(tmp_path, text, field, re
 def test_unknown_scenario_name_lists_the_builtins():
     with pytest.raises(ScenarioError, match="built in: car-straight"):
         load_scenario("no-such-scenario")
+
+
+def test_motion_blur_smears_a_turning_view_and_noise_is_seeded():
+    sc = _bare_scenario()
+    blurred_cfg = sc.camera.model_copy(update={"motion_blur": True})
+    world = World(sc)
+    sharp = Renderer(world.city, sc.lighting, sc.camera, sc.seed)
+    blurry = Renderer(world.city, sc.lighting, blurred_cfg, sc.seed)
+    g = Gimbal(sc.camera)
+    frames = []
+    for r in (sharp, blurry):
+        r.render(g.pose((0.0, 0.0, -20.0), 0.0), world.target_states())
+        frames.append(r.render(g.pose((0.0, 0.0, -20.0), math.radians(8)), world.target_states())[0])
+    # blur lowers the image's high-frequency energy
+    lap = [float(np.abs(cv2.Laplacian(cv2.cvtColor(f, cv2.COLOR_BGR2GRAY), cv2.CV_32F)).mean()) for f in frames]
+    assert lap[1] < 0.8 * lap[0]

@@ -108,7 +108,8 @@ def test_mode_changes_and_refusals(sitl_process, client_for):
     _takeoff(gcs)
     for main, sub in ((POSCTL, 0), (AUTO, LOITER), (AUTO, RTL), (AUTO, LOITER)):
         assert gcs.set_mode(main, sub) == ACCEPTED
-        gcs.wait_for(lambda m: m.get_srcComponent() == 1 and m.custom_mode == (main << 16 | sub << 24), 3, f"mode {main}/{sub}", "HEARTBEAT")
+        want = main << 16 | sub << 24
+        gcs.wait_for(lambda m, want=want: m.get_srcComponent() == 1 and m.custom_mode == want, 3, f"mode {main}/{sub}", "HEARTBEAT")
     _start_offboard(gcs)
     assert gcs.command(M.MAV_CMD_COMPONENT_ARM_DISARM, 0) == TEMP_REJECTED  # no disarm in the air
     assert gcs.set_mode(AUTO, LAND) == ACCEPTED
@@ -217,7 +218,7 @@ def test_mission_upload_download_clear_and_fly(sitl_process, client_for):
     assert count.count == len(items)
     for seq in range(count.count):
         gcs.mav.mission_request_int_send(1, 1, seq, 0)
-        got = gcs.recv("MISSION_ITEM_INT", 3, cond=lambda m: m.seq == seq)
+        got = gcs.recv("MISSION_ITEM_INT", 3, cond=lambda m, seq=seq: m.seq == seq)
         assert (got.command, got.x, got.y) == (items[seq][1], items[seq][8], items[seq][9])
     gcs.mav.mission_ack_send(1, 1, 0, 0)
 
