@@ -4,6 +4,7 @@
     skytrack demo    start the SITL and fly the MAVSDK demonstration against it
     skytrack view    the live camera in a browser, truth and track drawn on top
     skytrack probe   subscribe to the camera and print what arrives
+    skytrack eval    evaluate trackers on OTB / UAV123 / VisDrone sequences
     skytrack bench   benchmarks: lockstep, render, latency, cpu
 """
 
@@ -191,6 +192,60 @@ def probe(
 
     zc = _zenoh(zenoh_mode, zenoh_connect, zenoh_listen, no_multicast_scouting)
     print(main_json(zenoh=zc, seconds=seconds, vehicle=vehicle, stall_s=stall))
+
+
+eval_app = typer.Typer(help="Evaluate trackers on benchmark sequences.", no_args_is_help=True)
+app.add_typer(eval_app, name="eval")
+
+
+@eval_app.command("tracker")
+def eval_tracker(
+    data: Path = typer.Option(..., help="Benchmark folder in OTB, UAV123 or VisDrone-SOT layout."),
+    tracker: list[str] = typer.Option(["csrt"], help="Tracker to run (repeatable): csrt, kcf, mil, nanotrack."),
+    sequence: Optional[list[str]] = typer.Option(None, help="Only these sequences (repeatable)."),
+    json_out: Optional[Path] = typer.Option(None, "--json", help="Write the results here as JSON."),
+    plots: Optional[Path] = typer.Option(None, help="Write success and precision plots (PNG) into this folder."),
+    nanotrack_dir: Optional[Path] = typer.Option(None, help="Folder with NanoTrack's two ONNX files."),
+) -> None:
+    """One-pass evaluation with got10k's OTB metrics: AUC, precision at 20 px, mean IoU, FPS."""
+    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
+    from rich.table import Table
+
+    from agent.datasets import DatasetError, load_sequences
+    from agent.evaluation import aggregate, machine, plot, run_sequence, write_json
+    from agent.trackers import TrackerError, make_tracker
+
+    try:
+        sequences = load_sequences(data, sequence)
+        trackers = [make_tracker(name, nanotrack_dir) for name in tracker]
+    except (DatasetError, TrackerError) as exc:
+        _fail(str(exc))
+    report = {"data": str(data), "machine": machine(), "sequences": [s.name for s in sequences], "trackers": {}}
+    total = sum(len(s.frames) - 1 for s in sequences) * len(trackers)
+    with Progress(TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(), TimeRemainingColumn(),
+                  console=console) as progress:
+        task = progress.add_task("tracking", total=total)
+        for t in trackers:
+            results = []
+            for seq in sequences:
+                progress.update(task, description=f"{t.name:>9} {seq.name:<12}")
+                try:
+                    results.append(run_sequence(t, seq, lambda: progress.advance(task)))
+                except DatasetError as exc:
+                    _fail(str(exc))
+            report["trackers"][t.name] = aggregate(results)
+    table = Table(title=f"OPE on {len(sequences)} sequences from {data} [{report['machine']}]")
+    for col in ("tracker", "AUC", "P@20", "mean IoU", "FPS"):
+        table.add_column(col, justify="right")
+    for name, r in sorted(report["trackers"].items(), key=lambda kv: -kv[1]["auc"]):
+        table.add_row(name, f"{r['auc']:.3f}", f"{r['precision20']:.3f}", f"{r['mean_iou']:.3f}", f"{r['fps']:.0f}")
+    Console(soft_wrap=True).print(table)
+    if json_out:
+        write_json(report, json_out)
+        console.print(f"results: {json_out}")
+    if plots:
+        for path in plot(report, plots):
+            console.print(f"plot: {path}")
 
 
 bench_app = typer.Typer(help="Benchmarks that print figures (see README: Benchmarks).", no_args_is_help=True)
