@@ -175,6 +175,10 @@ class Autopilot:
         return LandedState.IN_AIR
 
     @property
+    def fence_breached(self) -> bool:
+        return self._fence_breached
+
+    @property
     def prearm_ok(self) -> bool:
         return self._prearm_failure() is None
 

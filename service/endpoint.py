@@ -350,14 +350,17 @@ class MavlinkEndpoint:
 
     def _sys_status(self) -> mavlink.MAVLink_message:
         ap, s = self.autopilot, self._s
-        health = SENSORS
+        health = SENSORS | M.MAV_SYS_STATUS_GEOFENCE
+        if ap.fence_breached:
+            health &= ~M.MAV_SYS_STATUS_GEOFENCE
         if ap.prearm_ok:
             health |= M.MAV_SYS_STATUS_PREARM_CHECK
         if s.battery_charge < ap.params["BAT_LOW_THR"]:
             health &= ~M.MAV_SYS_STATUS_SENSOR_BATTERY
+        present = SENSORS | M.MAV_SYS_STATUS_PREARM_CHECK | M.MAV_SYS_STATUS_GEOFENCE
         return self.mav.sys_status_encode(
-            SENSORS | M.MAV_SYS_STATUS_PREARM_CHECK,
-            SENSORS | M.MAV_SYS_STATUS_PREARM_CHECK,
+            present,
+            present,
             health,
             250,
             int(s.battery_voltage_v * 1000),
