@@ -153,3 +153,41 @@ def test_viewer_in_headless_chromium(sitl_process, tmp_path):
     while cap.read()[0]:
         frames += 1
     assert frames > 10
+
+
+def test_viewer_draws_truth_and_the_agents_track(sitl_process, tmp_path):
+    """A track published on the agent's key shows up on the viewer's frames (orange), truth in green."""
+    import json as _json
+
+    import zenoh
+
+    from skytrack import wire
+    from skytrack.viewer import Viewer, serve
+    from skytrack.zenoh_io import ZenohConfig
+
+    sitl = sitl_process(speed=1.0, args=["--scenario", "car-straight"])
+    cfg = ZenohConfig(connect=[sitl.zenoh], multicast_scouting=False)
+    viewer = Viewer(cfg)
+    port = free_tcp_port()
+    server = serve(viewer, "127.0.0.1", port)
+    session = zenoh.open(cfg.to_zenoh())
+    pub = session.declare_publisher(wire.track_key())
+    try:
+        end = time.monotonic() + 30
+        while viewer.frames_received < 5 and time.monotonic() < end:
+            time.sleep(0.2)
+        track = {"seq": 0, "time_us": 0, "box": [200, 150, 120, 90], "confidence": 0.9, "action": "hold"}
+        for _ in range(20):
+            pub.put(_json.dumps(track))
+            time.sleep(0.1)
+        jpg = urllib.request.urlopen(f"http://127.0.0.1:{port}/frame.jpg", timeout=5).read()
+        img = cv2.imdecode(np.frombuffer(jpg, np.uint8), cv2.IMREAD_COLOR)
+        edge = img[150:152, 210:310].reshape(-1, 3).mean(axis=0)  # top edge of the track box
+        assert edge[2] > 200 and edge[1] > 150 and edge[0] < 80, edge  # orange (BGR 0, 200, 255)
+        truth = next(reversed(viewer._truths.values()))
+        assert [t["id"] for t in truth["targets"]] == ["car-1"] and "visible_fraction" in truth["targets"][0]
+    finally:
+        pub.undeclare()
+        session.close()
+        server.shutdown()
+        viewer.close()
