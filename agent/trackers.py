@@ -52,8 +52,11 @@ class OpenCVTracker:
         ok, box = self._tracker.update(frame)
         if ok:
             self._box = tuple(float(v) for v in box)
-        score = float(self._tracker.getTrackingScore()) if hasattr(self._tracker, "getTrackingScore") else float(ok)
-        return self._box, score if ok else 0.0
+        if not ok:
+            return self._box, 0.0
+        # only NanoTrack scores its result; OpenCV's other trackers report -1 there
+        score = float(self._tracker.getTrackingScore()) if hasattr(self._tracker, "getTrackingScore") else -1.0
+        return self._box, score if score >= 0 else 1.0
 
 
 def _nanotrack(model_dir: Path | None) -> Callable[[], "cv2.Tracker"]:

@@ -95,6 +95,7 @@ class Sitl:
                 self.autopilot, config.mavlink, config.telemetry, tlog_path, config.vehicle.battery.cells,
                 gimbal=self.gimbal,
             )
+        self.world_paused = False  # setup code (training resets) may hold the targets still
         self._stop = False
         self._autopilot_step()  # telemetry has a state to report from the first packet on
 
@@ -114,7 +115,8 @@ class Sitl:
             steps = self.clock.steps
             if steps % self._world_every == 0:
                 dt = self._world_every * self.clock.dt
-                self.world.step(dt)
+                if not self.world_paused:
+                    self.world.step(dt)
                 self.gimbal.step(dt, self.autopilot.state.euler[2] if self.autopilot.state else 0.0)
             if steps % self._ap_every == 0:
                 self._autopilot_step()

@@ -8,4 +8,9 @@ if ! command -v chromium >/dev/null 2>&1 && [ "$(id -u)" = 0 ] && command -v apt
 fi
 python3 -m venv .venv
 .venv/bin/pip install -q -e '.[test]'
+# MAVProxy, the ground station the tests drive, lives in a venv of its own: it
+# requires opencv-python, which would shadow our opencv-contrib-python-headless.
+python3 -m venv .venv-mavproxy
+.venv-mavproxy/bin/pip install -q MAVProxy
+export MAVPROXY="$PWD/.venv-mavproxy/bin/mavproxy.py"
 exec .venv/bin/pytest "$@"

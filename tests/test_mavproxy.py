@@ -2,19 +2,21 @@
 
 from __future__ import annotations
 
+import os
 import shutil
 import subprocess
-import sys
 import threading
 import time
 from pathlib import Path
 
 import pytest
 
-MAVPROXY = shutil.which("mavproxy.py") or str(Path(sys.executable).with_name("mavproxy.py"))
+# tests/run.sh installs MAVProxy in its own venv (it needs opencv-python, which clashes with ours)
+MAVPROXY = os.environ.get("MAVPROXY") or shutil.which("mavproxy.py") or ""
 
 
-@pytest.mark.skipif(not Path(MAVPROXY).exists(), reason="MAVProxy is not installed (pip install -e '.[test]' brings it)")
+@pytest.mark.skipif(not (MAVPROXY and Path(MAVPROXY).exists()) and not os.environ.get("CI"),
+                    reason="MAVProxy is not installed (tests/run.sh installs it)")
 def test_mavproxy_connects_loads_params_arms_and_switches_mode(sitl_process, tmp_path):
     sitl = sitl_process(speed=1.0, args=["--no-camera"])
     proc = subprocess.Popen(
