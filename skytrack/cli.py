@@ -11,6 +11,7 @@
 from __future__ import annotations
 
 import asyncio
+import json
 import logging
 import os
 import subprocess
@@ -246,6 +247,52 @@ def eval_tracker(
     if plots:
         for path in plot(report, plots):
             console.print(f"plot: {path}")
+
+
+@eval_app.command("closed-loop")
+def eval_closed_loop(
+    scenario: list[str] = typer.Option(["car-turns"], help="Scenario (repeatable); 'all' for every built-in one."),
+    seed: list[int] = typer.Option([0], help="World seed (repeatable)."),
+    policy: str = typer.Option("pid", help="Policy: pid, oracle or random (dqn: not trained yet)."),
+    duration: float = typer.Option(60.0, help="Seconds of sim time per run."),
+    tracker: str = typer.Option("kcf", help="Tracking unit the policy sees through: csrt, kcf, mil."),
+    json_out: Optional[Path] = typer.Option(None, "--json", help="Write the metrics here as JSON."),
+    plots: Optional[Path] = typer.Option(None, help="Top-down trajectory and error plots into this folder."),
+) -> None:
+    """Fly a policy in closed loop (lockstep, in process) and measure how well it keeps the target in view."""
+    from rich.progress import Progress
+
+    from agent.training.closed_loop import POLICIES, plot_traces, run_episode, summarise
+    from sim.scenario import ScenarioError, builtin_names, load_scenario
+
+    if policy not in POLICIES:
+        _fail(f"unknown policy {policy!r}; known: {', '.join(POLICIES)}")
+    names = builtin_names() if scenario == ["all"] else scenario
+    try:
+        for name in names:
+            if load_scenario(name).primary_target is None:
+                _fail(f"scenario {name!r} names no primary_target")
+    except ScenarioError as exc:
+        _fail(str(exc))
+    traces = []
+    with Progress(console=console) as progress:
+        task = progress.add_task("closed loop", total=len(names) * len(seed))
+        for name in names:
+            for s in seed:
+                progress.update(task, description=f"{policy} {name} seed {s}")
+                traces.append(run_episode(policy, name, s, duration, tracker))
+                progress.advance(task)
+    report = {"policy": policy, "tracker": tracker, "duration_s": duration, **summarise(traces)}
+    o = report["overall"]
+    print(f"{policy}: in view {o['in_view_fraction']:.1%}, centre error {o['mean_center_error']}, "
+          f"box-size error {o['box_size_error']}, first loss {o['time_to_first_loss_s']} s, "
+          f"crashes {o['crashes']}, geofence breaches {o['geofence_breaches']} ({len(traces)} runs)")
+    if json_out:
+        json_out.parent.mkdir(parents=True, exist_ok=True)
+        json_out.write_text(json.dumps(report, indent=1))
+    if plots:
+        for p in plot_traces(traces, plots):
+            console.print(f"plot: {p}")
 
 
 bench_app = typer.Typer(help="Benchmarks that print figures (see README: Benchmarks).", no_args_is_help=True)

@@ -1,0 +1,160 @@
+"""The flight agent's observation, actions and reward: pure functions shared by the live
+agent and the training environment.
+
+Observation (what a companion computer knows, never the ground truth): the
+tracking unit's box and confidence and their recent history, the vehicle's
+velocity, altitude and attitude from telemetry, and the velocity it is
+commanding. Actions are the seed's discrete velocity changes. The reward is
+the seed's scaled sum of centre distance, IoU with a desired box and an
+"imaginary box" around the frame centre, clipped to [-1, 1].
+"""
+
+from __future__ import annotations
+
+import math
+from collections import deque
+from dataclasses import dataclass, field
+from enum import IntEnum
+
+import numpy as np
+
+Box = tuple[float, float, float, float]
+
+VEL_STEP = 0.25  # m/s per action, as in the seed
+YAW_RATE_STEP = math.radians(10.0)
+MAX_XY = 12.0
+MAX_Z = 2.0
+MAX_YAW_RATE = math.radians(60.0)
+HISTORY = 4
+OBS_LIMIT = 10.0  # every observation value is normalised; this bounds a box far outside the frame
+
+
+class FlightAction(IntEnum):
+    HOLD = 0
+    FORWARD = 1  # +x body (m/s)
+    BACK = 2
+    RIGHT = 3  # +y body
+    LEFT = 4
+    DOWN = 5  # +z
+    UP = 6
+    YAW_RIGHT = 7
+    YAW_LEFT = 8
+
+
+N_FLIGHT_ACTIONS = len(FlightAction)
+
+
+@dataclass
+class VelocityCommand:
+    """Body-frame velocity (forward, right, down, m/s) and yaw rate (rad/s) the agent streams."""
+
+    forward: float = 0.0
+    right: float = 0.0
+    down: float = 0.0
+    yaw_rate: float = 0.0
+
+    def apply(self, action: int) -> "VelocityCommand":
+        a = FlightAction(action)
+        f, r, d, y = self.forward, self.right, self.down, self.yaw_rate
+        if a is FlightAction.FORWARD:
+            f += VEL_STEP
+        elif a is FlightAction.BACK:
+            f -= VEL_STEP
+        elif a is FlightAction.RIGHT:
+            r += VEL_STEP
+        elif a is FlightAction.LEFT:
+            r -= VEL_STEP
+        elif a is FlightAction.DOWN:
+            d += VEL_STEP
+        elif a is FlightAction.UP:
+            d -= VEL_STEP
+        elif a is FlightAction.YAW_RIGHT:
+            y += YAW_RATE_STEP
+        elif a is FlightAction.YAW_LEFT:
+            y -= YAW_RATE_STEP
+        clip = lambda v, m: max(-m, min(m, v))  # noqa: E731
+        return VelocityCommand(clip(f, MAX_XY), clip(r, MAX_XY), clip(d, MAX_Z), clip(y, MAX_YAW_RATE))
+
+    def as_array(self) -> np.ndarray:
+        return np.array([self.forward / MAX_XY, self.right / MAX_XY, self.down / MAX_Z, self.yaw_rate / MAX_YAW_RATE],
+                        np.float32)
+
+
+@dataclass(frozen=True)
+class Telemetry:
+    """What MAVLink telemetry says about the vehicle (LOCAL_POSITION_NED, ATTITUDE)."""
+
+    velocity_ned: tuple[float, float, float]
+    altitude_m: float
+    roll: float
+    pitch: float
+    yaw: float
+    yaw_rate: float
+
+
+def box_features(box: Box | None, confidence: float, width: int, height: int) -> np.ndarray:
+    """Centre offset from the frame centre (-1..1), size (fraction of the frame), confidence, lost flag."""
+    if box is None or confidence <= 0.0:
+        return np.array([0.0, 0.0, 0.0, 0.0, 0.0, 1.0], np.float32)
+    x, y, w, h = box
+    cx = (x + w / 2 - width / 2) / (width / 2)
+    cy = (y + h / 2 - height / 2) / (height / 2)
+    return np.array([cx, cy, w / width, h / height, min(1.0, confidence), 0.0], np.float32)
+
+
+@dataclass
+class ObservationBuilder:
+    """Keeps the box history and builds the observation vector each step."""
+
+    width: int
+    height: int
+    history: deque = field(default_factory=lambda: deque(maxlen=HISTORY))
+
+    SIZE = 6 * HISTORY + 6 + 4
+
+    def reset(self) -> None:
+        self.history.clear()
+
+    def __call__(self, box: Box | None, confidence: float, telemetry: Telemetry, command: VelocityCommand) -> np.ndarray:
+        self.history.append(box_features(box, confidence, self.width, self.height))
+        while len(self.history) < HISTORY:
+            self.history.appendleft(self.history[0])
+        c, s = math.cos(telemetry.yaw), math.sin(telemetry.yaw)
+        vn, ve, vd = telemetry.velocity_ned
+        body = (c * vn + s * ve, -s * vn + c * ve, vd)
+        tel = np.array([body[0] / MAX_XY, body[1] / MAX_XY, body[2] / MAX_Z, telemetry.altitude_m / 50.0,
+                        telemetry.roll, telemetry.pitch], np.float32)
+        # newest first, so the first six values are always the current box
+        obs = np.concatenate([*reversed(self.history), tel, command.as_array()]).astype(np.float32)
+        return np.clip(obs, -OBS_LIMIT, OBS_LIMIT)
+
+
+@dataclass(frozen=True)
+class RewardConfig:
+    """The seed's reward: weights of its three terms and the boxes they refer to."""
+
+    w_centre: float = 0.5
+    w_iou: float = 0.3
+    w_inside: float = 0.2
+    desired_size: tuple[float, float] = (0.12, 0.16)  # desired box, fraction of frame width and height
+    imaginary_box: tuple[float, float] = (0.3, 0.3)  # threshold width and height around the centre
+    lost_penalty: float = -1.0
+
+
+def reward(box: Box | None, width: int, height: int, cfg: RewardConfig = RewardConfig()) -> float:
+    """Scaled sum of centre closeness, IoU with the desired centred box, and being inside the imaginary box."""
+    if box is None:
+        return cfg.lost_penalty
+    x, y, w, h = box
+    cx, cy = x + w / 2, y + h / 2
+    dist = math.hypot((cx - width / 2) / (width / 2), (cy - height / 2) / (height / 2)) / math.sqrt(2)
+    dw, dh = cfg.desired_size[0] * width, cfg.desired_size[1] * height
+    desired = (width / 2 - dw / 2, height / 2 - dh / 2, dw, dh)
+    iw = max(0.0, min(x + w, desired[0] + dw) - max(x, desired[0]))
+    ih = max(0.0, min(y + h, desired[1] + dh) - max(y, desired[1]))
+    inter = iw * ih
+    iou = inter / (w * h + dw * dh - inter) if w * h + dw * dh - inter > 0 else 0.0
+    tw, th = cfg.imaginary_box[0] * width, cfg.imaginary_box[1] * height
+    inside = 1.0 if abs(cx - width / 2) <= tw / 2 and abs(cy - height / 2) <= th / 2 else 0.0
+    r = cfg.w_centre * (1.0 - 2.0 * dist) + cfg.w_iou * iou + cfg.w_inside * (2.0 * inside - 1.0)
+    return max(-1.0, min(1.0, r))

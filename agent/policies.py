@@ -1,0 +1,55 @@
+"""Flight policies that need no training: the PID image-based visual servo baseline and random actions.
+
+Both see only what the deployed agent sees (the tracker's box and telemetry).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from agent.flight import MAX_XY, MAX_YAW_RATE, Box, FlightAction, Telemetry, VelocityCommand
+
+
+class PidVisualServo:
+    """Image-based visual servo: yaw centres the box horizontally, forward speed vertically, altitude held.
+
+    The forward loop has an integral term: following a car at a steady speed
+    needs a steady forward velocity with the box centred.
+    """
+
+    def __init__(self, width: int, height: int, altitude_m: float = 25.0, rate_hz: float = 30.0,
+                 k_yaw: float = 1.6, k_fwd: float = 9.0, ki_fwd: float = 2.5, kd_fwd: float = 0.6, k_alt: float = 0.6) -> None:
+        self.width, self.height, self.altitude = width, height, altitude_m
+        self.dt = 1.0 / rate_hz
+        self.k_yaw, self.k_fwd, self.ki_fwd, self.kd_fwd, self.k_alt = k_yaw, k_fwd, ki_fwd, kd_fwd, k_alt
+        self.reset()
+
+    def reset(self) -> None:
+        self._integral = 0.0
+        self._last_ey: float | None = None
+
+    def act(self, box: Box | None, confidence: float, telemetry: Telemetry) -> VelocityCommand:
+        down = self.k_alt * (telemetry.altitude_m - self.altitude)
+        if box is None or confidence <= 0.0:
+            self._last_ey = None
+            return VelocityCommand(0.0, 0.0, down, 0.0)  # lost: hold and wait for re-acquisition
+        x, y, w, h = box
+        ex = (x + w / 2 - self.width / 2) / (self.width / 2)
+        ey = (y + h / 2 - self.height / 2) / (self.height / 2)
+        # box above centre (ey < 0): the target is farther ahead than the optical axis meets the ground
+        self._integral = max(-MAX_XY, min(MAX_XY, self._integral - self.ki_fwd * ey * self.dt * 10.0))
+        d = 0.0 if self._last_ey is None else (ey - self._last_ey) / self.dt
+        self._last_ey = ey
+        forward = max(-MAX_XY, min(MAX_XY, -self.k_fwd * ey + self._integral - self.kd_fwd * d))
+        yaw_rate = max(-MAX_YAW_RATE, min(MAX_YAW_RATE, self.k_yaw * ex))
+        return VelocityCommand(forward, 0.0, down, yaw_rate)
+
+
+class RandomPolicy:
+    """Uniformly random discrete actions (a floor for the learned policy)."""
+
+    def __init__(self, seed: int = 0) -> None:
+        self.rng = np.random.default_rng(seed)
+
+    def action(self) -> int:
+        return int(self.rng.integers(len(FlightAction)))

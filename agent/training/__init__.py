@@ -1,0 +1,1 @@
+"""Training and closed-loop evaluation: the one place where agent, sim and service meet (in one process)."""

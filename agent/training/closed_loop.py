@@ -1,0 +1,162 @@
+"""Closed-loop evaluation: fly a policy against scenarios and seeds, and measure how well it keeps the target in view.
+
+Per scenario and seed: fraction of time the target is in view, mean normalised
+centre error, mean box-size error against the desired box, time to first
+loss, crashes and geofence breaches. Baselines: the PID visual servo, an
+oracle that follows the target's true position (as PX4's Follow-Me does) and
+random actions.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from agent.flight import VelocityCommand
+from agent.policies import PidVisualServo, RandomPolicy
+from agent.training.env import STANDOFF_PITCH_DEG, EnvConfig, TrackingEnv, telemetry_of
+from service.autopilot import OffboardFrame, OffboardSetpoint
+
+POLICIES = ("pid", "oracle", "random")
+
+
+@dataclass
+class RunTrace:
+    scenario: str
+    seed: int
+    policy: str
+    times: list[float] = field(default_factory=list)
+    drone: list[tuple[float, float, float]] = field(default_factory=list)
+    target: list[tuple[float, float]] = field(default_factory=list)
+    centre_error: list[float] = field(default_factory=list)  # NaN when not in view
+    size_error: list[float] = field(default_factory=list)
+    in_view: list[bool] = field(default_factory=list)
+    crashed: bool = False
+    geofence_breach: bool = False
+
+    def metrics(self) -> dict:
+        in_view = np.array(self.in_view, bool)
+        ce = np.array(self.centre_error, float)
+        se = np.array(self.size_error, float)
+        first_loss = next((t for t, v in zip(self.times, self.in_view) if not v), None)
+        return {
+            "in_view_fraction": float(in_view.mean()) if len(in_view) else 0.0,
+            "mean_center_error": float(np.nanmean(ce)) if np.isfinite(ce).any() else None,
+            "box_size_error": float(np.nanmean(se)) if np.isfinite(se).any() else None,
+            "time_to_first_loss_s": first_loss,
+            "crashes": int(self.crashed),
+            "geofence_breaches": int(self.geofence_breach),
+            "duration_s": self.times[-1] if self.times else 0.0,
+        }
+
+
+def _errors(box, env: TrackingEnv) -> tuple[float, float]:
+    w, h = env.width, env.height
+    x, y, bw, bh = box
+    centre = math.hypot((x + bw / 2 - w / 2) / (w / 2), (y + bh / 2 - h / 2) / (h / 2)) / math.sqrt(2)
+    dw, dh = env.config.reward.desired_size
+    size = abs(math.sqrt(bw * bh) / math.sqrt(dw * w * dh * h) - 1.0)
+    return centre, size
+
+
+def oracle_setpoint(env: TrackingEnv) -> OffboardSetpoint:
+    """Follow-Me: hold the standoff behind the true target, facing it (privileged: simulation only)."""
+    sim = env.sim
+    t = next(t for t in sim.world.target_states() if t.id == sim.scenario.primary_target)
+    s = sim.vehicle.state()
+    ahead = env.config.altitude_m / math.tan(math.radians(-STANDOFF_PITCH_DEG))
+    bearing = math.atan2(t.east - s.position[1], t.north - s.position[0])
+    return OffboardSetpoint(
+        OffboardFrame.LOCAL_NED,
+        position=(t.north - ahead * math.cos(bearing), t.east - ahead * math.sin(bearing), -env.config.altitude_m),
+        yaw=bearing,
+    )
+
+
+def run_episode(policy: str, scenario: str, seed: int, duration_s: float = 60.0, tracker: str = "kcf") -> RunTrace:
+    if policy not in POLICIES:
+        raise ValueError(f"unknown policy {policy!r}; known: {', '.join(POLICIES)}")
+    env = TrackingEnv(EnvConfig(scenario=scenario, tracker=tracker, episode_s=duration_s))
+    trace = RunTrace(scenario, seed, policy)
+    try:
+        env.reset(seed=seed)
+        pid = PidVisualServo(env.width, env.height, env.config.altitude_m)
+        rnd = RandomPolicy(seed)
+        while True:
+            if policy == "pid":
+                command = pid.act(env.box, env.confidence, telemetry_of(env.sim))
+            elif policy == "oracle":
+                command = oracle_setpoint(env)
+            else:
+                command = env.command.apply(rnd.action())
+            _, truth = env.advance(command)
+            _, _, terminated, truncated, info = env.outcome(truth)
+            trace.times.append(info["time_s"])
+            trace.drone.append(info["drone"])
+            trace.target.append(info["target"])
+            trace.in_view.append(bool(info["in_view"]))
+            if info["in_view"]:
+                ce, se = _errors(truth.box, env)
+            else:
+                ce = se = float("nan")
+            trace.centre_error.append(ce)
+            trace.size_error.append(se)
+            trace.crashed |= info["crashed"]
+            trace.geofence_breach |= info["geofence_breach"]
+            # a lost target ends a training episode, but evaluation flies on to the time limit
+            if truncated or info["crashed"] or info["geofence_breach"]:
+                break
+    finally:
+        env.close()
+    return trace
+
+
+def summarise(traces: list[RunTrace]) -> dict:
+    runs = {f"{t.scenario}/seed{t.seed}": t.metrics() for t in traces}
+    keys = ("in_view_fraction", "mean_center_error", "box_size_error", "time_to_first_loss_s")
+    overall = {}
+    for k in keys:
+        vals = [r[k] for r in runs.values() if r[k] is not None]
+        overall[k] = float(np.mean(vals)) if vals else None
+    overall["crashes"] = sum(r["crashes"] for r in runs.values())
+    overall["geofence_breaches"] = sum(r["geofence_breaches"] for r in runs.values())
+    per_scenario = {}
+    for sc in sorted({t.scenario for t in traces}):
+        sub = [t.metrics() for t in traces if t.scenario == sc]
+        per_scenario[sc] = {k: (float(np.mean([r[k] for r in sub if r[k] is not None])) if any(r[k] is not None for r in sub) else None) for k in keys}
+    return {"overall": overall, "per_scenario": per_scenario, "runs": runs}
+
+
+def plot_traces(traces: list[RunTrace], folder) -> list:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    folder.mkdir(parents=True, exist_ok=True)
+    out = []
+    for t in traces:
+        fig, (ax1, ax2) = plt.subplots(1, 2, figsize=(11, 4.5), dpi=90)
+        d = np.array(t.drone)
+        g = np.array(t.target)
+        ax1.plot(d[:, 1], d[:, 0], label="drone")
+        ax1.plot(g[:, 1], g[:, 0], label="target")
+        ax1.set_xlabel("east (m)")
+        ax1.set_ylabel("north (m)")
+        ax1.set_aspect("equal", adjustable="datalim")
+        ax1.legend()
+        ax1.set_title(f"{t.policy}: {t.scenario} seed {t.seed} (top-down)")
+        ax2.plot(t.times, t.centre_error, label="normalised centre error")
+        ax2.plot(t.times, t.size_error, label="box-size error")
+        ax2.set_xlabel("time (s)")
+        ax2.set_ylim(0, 1.5)
+        ax2.legend()
+        ax2.set_title(f"in view {np.mean(t.in_view):.0%}")
+        fig.tight_layout()
+        path = folder / f"{t.policy}_{t.scenario}_seed{t.seed}.png"
+        fig.savefig(path)
+        plt.close(fig)
+        out.append(path)
+    return out

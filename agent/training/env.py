@@ -1,0 +1,211 @@
+"""A Gymnasium environment over the in-process SITL in lockstep: the flight agent's training ground.
+
+Each step is one camera frame (30 Hz of sim time): the action changes the
+body-frame velocity the agent streams through the autopilot's offboard
+interface (the same `set_offboard_setpoint` that MAVLink's
+SET_POSITION_TARGET_LOCAL_NED reaches), the simulation runs until the next
+frame, the tracking unit updates its box, and the observation is built from
+that box and telemetry only. Ground truth is used for the reward and the
+episode's end, never in the observation.
+
+Reset flies the setup a pilot would: take off, fly behind the scenario's
+primary target (the targets wait meanwhile) and select it, which initialises
+the tracker on its box.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import gymnasium as gym
+import numpy as np
+
+from agent.flight import (
+    N_FLIGHT_ACTIONS,
+    OBS_LIMIT,
+    ObservationBuilder,
+    RewardConfig,
+    Telemetry,
+    VelocityCommand,
+    reward,
+)
+from agent.trackers import Tracker, make_tracker
+from service.autopilot import OffboardFrame, OffboardSetpoint
+from service.config import SitlConfig
+from service.modes import FlightMode
+from service.sitl import Sitl
+from sim.scenario import Scenario, load_scenario
+
+STANDOFF_PITCH_DEG = -60.0
+
+
+@dataclass(frozen=True)
+class EnvConfig:
+    scenario: str = "car-turns"
+    tracker: str = "kcf"
+    episode_s: float = 60.0
+    altitude_m: float = 25.0
+    lost_timeout_s: float = 3.0
+    min_visible: float = 0.2  # truth visible fraction that counts as "in view"
+    reward: RewardConfig = RewardConfig()
+
+
+def telemetry_of(sim: Sitl) -> Telemetry:
+    s = sim.autopilot.state
+    assert s is not None
+    return Telemetry(s.velocity, -s.position[2], s.euler[0], s.euler[1], s.euler[2], s.rates[2])
+
+
+class TrackingEnv(gym.Env):
+    """Keep the primary target in view with discrete velocity changes."""
+
+    metadata = {"render_modes": ["rgb_array"], "render_fps": 30}
+
+    def __init__(self, config: EnvConfig = EnvConfig(), render_mode: str | None = None) -> None:
+        self.config = config
+        self.render_mode = render_mode
+        self.base_scenario: Scenario = load_scenario(config.scenario)
+        if self.base_scenario.primary_target is None:
+            raise ValueError(f"scenario {self.base_scenario.name} names no primary_target to track")
+        cam = self.base_scenario.camera
+        self.width, self.height = cam.width, cam.height
+        self.observation_space = gym.spaces.Box(-OBS_LIMIT, OBS_LIMIT, (ObservationBuilder.SIZE,), np.float32)
+        self.action_space = gym.spaces.Discrete(N_FLIGHT_ACTIONS)
+        self.sim: Sitl | None = None
+        self.tracker: Tracker | None = None
+        self._obs = ObservationBuilder(self.width, self.height)
+        self.command = VelocityCommand()
+
+    # ------------------------------------------------------------------ set-up
+
+    def reset(self, *, seed: int | None = None, options: dict | None = None):
+        super().reset(seed=seed)
+        world_seed = int(self.np_random.integers(0, 2**31 - 1)) if seed is None else seed
+        scenario = self.base_scenario.model_copy(update={"seed": world_seed})
+        if self.sim is not None:
+            self.sim.close()
+        self.sim = Sitl(SitlConfig(params_file=None, seed=world_seed), with_mavlink=False, with_zenoh=False,
+                        scenario=scenario)
+        self._fly_to_start()
+        frame = self.sim.capture()
+        truth = self._truth(frame)
+        if truth is None or truth.box is None:
+            raise RuntimeError(f"{scenario.name} seed {world_seed}: the target is not in view after set-up")
+        self.tracker = make_tracker(self.config.tracker)
+        self.tracker.init(frame.image, truth.box)
+        self.box, self.confidence = truth.box, 1.0
+        self.command = VelocityCommand()
+        self._stream()
+        self.sim.world_paused = False
+        self._obs.reset()
+        self.t0 = self.sim.time_s
+        self.last_in_view = self.sim.time_s
+        self.lost_since: float | None = None
+        self.frame = frame
+        return self._obs(self.box, self.confidence, telemetry_of(self.sim), self.command), self._info(truth)
+
+    def _fly_to_start(self) -> None:
+        sim = self.sim
+        ap = sim.autopilot
+        sim.world_paused = True
+        sim.gimbal.set_target(math.radians(STANDOFF_PITCH_DEG), 0.0)
+        ap.params.set("MIS_TAKEOFF_ALT", self.config.altitude_m)
+        ap.arm()
+        ap.takeoff()
+        for _ in range(int(30 * sim.clock.rate_hz)):
+            sim.step()
+            if ap.mode is FlightMode.HOLD:
+                break
+        target = next(t for t in sim.world.target_states() if t.id == sim.scenario.primary_target)
+        ahead = self.config.altitude_m / math.tan(math.radians(-STANDOFF_PITCH_DEG))
+        goal = (target.north - ahead * math.cos(target.yaw), target.east - ahead * math.sin(target.yaw),
+                -self.config.altitude_m)
+        sp = OffboardSetpoint(OffboardFrame.LOCAL_NED, position=goal, yaw=target.yaw)
+        ap.set_offboard_setpoint(sp)
+        ap.set_mode(FlightMode.OFFBOARD)
+        for i in range(int(60 * sim.clock.rate_hz)):
+            if i % 25 == 0:
+                ap.set_offboard_setpoint(sp)
+            sim.step()
+            s = sim.vehicle.state()
+            if math.dist(s.position, goal) < 0.5 and math.hypot(*s.velocity[:2]) < 0.3 and i > 250:
+                break
+
+    # ------------------------------------------------------------------ the loop
+
+    def _stream(self, setpoint: OffboardSetpoint | None = None) -> None:
+        c = self.command
+        self.sim.autopilot.set_offboard_setpoint(
+            setpoint or OffboardSetpoint(OffboardFrame.BODY_NED, velocity=(c.forward, c.right, c.down), yaw_rate=c.yaw_rate)
+        )
+
+    def _truth(self, frame):
+        return next((t for t in frame.truths if t.id == self.sim.scenario.primary_target), None)
+
+    def advance(self, command: VelocityCommand | OffboardSetpoint):
+        """Fly `command` until the next camera frame; returns (frame, truth). Used by step and by baselines.
+
+        A VelocityCommand is what the agent streams; an OffboardSetpoint lets the
+        oracle baseline fly positions as PX4's Follow-Me would.
+        """
+        if isinstance(command, VelocityCommand):
+            self.command = command
+            self._stream()
+        else:
+            self._stream(command)
+        sim = self.sim
+        last = sim.frame.time_us if sim.frame else -1
+        for _ in range(int(sim.clock.rate_hz)):
+            sim.step()
+            if sim.frame is not None and sim.frame.time_us != last:
+                break
+        frame = sim.frame
+        box, conf = self.tracker.update(frame.image)
+        self.box, self.confidence = (box if conf > 0 else None), conf
+        self.frame = frame
+        return frame, self._truth(frame)
+
+    def step(self, action: int):
+        frame, truth = self.advance(self.command.apply(int(action)))
+        return self.outcome(truth)
+
+    def outcome(self, truth):
+        """(observation, reward, terminated, truncated, info) for the frame just flown to."""
+        sim, cfg = self.sim, self.config
+        visible = truth is not None and truth.box is not None and truth.visible_fraction >= cfg.min_visible
+        now = sim.time_s
+        if visible:
+            self.lost_since = None
+        elif self.lost_since is None:
+            self.lost_since = now
+        r = reward(truth.box if visible else None, self.width, self.height, cfg.reward)
+        s = sim.vehicle.state()
+        crashed = (not sim.autopilot.armed) or -s.position[2] < 1.0
+        fenced = sim.autopilot.fence_breached
+        lost = self.lost_since is not None and now - self.lost_since > cfg.lost_timeout_s
+        terminated = crashed or fenced or lost
+        truncated = now - self.t0 >= cfg.episode_s
+        obs = self._obs(self.box, self.confidence, telemetry_of(sim), self.command)
+        info = self._info(truth)
+        info.update(crashed=crashed, geofence_breach=fenced, lost=lost, in_view=visible)
+        return obs, r, terminated, truncated, info
+
+    def _info(self, truth) -> dict:
+        s = self.sim.vehicle.state()
+        target = next(t for t in self.sim.world.target_states() if t.id == self.sim.scenario.primary_target)
+        return {
+            "time_s": self.sim.time_s - getattr(self, "t0", self.sim.time_s),
+            "truth_box": truth.box if truth else None,
+            "visible_fraction": truth.visible_fraction if truth else 0.0,
+            "drone": (s.position[0], s.position[1], -s.position[2]),
+            "target": (target.north, target.east),
+        }
+
+    def render(self):
+        return None if self.frame is None else self.frame.image[..., ::-1].copy()
+
+    def close(self) -> None:
+        if self.sim is not None:
+            self.sim.close()
+            self.sim = None

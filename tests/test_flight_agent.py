@@ -1,0 +1,111 @@
+"""The flight agent's observation, actions, reward and training environment; closed-loop evaluation."""
+
+from __future__ import annotations
+
+import json
+import math
+
+import numpy as np
+import pytest
+from gymnasium.utils.env_checker import check_env
+from typer.testing import CliRunner
+
+from agent.flight import (
+    HISTORY,
+    FlightAction,
+    ObservationBuilder,
+    RewardConfig,
+    Telemetry,
+    VelocityCommand,
+    box_features,
+    reward,
+)
+from skytrack.cli import app
+
+W, H = 640, 480
+
+
+def test_reward_on_hand_made_cases():
+    cfg = RewardConfig()
+    dw, dh = cfg.desired_size[0] * W, cfg.desired_size[1] * H
+    perfect = (W / 2 - dw / 2, H / 2 - dh / 2, dw, dh)
+    assert reward(perfect, W, H) == pytest.approx(cfg.w_centre + cfg.w_iou + cfg.w_inside)
+    corner = (0, 0, dw, dh)
+    assert reward(corner, W, H) < 0
+    assert reward(None, W, H) == -1.0
+    # same size, nearer the centre: more reward; always within [-1, 1]
+    assert reward((W / 2, H / 2, dw, dh), W, H) > reward((W / 2 + 150, H / 2, dw, dh), W, H)
+    for box in [(0, 0, 1, 1), (-1e4, -1e4, 1e5, 1e5), (W / 2 - 5, H / 2 - 5, 10, 10)]:
+        assert -1.0 <= reward(box, W, H) <= 1.0
+
+
+def test_velocity_actions_change_by_a_quarter_and_clip():
+    c = VelocityCommand()
+    c = c.apply(FlightAction.FORWARD).apply(FlightAction.FORWARD).apply(FlightAction.LEFT).apply(FlightAction.UP)
+    assert (c.forward, c.right, c.down) == (0.5, -0.25, -0.25)
+    for _ in range(200):
+        c = c.apply(FlightAction.FORWARD)
+    assert c.forward == 12.0
+    assert c.apply(FlightAction.HOLD) == c
+
+
+def test_observation_has_history_telemetry_and_no_truth():
+    assert box_features(None, 0.0, W, H).tolist() == [0, 0, 0, 0, 0, 1]
+    f = box_features((W / 2 - 10, H / 2 - 10, 20, 20), 0.8, W, H)
+    assert f[:2] == pytest.approx([0, 0]) and f[4] == pytest.approx(0.8)
+    build = ObservationBuilder(W, H)
+    tel = Telemetry((1.0, 0.0, 0.0), 20.0, 0.0, 0.0, math.pi / 2, 0.0)
+    obs1 = build((0, 0, 10, 10), 1.0, tel, VelocityCommand())
+    obs2 = build((W - 10, H - 10, 10, 10), 1.0, tel, VelocityCommand(forward=6.0))
+    assert obs1.shape == obs2.shape == (ObservationBuilder.SIZE,)
+    assert obs2[0] > 0.9 and obs2[6] < -0.9  # newest box first, the previous one after it
+    # flying north while facing east: body velocity is to the left (-right)
+    tel_at = 6 * HISTORY
+    assert obs2[tel_at] == pytest.approx(0.0, abs=1e-6) and obs2[tel_at + 1] == pytest.approx(-1.0 / 12.0)
+    assert obs2[-4] == pytest.approx(0.5)
+
+
+@pytest.fixture(scope="module")
+def env():
+    from agent.training.env import EnvConfig, TrackingEnv
+
+    e = TrackingEnv(EnvConfig(scenario="car-straight", episode_s=3.0))
+    yield e
+    e.close()
+
+
+def test_gymnasium_check_env_passes(env):
+    check_env(env, skip_render_check=True)
+
+
+def test_episode_steps_and_truncates(env):
+    obs, info = env.reset(seed=3)
+    assert env.observation_space.contains(obs) and info["visible_fraction"] > 0.5
+    rewards, done = [], False
+    for _ in range(200):
+        obs, r, terminated, truncated, info = env.step(FlightAction.HOLD)
+        rewards.append(r)
+        if terminated or truncated:
+            done = True
+            break
+    assert done and truncated and not info["crashed"]
+    assert all(-1.0 <= r <= 1.0 for r in rewards) and len(rewards) >= 80
+
+
+def test_closed_loop_command_writes_json_and_plots(tmp_path):
+    out = tmp_path / "cl.json"
+    r = CliRunner().invoke(app, ["eval", "closed-loop", "--scenario", "car-straight", "--seed", "1", "--policy", "oracle",
+                                 "--duration", "4", "--json", str(out), "--plots", str(tmp_path / "plots")])
+    assert r.exit_code == 0, r.output
+    report = json.loads(out.read_text())
+    o = report["overall"]
+    for key in ("in_view_fraction", "mean_center_error", "box_size_error", "time_to_first_loss_s", "crashes", "geofence_breaches"):
+        assert key in o
+    assert o["in_view_fraction"] > 0.9 and o["crashes"] == 0
+    assert "car-straight/seed1" in report["runs"]
+    assert list((tmp_path / "plots").glob("*.png"))
+
+
+def test_closed_loop_refuses_unknown_policy():
+    r = CliRunner().invoke(app, ["eval", "closed-loop", "--policy", "bogus"])
+    assert r.exit_code == 2 and "unknown policy" in r.output
