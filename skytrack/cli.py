@@ -4,7 +4,8 @@
     skytrack demo    start the SITL and fly the MAVSDK demonstration against it
     skytrack view    the live camera in a browser, truth and track drawn on top
     skytrack probe   subscribe to the camera and print what arrives
-    skytrack eval    evaluate trackers on OTB / UAV123 / VisDrone sequences
+    skytrack eval    evaluate trackers (OTB / UAV123 / VisDrone) and flight policies (closed loop)
+    skytrack train   deep Q-learning of the flight policy in the simulator
     skytrack bench   benchmarks: lockstep, render, latency, cpu
 """
 
@@ -293,6 +294,41 @@ def eval_closed_loop(
     if plots:
         for p in plot_traces(traces, plots):
             console.print(f"plot: {p}")
+
+
+@app.command()
+def train(
+    run_dir: Path = typer.Option(Path("runs/train"), help="TensorBoard events, episodes.csv, checkpoints, plots, weights."),
+    scenario: list[str] = typer.Option(["car-straight", "car-turns"], help="Scenario the environments cycle through (repeatable)."),
+    tracker: str = typer.Option("kcf", help="Tracking unit the agent sees through."),
+    total_timesteps: int = typer.Option(200_000, help="Environment steps (camera frames) over all environments."),
+    num_envs: int = typer.Option(2, help="Environments in parallel (one process each when more than one)."),
+    episode_s: float = typer.Option(60.0, help="Episode time limit, s of sim time."),
+    seed: int = typer.Option(1, help="Seeds Python, NumPy, torch and the worlds."),
+    learning_rate: float = typer.Option(5e-4, help="Adam learning rate."),
+    buffer_size: int = typer.Option(100_000, help="Replay memory capacity, steps."),
+    seq_len: int = typer.Option(16, help="Length of replayed sequences."),
+    batch_size: int = typer.Option(32, help="Sequences per gradient step."),
+    learning_starts: int = typer.Option(5_000, help="Steps before learning starts."),
+    target_network_frequency: int = typer.Option(2_000, help="Steps between target-network syncs."),
+    exploration_fraction: float = typer.Option(0.5, help="Fraction of the run over which epsilon falls to its end value."),
+    double_dqn: bool = typer.Option(False, help="Double DQN targets."),
+    checkpoint_every: int = typer.Option(20_000, help="Steps between checkpoints."),
+    resume: Optional[Path] = typer.Option(None, help="Checkpoint to resume from."),
+) -> None:
+    """Train the flight policy with deep Q-learning in the lockstep simulator (see agent/training/dqn.py)."""
+    from agent.training.dqn import Args, train as run_training
+
+    if resume is not None and not resume.is_file():
+        _fail(f"checkpoint {resume} does not exist")
+    args = Args(run_dir=run_dir, scenarios=tuple(scenario), tracker=tracker, total_timesteps=total_timesteps,
+                num_envs=num_envs, episode_s=episode_s, seed=seed, learning_rate=learning_rate,
+                buffer_size=buffer_size, seq_len=seq_len, batch_size=batch_size, learning_starts=learning_starts,
+                target_network_frequency=target_network_frequency, exploration_fraction=exploration_fraction,
+                double_dqn=double_dqn, checkpoint_every=checkpoint_every, resume=resume)
+    result = run_training(args)
+    print(f"trained {result['global_step']} steps, {result['episodes']} episodes, {result['sps']:.0f} steps/s; "
+          f"weights {result['weights']}")
 
 
 bench_app = typer.Typer(help="Benchmarks that print figures (see README: Benchmarks).", no_args_is_help=True)

@@ -1,0 +1,71 @@
+"""The flight DQN: network shape, sequence replay memory, and a tiny training run with checkpoint and resume."""
+
+from __future__ import annotations
+
+import csv
+
+import numpy as np
+import pytest
+import torch
+from typer.testing import CliRunner
+
+from agent.flight import N_FLIGHT_ACTIONS, ObservationBuilder
+from agent.qnet import RecurrentQNetwork
+from agent.replay import SequenceReplayMemory
+from agent.training.dqn import linear_schedule
+from skytrack.cli import app
+
+
+def test_network_is_lstm64_dense32_q():
+    q = RecurrentQNetwork(ObservationBuilder.SIZE, N_FLIGHT_ACTIONS)
+    assert q.lstm.hidden_size == 64
+    assert [m.out_features for m in q.head if isinstance(m, torch.nn.Linear)] == [32, N_FLIGHT_ACTIONS]
+    out, (h, c) = q(torch.zeros(3, 5, ObservationBuilder.SIZE))
+    assert out.shape == (3, 5, N_FLIGHT_ACTIONS) and h.shape == (1, 3, 64)
+    # (1 - done) resets the state: a done env starts from zeros again
+    state = (torch.ones(1, 2, 64), torch.ones(1, 2, 64))
+    q1, _ = q.step(torch.zeros(2, ObservationBuilder.SIZE), state, torch.tensor([1.0, 0.0]))
+    q0, _ = q.step(torch.zeros(2, ObservationBuilder.SIZE), q.initial_state(2), torch.zeros(2))
+    assert torch.allclose(q1[0], q0[0]) and not torch.allclose(q1[1], q0[1])
+
+
+def test_replay_memory_sequences_masks_and_clipping():
+    m = SequenceReplayMemory(capacity=40, obs_size=2, seq_len=4, n_streams=2, seed=0)
+    for t in range(30):
+        for s in range(2):
+            m.add(s, [s, t], t % 3, 5.0 if t % 2 else -5.0, [s, t + 1], done=(t == 10), terminal=(t == 10))
+    assert len(m) == 40  # 20 per stream, oldest overwritten
+    b = m.sample(64)
+    assert b["obs"].shape == (64, 4, 2) and set(np.unique(b["rewards"])) <= {-1.0, 1.0}
+    for obs, mask in zip(b["obs"], b["mask"]):
+        assert len(set(obs[:, 0])) == 1  # one environment's stream per window
+        t = obs[:, 1]
+        assert np.all(np.diff(t) == 1)  # consecutive steps, never across the write head
+        if 10 in t[:-1]:
+            after = np.nonzero(t > 10)[0]
+            assert mask[after].sum() == 0 and mask[t <= 10].all()
+
+
+def test_epsilon_schedule():
+    assert linear_schedule(1.0, 0.05, 100, 0) == 1.0
+    assert linear_schedule(1.0, 0.05, 100, 50) == pytest.approx(0.525)
+    assert linear_schedule(1.0, 0.05, 100, 1000) == 0.05
+
+
+def test_training_smoke_checkpoint_and_resume(tmp_path):
+    common = ["train", "--run-dir", str(tmp_path), "--scenario", "car-straight", "--num-envs", "1", "--episode-s", "3",
+              "--learning-starts", "60", "--buffer-size", "500", "--seq-len", "8", "--batch-size", "4",
+              "--target-network-frequency", "50", "--checkpoint-every", "100"]
+    r = CliRunner().invoke(app, common + ["--total-timesteps", "205"])
+    assert r.exit_code == 0, r.output
+    assert (tmp_path / "flight_dqn.pt").exists()
+    for fig in ("figure6_lr_loss.png", "figure7_q_values.png", "figure8_epsilon_memory.png"):
+        assert (tmp_path / "plots" / fig).stat().st_size > 1000
+    rows = list(csv.DictReader(open(tmp_path / "episodes.csv")))
+    assert rows and set(rows[0]) == {"episode", "time_step", "duration_s", "epsilon", "total_reward", "avg_max_q", "avg_loss", "mode"}
+    assert list((tmp_path / "tensorboard").iterdir())
+    ckpts = sorted((tmp_path / "checkpoints").glob("*.pt"))
+    assert ckpts
+    r = CliRunner().invoke(app, common + ["--total-timesteps", "300", "--resume", str(ckpts[-1])])
+    assert r.exit_code == 0, r.output
+    assert "trained 300 steps" in r.output
