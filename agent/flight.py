@@ -42,6 +42,17 @@ class FlightAction(IntEnum):
 
 
 N_FLIGHT_ACTIONS = len(FlightAction)
+_DELTAS = {  # forward, right, down (m/s), yaw rate (rad/s) added by each action
+    FlightAction.HOLD: (0.0, 0.0, 0.0, 0.0),
+    FlightAction.FORWARD: (VEL_STEP, 0.0, 0.0, 0.0),
+    FlightAction.BACK: (-VEL_STEP, 0.0, 0.0, 0.0),
+    FlightAction.RIGHT: (0.0, VEL_STEP, 0.0, 0.0),
+    FlightAction.LEFT: (0.0, -VEL_STEP, 0.0, 0.0),
+    FlightAction.DOWN: (0.0, 0.0, VEL_STEP, 0.0),
+    FlightAction.UP: (0.0, 0.0, -VEL_STEP, 0.0),
+    FlightAction.YAW_RIGHT: (0.0, 0.0, 0.0, YAW_RATE_STEP),
+    FlightAction.YAW_LEFT: (0.0, 0.0, 0.0, -YAW_RATE_STEP),
+}
 
 
 @dataclass
@@ -54,26 +65,12 @@ class VelocityCommand:
     yaw_rate: float = 0.0
 
     def apply(self, action: int) -> "VelocityCommand":
-        a = FlightAction(action)
-        f, r, d, y = self.forward, self.right, self.down, self.yaw_rate
-        if a is FlightAction.FORWARD:
-            f += VEL_STEP
-        elif a is FlightAction.BACK:
-            f -= VEL_STEP
-        elif a is FlightAction.RIGHT:
-            r += VEL_STEP
-        elif a is FlightAction.LEFT:
-            r -= VEL_STEP
-        elif a is FlightAction.DOWN:
-            d += VEL_STEP
-        elif a is FlightAction.UP:
-            d -= VEL_STEP
-        elif a is FlightAction.YAW_RIGHT:
-            y += YAW_RATE_STEP
-        elif a is FlightAction.YAW_LEFT:
-            y -= YAW_RATE_STEP
+        df, dr, dd, dy = _DELTAS[FlightAction(action)]
         clip = lambda v, m: max(-m, min(m, v))  # noqa: E731
-        return VelocityCommand(clip(f, MAX_XY), clip(r, MAX_XY), clip(d, MAX_Z), clip(y, MAX_YAW_RATE))
+        return VelocityCommand(
+            clip(self.forward + df, MAX_XY), clip(self.right + dr, MAX_XY),
+            clip(self.down + dd, MAX_Z), clip(self.yaw_rate + dy, MAX_YAW_RATE),
+        )
 
     def as_array(self) -> np.ndarray:
         return np.array([self.forward / MAX_XY, self.right / MAX_XY, self.down / MAX_Z, self.yaw_rate / MAX_YAW_RATE],
