@@ -12,7 +12,7 @@ from pydantic import BaseModel, ConfigDict, Field, model_validator
 from pydantic_settings import BaseSettings, PydanticBaseSettingsSource, SettingsConfigDict, TomlConfigSettingsSource
 
 from sim.config import VehicleConfig
-from skytrack.zenoh_io import ZenohConfig
+from skytrack.zenoh_io import DEFAULT_ENDPOINT, ZenohConfig
 
 
 class _Model(BaseModel):
@@ -70,7 +70,7 @@ class SitlConfig(BaseSettings):
     world_rate_hz: float = Field(50.0, gt=0, description="Rate the targets and the gimbal move at; must divide the physics rate.")
     vehicle_name: str = Field("vehicle1", pattern=r"^[A-Za-z0-9_-]+$", description="<vehicle> in the Zenoh keys.")
     vehicle: VehicleConfig = Field(default_factory=VehicleConfig)
-    zenoh: ZenohConfig = Field(default_factory=ZenohConfig)
+    zenoh: ZenohConfig = Field(default_factory=lambda: ZenohConfig(listen=[DEFAULT_ENDPOINT]))
     mavlink: MavlinkConfig = Field(default_factory=MavlinkConfig)
     telemetry: TelemetryConfig = Field(default_factory=TelemetryConfig)
 
@@ -105,8 +105,8 @@ class SitlConfig(BaseSettings):
         if toml_file is not None and not toml_file.is_file():
             raise FileNotFoundError(f"config file {toml_file} does not exist")
 
-        class _FromFile(cls):  # type: ignore[misc, valid-type]
-            model_config = SettingsConfigDict(**{**cls.model_config, "toml_file": toml_file})
+        # the same class with the TOML file as a source (named alike, for readable errors)
+        from_file = type(cls.__name__, (cls,), {"model_config": SettingsConfigDict(**{**cls.model_config, "toml_file": toml_file})})
 
         nested: dict[str, Any] = {}
         for key, value in overrides.items():
@@ -117,4 +117,4 @@ class SitlConfig(BaseSettings):
             for part in parents:
                 node = node.setdefault(part, {})
             node[leaf] = value
-        return cls.model_validate(_FromFile(**nested).model_dump())
+        return cls.model_validate(from_file(**nested).model_dump())

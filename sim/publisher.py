@@ -24,7 +24,10 @@ class FramePublisher:
                  camera: str = "cam0", jpeg_quality: int = 80) -> None:
         import zenoh
 
-        self.session = open_session(config)
+        try:
+            self.session = open_session(config)
+        except Exception as exc:  # zenoh.ZError: an endpoint in use, a bad locator
+            raise RuntimeError(f"cannot open Zenoh (listen {config.listen}, connect {config.connect}): {exc}") from None
         drop = zenoh.CongestionControl.DROP
         self.k = intrinsics
         self.rate_hz = rate_hz

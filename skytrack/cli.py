@@ -56,8 +56,10 @@ def sitl(
     camera: Optional[bool] = typer.Option(None, "--camera/--no-camera", help="Render and publish the gimbal camera."),
     zenoh_mode: Optional[str] = typer.Option(None, help="Zenoh mode: peer, client or router (default peer)."),
     zenoh_connect: Optional[list[str]] = typer.Option(None, help="Zenoh endpoint to connect to (repeatable)."),
-    zenoh_listen: Optional[list[str]] = typer.Option(None, help="Zenoh endpoint to listen on (repeatable)."),
-    no_multicast_scouting: bool = typer.Option(False, help="Do not look for Zenoh peers by multicast."),
+    zenoh_listen: Optional[list[str]] = typer.Option(None, help="Zenoh endpoint to listen on (default tcp/127.0.0.1:7447)."),
+    multicast_scouting: Optional[bool] = typer.Option(
+        None, "--multicast-scouting/--no-multicast-scouting", help="Look for Zenoh peers by multicast (default off)."
+    ),
     duration: Optional[float] = typer.Option(None, help="Stop after this many simulated seconds."),
     verbose: bool = typer.Option(False, "--verbose", "-v", help="Log MAVLink handling details."),
 ) -> None:
@@ -93,7 +95,7 @@ def sitl(
             zenoh__mode=zenoh_mode,
             zenoh__connect=zenoh_connect or None,
             zenoh__listen=zenoh_listen or None,
-            zenoh__multicast_scouting=False if no_multicast_scouting else None,
+            zenoh__multicast_scouting=multicast_scouting,
         )
     except (ValidationError, FileNotFoundError, ValueError) as exc:
         _fail(f"bad configuration: {exc}")
@@ -105,6 +107,8 @@ def sitl(
         _fail(f"bad scenario: {exc}")
     except OSError as exc:
         _fail(f"cannot open the MAVLink ports: {exc}")
+    except RuntimeError as exc:
+        _fail(str(exc))
     m = cfg.mavlink
     console.print(
         f"skytrack sitl: UDP {m.gcs_local_port}->{m.target_host}:{m.gcs_port}, "
@@ -146,13 +150,13 @@ def demo(
         print(f"{'flight_log':>22}: {logs[-1]}")
 
 
-def _zenoh(mode, connect, listen, no_multicast_scouting):
-    from skytrack.zenoh_io import ZenohConfig
+def _zenoh(mode, connect, listen, multicast_scouting):
+    from skytrack.zenoh_io import DEFAULT_ENDPOINT, ZenohConfig
 
+    if not connect and not listen and not multicast_scouting:
+        connect = [DEFAULT_ENDPOINT]  # where `skytrack sitl` listens by default
     try:
-        return ZenohConfig(
-            mode=mode, connect=connect or [], listen=listen or [], multicast_scouting=not no_multicast_scouting
-        )
+        return ZenohConfig(mode=mode, connect=connect or [], listen=listen or [], multicast_scouting=multicast_scouting)
     except ValidationError as exc:
         _fail(f"bad Zenoh configuration: {exc}")
 
@@ -166,13 +170,15 @@ def view(
     zenoh_mode: str = typer.Option("peer", help="Zenoh mode: peer, client or router."),
     zenoh_connect: Optional[list[str]] = typer.Option(None, help="Zenoh endpoint to connect to (repeatable)."),
     zenoh_listen: Optional[list[str]] = typer.Option(None, help="Zenoh endpoint to listen on (repeatable)."),
-    no_multicast_scouting: bool = typer.Option(False, help="Do not look for Zenoh peers by multicast."),
+    multicast_scouting: bool = typer.Option(
+        False, "--multicast-scouting/--no-multicast-scouting", help="Look for Zenoh peers by multicast."
+    ),
     duration: Optional[float] = typer.Option(None, help="Stop after this many seconds."),
 ) -> None:
     """Serve the live camera (MJPEG over HTTP) with truth and agent boxes drawn on top."""
     from skytrack.viewer import run
 
-    zc = _zenoh(zenoh_mode, zenoh_connect, zenoh_listen, no_multicast_scouting)
+    zc = _zenoh(zenoh_mode, zenoh_connect, zenoh_listen, multicast_scouting)
     console.print(f"skytrack view: http://{host}:{port}/ (Ctrl-C stops)")
     stats = run(zc, host, port, vehicle, record, duration)
     console.print(f"skytrack view: {stats['frames_received']} frames received, {stats['frames_served']} served"
@@ -187,12 +193,14 @@ def probe(
     zenoh_mode: str = typer.Option("peer", help="Zenoh mode: peer, client or router."),
     zenoh_connect: Optional[list[str]] = typer.Option(None, help="Zenoh endpoint to connect to (repeatable)."),
     zenoh_listen: Optional[list[str]] = typer.Option(None, help="Zenoh endpoint to listen on (repeatable)."),
-    no_multicast_scouting: bool = typer.Option(False, help="Do not look for Zenoh peers by multicast."),
+    multicast_scouting: bool = typer.Option(
+        False, "--multicast-scouting/--no-multicast-scouting", help="Look for Zenoh peers by multicast."
+    ),
 ) -> None:
     """Subscribe to the camera and print one JSON line: frames, rate, header checks, latency."""
     from skytrack.probe import main_json
 
-    zc = _zenoh(zenoh_mode, zenoh_connect, zenoh_listen, no_multicast_scouting)
+    zc = _zenoh(zenoh_mode, zenoh_connect, zenoh_listen, multicast_scouting)
     print(main_json(zenoh=zc, seconds=seconds, vehicle=vehicle, stall_s=stall))
 
 

@@ -10,6 +10,8 @@ import json
 
 from pydantic import BaseModel, ConfigDict, Field, field_validator
 
+DEFAULT_ENDPOINT = "tcp/127.0.0.1:7447"  # the SITL listens here; viewers, probes and agents connect here
+
 
 class ZenohConfig(BaseModel):
     model_config = ConfigDict(extra="forbid")
@@ -17,7 +19,11 @@ class ZenohConfig(BaseModel):
     mode: str = Field("peer", description="Zenoh mode: peer, client or router.")
     connect: list[str] = Field(default_factory=list, description="Endpoints to connect to, e.g. tcp/127.0.0.1:7447.")
     listen: list[str] = Field(default_factory=list, description="Endpoints to listen on, e.g. tcp/0.0.0.0:7447.")
-    multicast_scouting: bool = Field(True, description="Find peers by UDP multicast on the local network.")
+    multicast_scouting: bool = Field(
+        False,
+        description="Find peers by UDP multicast on the local network. Off by default: processes on one "
+        "host meet at the SITL's endpoint (DEFAULT_ENDPOINT), and nothing is sent off the machine.",
+    )
 
     @field_validator("mode")
     @classmethod

@@ -36,6 +36,7 @@ class Rig:
         self.api_local = free_udp_port()
         cfg = SitlConfig(
             params_file=None,
+            camera=False,  # this test is about MAVLink input
             mavlink=MavlinkConfig(gcs_port=free_udp_port(), gcs_local_port=free_udp_port(),
                                   api_port=free_udp_port(), api_local_port=self.api_local, tcp_port=0),
         )

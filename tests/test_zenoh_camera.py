@@ -191,3 +191,16 @@ def test_viewer_draws_truth_and_the_agents_track(sitl_process, tmp_path):
         session.close()
         server.shutdown()
         viewer.close()
+
+
+def test_zenoh_endpoint_in_use_is_a_clear_error(sitl_process):
+    sitl = sitl_process(speed=1.0)
+    time.sleep(3)
+    from tests.conftest import free_udp_port
+
+    ports = [str(free_udp_port()) for _ in range(4)]
+    out = subprocess.run([sys.executable, "-m", "skytrack", "sitl", "--zenoh-listen", sitl.zenoh, "--tcp-port", "0",
+                          "--gcs-port", ports[0], "--api-port", ports[1], "--gcs-local-port", ports[2],
+                          "--api-local-port", ports[3], "--duration", "1", "--run-dir", str(sitl.tmp / "second")],
+                         capture_output=True, text=True, timeout=60, cwd=REPO)
+    assert out.returncode == 2 and "cannot open Zenoh" in out.stderr
