@@ -58,7 +58,9 @@ class SitlConfig(BaseSettings):
         env_prefix="SKYTRACK_", env_nested_delimiter="__", extra="forbid", toml_file=None
     )
 
-    seed: int = Field(0, ge=0, description="Seeds wind gusts, sensor noise and (later) the world.")
+    seed: int = Field(
+        0, ge=0, description="Seeds gusts, sensor noise and the targets' choices (the scenario's seed makes the city)."
+    )
     speed: float = Field(1.0, gt=0, le=1000, description="Real-time factor: 2 runs twice as fast as the wall clock.")
     autopilot_rate_hz: float = Field(250.0, gt=0, description="Autopilot (control loop) rate; must divide the physics rate.")
     run_dir: Path = Field(Path("runs"), description="Folder for flight logs (.tlog).")

@@ -62,7 +62,7 @@ class Sitl:
             updates["noise"] = self.scenario.noise
         vehicle_cfg = vehicle_cfg.model_copy(update=updates)
         self.vehicle = Multicopter(vehicle_cfg, seed=config.seed)
-        self.world = World(self.scenario)
+        self.world = World(self.scenario, episode_seed=config.seed)
         self._world_every = int(round(config.vehicle.physics_rate_hz / config.world_rate_hz))
         self.gimbal = Gimbal(self.scenario.camera)
         self.renderer: Renderer | None = None

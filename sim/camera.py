@@ -180,7 +180,7 @@ class Renderer:
         self.k = Intrinsics.from_config(camera)
         self.lighting = lighting
         self.sun, self.tint = _light(lighting)
-        self.texture = np.clip(city.texture.astype(np.float32) * self.tint, 0, 255).astype(np.uint8)
+        self.texture = cv2.multiply(city.texture, tuple(float(v) for v in self.tint) + (0.0,), dtype=cv2.CV_8U)
         self.sky = tuple(float(v) for v in np.clip(SKY * self.tint, 0, 255))
         self.haze_colour = np.clip(HAZE * self.tint, 0, 255)
         ground_edge = np.clip(np.array([60, 125, 70], np.float32) * self.tint, 0, 255)

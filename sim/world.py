@@ -11,7 +11,8 @@ local NED frame at home, ground at down = 0, and deterministic for a seed.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from collections import OrderedDict
+from dataclasses import dataclass, field, replace
 
 import cv2
 import numpy as np
@@ -66,6 +67,29 @@ class City:
 
     def nearest_line(self, x: float) -> float:
         return float(self.lines[np.argmin(np.abs(self.lines - x))])
+
+
+_CITIES: OrderedDict[tuple[str, int], City] = OrderedDict()
+CITY_CACHE = 4
+
+
+def city_for(spec: WorldSpec, seed: int) -> City:
+    """The city for a spec and seed, built once per process (training resets reuse it).
+
+    Each caller gets its own lists, so editing one world's trees leaves the
+    others alone; the ground texture is shared, read-only.
+    """
+    key = (spec.model_dump_json(), seed)
+    city = _CITIES.get(key)
+    if city is None:
+        city = build_city(spec, seed)
+        city.texture.flags.writeable = False
+        _CITIES[key] = city
+        while len(_CITIES) > CITY_CACHE:
+            _CITIES.popitem(last=False)
+    _CITIES.move_to_end(key)
+    return replace(city, buildings=list(city.buildings), trees=list(city.trees), parking=list(city.parking),
+                   parked=list(city.parked))
 
 
 def build_city(spec: WorldSpec, seed: int) -> City:
@@ -380,13 +404,18 @@ class Target:
 
 
 class World:
-    """City plus targets, stepped at the world rate."""
+    """City plus targets, stepped at the world rate.
 
-    def __init__(self, scenario: Scenario) -> None:
+    The scenario's seed makes the city; `episode_seed`, when given, varies the
+    targets' choices (turns, stops, walks) over the same city.
+    """
+
+    def __init__(self, scenario: Scenario, episode_seed: int | None = None) -> None:
         self.scenario = scenario
-        self.city = build_city(scenario.world, scenario.seed)
+        self.city = city_for(scenario.world, scenario.seed)
+        extra = [] if episode_seed is None else [episode_seed]
         self.targets = [
-            Target(spec, self.city, np.random.default_rng([scenario.seed, 23, i]))
+            Target(spec, self.city, np.random.default_rng([scenario.seed, 23, i, *extra]))
             for i, spec in enumerate(scenario.targets)
         ]
         self.time_s = 0.0

@@ -38,7 +38,7 @@ def _fail(message: str) -> None:
 def sitl(
     config: Optional[Path] = typer.Option(None, "--config", "-c", help="TOML file with any SitlConfig fields."),
     speed: Optional[float] = typer.Option(None, help="Real-time factor (default 1)."),
-    seed: Optional[int] = typer.Option(None, help="Seed for gusts and sensor noise (default 0)."),
+    seed: Optional[int] = typer.Option(None, help="Seed for gusts, sensor noise and the targets' choices (default 0)."),
     wind_north: Optional[float] = typer.Option(None, help="Steady wind towards north, m/s."),
     wind_east: Optional[float] = typer.Option(None, help="Steady wind towards east, m/s."),
     gust: Optional[float] = typer.Option(None, help="Gust standard deviation per axis, m/s."),

@@ -81,17 +81,19 @@ class TrackingEnv(gym.Env):
 
     def reset(self, *, seed: int | None = None, options: dict | None = None):
         super().reset(seed=seed)
-        world_seed = int(self.np_random.integers(0, 2**31 - 1)) if seed is None else seed
-        scenario = self.base_scenario.model_copy(update={"seed": world_seed})
+        # the scenario's seed makes the city (built once per process); the episode's
+        # seed varies the targets' choices, gusts and sensor noise
+        episode_seed = int(self.np_random.integers(0, 2**31 - 1)) if seed is None else seed
+        scenario = self.base_scenario
         if self.sim is not None:
             self.sim.close()
-        self.sim = Sitl(SitlConfig(params_file=None, seed=world_seed), with_mavlink=False, with_zenoh=False,
+        self.sim = Sitl(SitlConfig(params_file=None, seed=episode_seed), with_mavlink=False, with_zenoh=False,
                         scenario=scenario)
         self._fly_to_start()
         frame = self.sim.capture()
         truth = self._truth(frame)
         if truth is None or truth.box is None:
-            raise RuntimeError(f"{scenario.name} seed {world_seed}: the target is not in view after set-up")
+            raise RuntimeError(f"{scenario.name} seed {episode_seed}: the target is not in view after set-up")
         self.tracker = make_tracker(self.config.tracker)
         self.tracker.init(frame.image, truth.box)
         self.box, self.confidence = truth.box, 1.0
