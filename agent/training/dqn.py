@@ -173,6 +173,7 @@ def train(args: Args) -> dict:
     run_dir = Path(args.run_dir)
     (run_dir / "checkpoints").mkdir(parents=True, exist_ok=True)
     seed_everything(args.seed)
+    torch.set_num_threads(1)  # the environments' processes need the other cores more than this small network
     from torch.utils.tensorboard import SummaryWriter
 
     writer = SummaryWriter(str(run_dir / "tensorboard"))
