@@ -294,7 +294,8 @@ class Autopilot:
             self.say(Severity.WARNING, "Takeoff denied: already in air")
             return CommandResult.TEMPORARILY_REJECTED
         self._enter(FlightMode.TAKEOFF)
-        if math.isfinite(altitude_amsl):
+        # as PX4: an altitude below a safe minimum above home (0 or NaN from many clients) means MIS_TAKEOFF_ALT
+        if math.isfinite(altitude_amsl) and altitude_amsl >= self.home.alt_m + 1.0:
             self._takeoff_alt = self.home.alt_m - altitude_amsl
         return CommandResult.ACCEPTED
 

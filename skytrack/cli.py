@@ -305,6 +305,35 @@ def eval_closed_loop(
 
 
 @app.command()
+def agent(
+    mavlink: str = typer.Option("udpin:0.0.0.0:14540", help="Autopilot link: udpin:HOST:PORT, udpout:HOST:PORT, tcp:HOST:PORT or a serial device,baud."),
+    vehicle: str = typer.Option("vehicle1", help="<vehicle> in the Zenoh keys."),
+    tracker: str = typer.Option("csrt", help="Tracking unit: csrt, kcf, mil, nanotrack."),
+    policy: str = typer.Option("pid", help="Flight policy (pid; dqn once trained weights ship)."),
+    altitude: float = typer.Option(25.0, help="Altitude the policy holds, m."),
+    zenoh_mode: str = typer.Option("peer", help="Zenoh mode: peer, client or router."),
+    zenoh_connect: Optional[list[str]] = typer.Option(None, help="Zenoh endpoint to connect to (default tcp/127.0.0.1:7447)."),
+    zenoh_listen: Optional[list[str]] = typer.Option(None, help="Zenoh endpoint to listen on (repeatable)."),
+    multicast_scouting: bool = typer.Option(
+        False, "--multicast-scouting/--no-multicast-scouting", help="Look for Zenoh peers by multicast."
+    ),
+    duration: Optional[float] = typer.Option(None, help="Stop after this many seconds."),
+) -> None:
+    """The companion computer: track what a ground station selects and fly to keep it in view."""
+    from agent.live import AgentConfig, LiveAgent
+
+    zc = _zenoh(zenoh_mode, zenoh_connect, zenoh_listen, multicast_scouting)
+    try:
+        live = LiveAgent(AgentConfig(mavlink=mavlink, zenoh=zc, vehicle=vehicle, tracker=tracker, policy=policy,
+                                     altitude_m=altitude))
+    except (ValueError, RuntimeError) as exc:
+        _fail(str(exc))
+    console.print(f"skytrack agent: MAVLink {mavlink}, camera {vehicle}; waiting for a track command")
+    summary = live.run(duration)
+    print(json.dumps(summary))
+
+
+@app.command()
 def train(
     run_dir: Path = typer.Option(Path("runs/train"), help="TensorBoard events, episodes.csv, checkpoints, plots, weights."),
     scenario: list[str] = typer.Option(["car-straight", "car-turns"], help="Scenario the environments cycle through (repeatable)."),

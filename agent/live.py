@@ -1,0 +1,282 @@
+"""`skytrack agent`: the companion computer, live over MAVLink and Zenoh.
+
+It sees only what a real companion computer sees: camera frames on Zenoh and
+the autopilot over MAVLink (any URL pymavlink takes: `udpin:0.0.0.0:14540`,
+`tcp:HOST:5760`, `/dev/ttyACM0,921600`). A ground station selects the target
+with MAV_CMD_CAMERA_TRACK_RECTANGLE or MAV_CMD_CAMERA_TRACK_POINT (and stops
+with MAV_CMD_CAMERA_STOP_TRACKING) addressed to this camera component; the
+agent acknowledges, reports CAMERA_TRACKING_IMAGE_STATUS, tracks the target
+in every frame, streams body-frame velocity setpoints from its policy, and
+switches the autopilot to OFFBOARD once setpoints flow (as PX4 requires).
+
+Safety: when the pilot switches the autopilot out of OFFBOARD, the agent stops
+commanding until the next track command; on target loss it holds and yaws
+slowly to search; without frames (Zenoh) or autopilot heartbeats (MAVLink)
+for a second it stops commanding (PX4 then holds) and reconnects.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import math
+import os
+import threading
+import time
+from dataclasses import dataclass, field
+
+os.environ.setdefault("MAVLINK20", "1")
+from pymavlink import mavutil  # noqa: E402
+from pymavlink.dialects.v20 import common as M  # noqa: E402
+
+from agent.flight import Telemetry, VelocityCommand  # noqa: E402
+from agent.policies import PidVisualServo  # noqa: E402
+from agent.trackers import make_tracker  # noqa: E402
+from skytrack import wire  # noqa: E402
+from skytrack.zenoh_io import ZenohConfig, open_session  # noqa: E402
+
+log = logging.getLogger("skytrack.agent")
+PX4_OFFBOARD = 6
+SEARCH_YAW_RATE = math.radians(10.0)
+LINK_TIMEOUT_S = 1.5
+FRAME_TIMEOUT_S = 1.0
+LOST_AFTER_S = 1.0
+
+
+@dataclass
+class AgentConfig:
+    mavlink: str = "udpin:0.0.0.0:14540"
+    zenoh: ZenohConfig = field(default_factory=ZenohConfig)
+    vehicle: str = "vehicle1"
+    component_id: int = M.MAV_COMP_ID_CAMERA  # camera-tracking commands are addressed to a camera
+    tracker: str = "csrt"
+    policy: str = "pid"
+    altitude_m: float = 25.0
+    setpoints_before_offboard: int = 5
+
+
+class LiveAgent:
+    def __init__(self, config: AgentConfig) -> None:
+        if config.policy != "pid":
+            raise ValueError(f"policy {config.policy!r} is not available yet; use pid")
+        self.config = config
+        self._frame_lock = threading.Lock()
+        self._frame: tuple[wire.FrameHeader, object] | None = None
+        self._frame_rx = 0.0
+        self.session = open_session(config.zenoh)
+        self._sub = self.session.declare_subscriber(wire.image_key(config.vehicle), self._on_frame)
+        self._track_pub = self.session.declare_publisher(wire.track_key(config.vehicle))
+        self.conn = self._connect()
+        self.tracker = None
+        self.policy: PidVisualServo | None = None
+        self.state = "idle"  # idle | pending | tracking | lost
+        self._request = None  # normalised (x0, y0, x1, y1) from the ground station
+        self.box = None
+        self.confidence = 0.0
+        self.engaged = False
+        self._sent = 0
+        self._we_set_offboard = False
+        self._lost_since: float | None = None
+        self._last_hb_tx = 0.0
+        self._last_status_tx = 0.0
+        self._autopilot_seen = 0.0
+        self.mode = (0, 0)
+        self.telemetry = Telemetry((0.0, 0.0, 0.0), 0.0, 0.0, 0.0, 0.0, 0.0)
+        self.latencies_ms: list[float] = []
+        self._stop = threading.Event()
+
+    # ------------------------------------------------------------------ links
+
+    def _connect(self):
+        return mavutil.mavlink_connection(self.config.mavlink, source_system=1,
+                                          source_component=self.config.component_id, dialect="common",
+                                          autoreconnect=True)
+
+    def _on_frame(self, sample) -> None:
+        try:
+            header, image = wire.decode_frame(sample.payload.to_bytes(), sample.attachment.to_bytes())
+        except (wire.WireError, AttributeError) as exc:
+            log.warning("dropping a frame: %s", exc)
+            return
+        with self._frame_lock:
+            self._frame = (header, image.copy())
+            self._frame_rx = time.monotonic()
+
+    def _take_frame(self):
+        with self._frame_lock:
+            f, self._frame = self._frame, None
+            return f
+
+    # ------------------------------------------------------------------ MAVLink in
+
+    def _poll_mavlink(self) -> None:
+        while True:
+            try:
+                msg = self.conn.recv_match(blocking=False)
+            except Exception as exc:  # a link that broke: reconnect next round
+                log.warning("MAVLink link error: %s", exc)
+                self.conn = self._connect()
+                return
+            if msg is None:
+                return
+            t = msg.get_type()
+            if t == "HEARTBEAT" and msg.get_srcComponent() == 1 and msg.autopilot != M.MAV_AUTOPILOT_INVALID:
+                self._autopilot_seen = time.monotonic()
+                new_mode = ((msg.custom_mode >> 16) & 0xFF, (msg.custom_mode >> 24) & 0xFF)
+                if self.engaged and self.mode[0] == PX4_OFFBOARD and new_mode[0] != PX4_OFFBOARD:
+                    log.info("pilot left OFFBOARD: stop commanding until the next track command")
+                    self._disengage()
+                self.mode = new_mode
+            elif t == "LOCAL_POSITION_NED":
+                tel = self.telemetry
+                self.telemetry = Telemetry((msg.vx, msg.vy, msg.vz), -msg.z, tel.roll, tel.pitch, tel.yaw, tel.yaw_rate)
+            elif t == "ATTITUDE":
+                tel = self.telemetry
+                self.telemetry = Telemetry(tel.velocity_ned, tel.altitude_m, msg.roll, msg.pitch, msg.yaw, msg.yawspeed)
+            elif t == "COMMAND_LONG" and msg.target_component == self.config.component_id:
+                self._on_command(msg)
+
+    def _on_command(self, msg) -> None:
+        c = msg.command
+        result = M.MAV_RESULT_ACCEPTED
+        p = (msg.param1, msg.param2, msg.param3, msg.param4)
+        if c == M.MAV_CMD_CAMERA_TRACK_RECTANGLE:
+            x0, y0, x1, y1 = p
+            if not all(0.0 <= v <= 1.0 for v in p) or x1 <= x0 or y1 <= y0:
+                result = M.MAV_RESULT_DENIED
+            else:
+                self._start((x0, y0, x1, y1))
+        elif c == M.MAV_CMD_CAMERA_TRACK_POINT:
+            x, y, r = p[:3]
+            if not (0.0 <= x <= 1.0 and 0.0 <= y <= 1.0 and 0.0 < r <= 0.5):
+                result = M.MAV_RESULT_DENIED
+            else:
+                self._start((max(0.0, x - r), max(0.0, y - r), min(1.0, x + r), min(1.0, y + r)))
+        elif c == M.MAV_CMD_CAMERA_STOP_TRACKING:
+            self._disengage()
+            self.state = "idle"
+        else:
+            result = M.MAV_RESULT_UNSUPPORTED
+        self.conn.mav.command_ack_send(c, result, 0, 0, msg.get_srcSystem(), msg.get_srcComponent())
+
+    def _start(self, rect) -> None:
+        self._request = rect
+        self.state = "pending"
+        self.engaged = True
+        self._sent = 0
+        self._we_set_offboard = False
+
+    def _disengage(self) -> None:
+        self.engaged = False
+        self._sent = 0
+        self._we_set_offboard = False
+
+    # ------------------------------------------------------------------ the loop
+
+    def step(self) -> None:
+        now = time.monotonic()
+        self._poll_mavlink()
+        if now - self._last_hb_tx > 1.0:
+            self._last_hb_tx = now
+            self.conn.mav.heartbeat_send(M.MAV_TYPE_CAMERA, M.MAV_AUTOPILOT_INVALID, 0, 0, M.MAV_STATE_ACTIVE)
+        link_ok = now - self._autopilot_seen < LINK_TIMEOUT_S
+        frames_ok = now - self._frame_rx < FRAME_TIMEOUT_S
+        frame = self._take_frame()
+        if frame is not None:
+            self._on_new_frame(*frame, command=link_ok and frames_ok)
+        if now - self._last_status_tx > 0.2:
+            self._last_status_tx = now
+            self._send_status(frame[0] if frame else None)
+
+    def _on_new_frame(self, header, image, command: bool) -> None:
+        w, h = header.width, header.height
+        if self.state == "pending" and self._request is not None:
+            x0, y0, x1, y1 = self._request
+            box = (x0 * w, y0 * h, (x1 - x0) * w, (y1 - y0) * h)
+            self.tracker = make_tracker(self.config.tracker)
+            self.tracker.init(image, box)
+            self.policy = PidVisualServo(w, h, self.config.altitude_m)
+            self.box, self.confidence, self.state = box, 1.0, "tracking"
+            self._lost_since = None
+            return
+        if self.state not in ("tracking", "lost"):
+            return
+        box, conf = self.tracker.update(image)
+        now = time.monotonic()
+        if conf > 0:
+            self.box, self.confidence, self.state, self._lost_since = box, conf, "tracking", None
+        else:
+            self._lost_since = self._lost_since or now
+            self.confidence = 0.0
+            if now - self._lost_since > LOST_AFTER_S:
+                self.state = "lost"
+        if self.state == "lost":
+            cmd = VelocityCommand(0.0, 0.0, 0.0, SEARCH_YAW_RATE)  # hold and search
+        else:
+            cmd = self.policy.act(self.box if conf > 0 else None, conf, self.telemetry)
+        self._track_pub.put(json.dumps({"seq": header.seq, "time_us": header.time_us,
+                                        "box": list(self.box) if self.state == "tracking" else None,
+                                        "confidence": self.confidence, "action": self.state}))
+        if command and self.engaged:
+            self._send_setpoint(cmd)
+            self.latencies_ms.append((time.time_ns() - header.publish_ns) / 1e6)
+
+    def _send_setpoint(self, cmd: VelocityCommand) -> None:
+        mask = 0b0000_0101_1100_0111  # velocity + yaw rate (ignore position, acceleration, yaw)
+        self.conn.mav.set_position_target_local_ned_send(
+            0, 1, 1, M.MAV_FRAME_BODY_NED, mask, 0, 0, 0, cmd.forward, cmd.right, cmd.down, 0, 0, 0, 0, cmd.yaw_rate
+        )
+        self._sent += 1
+        if (not self._we_set_offboard and self._sent >= self.config.setpoints_before_offboard
+                and self.mode[0] != PX4_OFFBOARD):
+            self.conn.mav.command_long_send(1, 1, M.MAV_CMD_DO_SET_MODE, 0,
+                                            M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, PX4_OFFBOARD, 0, 0, 0, 0, 0)
+            self._we_set_offboard = True
+            self.mode = (PX4_OFFBOARD, 0)  # expected; the next heartbeat confirms or a pilot overrides
+
+    def _send_status(self, header) -> None:
+        tracking = self.state == "tracking" and self.box is not None and header is not None
+        nan = float("nan")
+        if tracking:
+            x, y, bw, bh = self.box
+            w, h = header.width, header.height
+            args = (M.CAMERA_TRACKING_STATUS_FLAGS_ACTIVE, M.CAMERA_TRACKING_MODE_RECTANGLE, M.CAMERA_TRACKING_TARGET_DATA_IN_STATUS,
+                    (x + bw / 2) / w, (y + bh / 2) / h, nan, x / w, y / h, (x + bw) / w, (y + bh) / h)
+        else:
+            status = M.CAMERA_TRACKING_STATUS_FLAGS_ERROR if self.state == "lost" else M.CAMERA_TRACKING_STATUS_FLAGS_IDLE
+            args = (status, M.CAMERA_TRACKING_MODE_NONE, 0, nan, nan, nan, nan, nan, nan, nan)
+        self.conn.mav.camera_tracking_image_status_send(*args)
+
+    def run(self, duration_s: float | None = None) -> dict:
+        import signal
+
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            signal.signal(sig, lambda *_: self._stop.set())
+        start = time.monotonic()
+        try:
+            while not self._stop.is_set() and (duration_s is None or time.monotonic() - start < duration_s):
+                try:
+                    self.step()
+                except Exception:  # keep the companion computer up; stop commanding until asked again
+                    log.exception("agent step failed; disengaging")
+                    self._disengage()
+                time.sleep(0.002)
+        finally:
+            self.close()
+        return self.summary()
+
+    def summary(self) -> dict:
+        import numpy as np
+
+        lat = np.array(self.latencies_ms) if self.latencies_ms else np.array([float("nan")])
+        return {"setpoints": len(self.latencies_ms), "latency_ms_p50": float(np.percentile(lat, 50)),
+                "latency_ms_p99": float(np.percentile(lat, 99)), "state": self.state}
+
+    def close(self) -> None:
+        try:
+            self._sub.undeclare()
+            self._track_pub.undeclare()
+            self.session.close()
+        except Exception:
+            pass
+        self.conn.close()

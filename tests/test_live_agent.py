@@ -1,0 +1,92 @@
+"""`skytrack agent` and `skytrack sitl` as processes: a ground station selects the target over MAVLink,
+the agent takes OFFBOARD and keeps the car in view; when the pilot takes over, it stops commanding."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+import threading
+import time
+
+import zenoh
+from pymavlink import mavutil
+
+from skytrack import wire
+from skytrack.zenoh_io import ZenohConfig
+from tests.conftest import REPO
+
+M = mavutil.mavlink
+SCENARIO = str(REPO / "tests" / "data" / "car-ahead.toml")
+
+
+class TruthWatch:
+    """The test's own view of the truth (the agent never sees it)."""
+
+    def __init__(self, endpoint: str) -> None:
+        self.session = zenoh.open(ZenohConfig(connect=[endpoint]).to_zenoh())
+        self.latest = None
+        self.log: list[tuple[float, float]] = []  # wall time, visible fraction of the car
+        self._sub = self.session.declare_subscriber(wire.truth_key(), self._on)
+
+    def _on(self, sample) -> None:
+        t = json.loads(sample.payload.to_bytes())["targets"][0]
+        self.latest = t
+        self.log.append((time.monotonic(), t["visible_fraction"] if t["box"] else 0.0))
+
+    def close(self) -> None:
+        self._sub.undeclare()
+        self.session.close()
+
+
+def test_ground_station_selects_target_agent_keeps_it_in_view_and_yields_to_the_pilot(sitl_process, client_for):
+    sitl = sitl_process(speed=1.0, args=["--scenario", SCENARIO])
+    gcs = client_for(f"udpin:127.0.0.1:{sitl.gcs_port}")
+    gcs.wait_ready()
+    agent = subprocess.Popen(
+        [sys.executable, "-m", "skytrack", "agent", "--mavlink", f"udpin:127.0.0.1:{sitl.api_port}",
+         "--zenoh-connect", sitl.zenoh, "--tracker", "csrt", "--altitude", "20", "--duration", "120"],
+        cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+    )
+    output: list[str] = []
+    threading.Thread(target=lambda: output.extend(iter(agent.stdout.readline, "")), daemon=True).start()
+    truth = TruthWatch(sitl.zenoh)
+    try:
+        gcs.mav.param_set_send(1, 1, b"MIS_TAKEOFF_ALT", 20.0, M.MAV_PARAM_TYPE_REAL32)
+        assert gcs.recv("PARAM_VALUE", 3, cond=lambda m: m.param_id == "MIS_TAKEOFF_ALT") is not None
+        assert gcs.command(M.MAV_CMD_COMPONENT_ARM_DISARM, 1) == 0
+        assert gcs.command(M.MAV_CMD_NAV_TAKEOFF) == 0
+        gcs.wait_for(lambda m: m.get_srcComponent() == 1 and m.custom_mode == (4 << 16 | 3 << 24), 30, "hold at 20 m", "HEARTBEAT")
+        end = time.monotonic() + 10
+        while (truth.latest is None or not truth.latest["box"]) and time.monotonic() < end:
+            time.sleep(0.1)
+        x, y, w, h = truth.latest["box"]
+        W, H = 640, 480
+        # the operator draws a rectangle around the car and asks the camera to track it
+        assert gcs.command(M.MAV_CMD_CAMERA_TRACK_RECTANGLE, x / W, y / H, (x + w) / W, (y + h) / H,
+                           target_component=M.MAV_COMP_ID_CAMERA) == 0
+        gcs.wait_for(lambda m: m.get_srcComponent() == 1 and (m.custom_mode >> 16) & 0xFF == 6, 10, "OFFBOARD", "HEARTBEAT")
+        status = gcs.recv("CAMERA_TRACKING_IMAGE_STATUS", 3, cond=lambda m: m.tracking_status == M.CAMERA_TRACKING_STATUS_FLAGS_ACTIVE)
+        assert status is not None and 0 <= status.point_x <= 1
+        start = time.monotonic()
+        time.sleep(15)
+        window = [v for t, v in truth.log if t >= start]
+        in_view = sum(v > 0.2 for v in window) / len(window)
+        print(f"car in view {in_view:.0%} of {len(window)} frames while the agent flew")
+        assert in_view > 0.8
+
+        # the pilot takes over: Hold. The agent must not take OFFBOARD back.
+        assert gcs.set_mode(4, 3) == 0
+        time.sleep(3)
+        gcs.drain()
+        hb = gcs.recv("HEARTBEAT", 3, cond=lambda m: m.get_srcComponent() == 1)
+        assert hb.custom_mode == (4 << 16 | 3 << 24), "the agent took control back from the pilot"
+        # and a bad rectangle is refused
+        assert gcs.command(M.MAV_CMD_CAMERA_TRACK_RECTANGLE, 0.9, 0.9, 0.1, 0.1, target_component=M.MAV_COMP_ID_CAMERA) == M.MAV_RESULT_DENIED
+    finally:
+        truth.close()
+        agent.terminate()
+        agent.wait(timeout=20)
+    summary = json.loads(next(line for line in reversed(output) if line.startswith("{")))
+    print("agent latency frame->setpoint p50 %.1f ms p99 %.1f ms" % (summary["latency_ms_p50"], summary["latency_ms_p99"]))
+    assert summary["setpoints"] > 100
