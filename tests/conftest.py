@@ -130,9 +130,11 @@ class MavClient:
         return None
 
     def drain(self) -> None:
-        """Drop what queued up while nobody read: it is stale."""
-        while self.conn.recv_match(blocking=False) is not None:
-            pass
+        """Read away what queued up while nobody read (it is stale; a full socket buffer drops new replies)."""
+        while (msg := self.conn.recv_match(blocking=False)) is not None:
+            self.last[msg.get_type()] = msg
+            if msg.get_type() == "STATUSTEXT":
+                self.statustexts.append(msg.text)
 
     def heartbeat(self) -> None:
         self.mav.heartbeat_send(mavutil.mavlink.MAV_TYPE_GCS, mavutil.mavlink.MAV_AUTOPILOT_INVALID, 0, 0, 0)
@@ -146,6 +148,7 @@ class MavClient:
         raise TimeoutError("no HEARTBEAT from the SITL")
 
     def command(self, command: int, *params: float, timeout: float = 5.0, target_component: int = 1):
+        self.drain()
         p = list(params) + [0.0] * (7 - len(params))
         self.mav.command_long_send(1, target_component, command, 0, *p)
         ack = self.recv("COMMAND_ACK", timeout, cond=lambda m: m.command == command)
