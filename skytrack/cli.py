@@ -150,6 +150,14 @@ def demo(
         print(f"{'flight_log':>22}: {logs[-1]}")
 
 
+# The Zenoh flags of every client command (view, probe, agent), declared once.
+ZENOH_MODE = typer.Option("peer", help="Zenoh mode: peer, client or router.")
+ZENOH_CONNECT = typer.Option(None, help="Zenoh endpoint to connect to, repeatable (default tcp/127.0.0.1:7447).")
+ZENOH_LISTEN = typer.Option(None, help="Zenoh endpoint to listen on (repeatable).")
+ZENOH_MULTICAST = typer.Option(False, "--multicast-scouting/--no-multicast-scouting",
+                               help="Look for Zenoh peers by multicast (default off).")
+
+
 def _zenoh(mode, connect, listen, multicast_scouting):
     from skytrack.zenoh_io import DEFAULT_ENDPOINT, ZenohConfig
 
@@ -167,12 +175,10 @@ def view(
     host: str = typer.Option("0.0.0.0", help="Address the HTTP server binds to."),
     vehicle: str = typer.Option("vehicle1", help="<vehicle> in the Zenoh keys."),
     record: Optional[Path] = typer.Option(None, help="Also write the annotated frames to this MP4 file."),
-    zenoh_mode: str = typer.Option("peer", help="Zenoh mode: peer, client or router."),
-    zenoh_connect: Optional[list[str]] = typer.Option(None, help="Zenoh endpoint to connect to (repeatable)."),
-    zenoh_listen: Optional[list[str]] = typer.Option(None, help="Zenoh endpoint to listen on (repeatable)."),
-    multicast_scouting: bool = typer.Option(
-        False, "--multicast-scouting/--no-multicast-scouting", help="Look for Zenoh peers by multicast."
-    ),
+    zenoh_mode: str = ZENOH_MODE,
+    zenoh_connect: Optional[list[str]] = ZENOH_CONNECT,
+    zenoh_listen: Optional[list[str]] = ZENOH_LISTEN,
+    multicast_scouting: bool = ZENOH_MULTICAST,
     duration: Optional[float] = typer.Option(None, help="Stop after this many seconds."),
 ) -> None:
     """Serve the live camera (MJPEG over HTTP) with truth and agent boxes drawn on top."""
@@ -190,12 +196,10 @@ def probe(
     seconds: float = typer.Option(5.0, help="How long to listen after the first frame."),
     vehicle: str = typer.Option("vehicle1", help="<vehicle> in the Zenoh keys."),
     stall: float = typer.Option(0.0, help="Sleep this long in the callback per frame (a slow subscriber)."),
-    zenoh_mode: str = typer.Option("peer", help="Zenoh mode: peer, client or router."),
-    zenoh_connect: Optional[list[str]] = typer.Option(None, help="Zenoh endpoint to connect to (repeatable)."),
-    zenoh_listen: Optional[list[str]] = typer.Option(None, help="Zenoh endpoint to listen on (repeatable)."),
-    multicast_scouting: bool = typer.Option(
-        False, "--multicast-scouting/--no-multicast-scouting", help="Look for Zenoh peers by multicast."
-    ),
+    zenoh_mode: str = ZENOH_MODE,
+    zenoh_connect: Optional[list[str]] = ZENOH_CONNECT,
+    zenoh_listen: Optional[list[str]] = ZENOH_LISTEN,
+    multicast_scouting: bool = ZENOH_MULTICAST,
 ) -> None:
     """Subscribe to the camera and print one JSON line: frames, rate, header checks, latency."""
     from skytrack.probe import main_json
@@ -311,12 +315,10 @@ def agent(
     tracker: str = typer.Option("csrt", help="Tracking unit: csrt, kcf, mil, nanotrack."),
     policy: str = typer.Option("pid", help="Flight policy (pid; dqn once trained weights ship)."),
     altitude: float = typer.Option(25.0, help="Altitude the policy holds, m."),
-    zenoh_mode: str = typer.Option("peer", help="Zenoh mode: peer, client or router."),
-    zenoh_connect: Optional[list[str]] = typer.Option(None, help="Zenoh endpoint to connect to (default tcp/127.0.0.1:7447)."),
-    zenoh_listen: Optional[list[str]] = typer.Option(None, help="Zenoh endpoint to listen on (repeatable)."),
-    multicast_scouting: bool = typer.Option(
-        False, "--multicast-scouting/--no-multicast-scouting", help="Look for Zenoh peers by multicast."
-    ),
+    zenoh_mode: str = ZENOH_MODE,
+    zenoh_connect: Optional[list[str]] = ZENOH_CONNECT,
+    zenoh_listen: Optional[list[str]] = ZENOH_LISTEN,
+    multicast_scouting: bool = ZENOH_MULTICAST,
     duration: Optional[float] = typer.Option(None, help="Stop after this many seconds."),
 ) -> None:
     """The companion computer: track what a ground station selects and fly to keep it in view."""
