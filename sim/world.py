@@ -282,7 +282,6 @@ class Target:
         else:
             self.n = ln + (offset if self.n >= ln else -offset)
             self.yaw = math.pi / 2
-        self._walk_axis = "ns" if abs(self.e - le) < abs(self.n - ln) else "ew"
         self._walk_timer = 0.0
         self.speed = self.spec.speed_mps
 

@@ -93,7 +93,7 @@ def test_same_seed_same_frames(name):
         r = Renderer(world.city, sc.lighting, sc.camera, sc.seed)
         g = Gimbal(sc.camera)
         out = []
-        for i in range(5):
+        for _ in range(5):
             world.step(0.5)
             t = world.target_states()[0]
             out.append(r.render(g.pose((t.north - 20, t.east, -25), 0.0), world.target_states())[0])

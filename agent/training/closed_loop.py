@@ -14,7 +14,6 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from agent.flight import VelocityCommand
 from agent.policies import PidVisualServo, RandomPolicy
 from agent.training.env import STANDOFF_PITCH_DEG, EnvConfig, TrackingEnv, telemetry_of
 from service.autopilot import OffboardFrame, OffboardSetpoint
