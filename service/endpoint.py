@@ -150,11 +150,12 @@ class MavlinkEndpoint:
         host = config.target_host
         self.links.append(UdpLink("gcs", (config.bind_host, config.gcs_local_port), (host, config.gcs_port)))
         self.links.append(UdpLink("api", (config.bind_host, config.api_local_port), (host, config.api_port)))
+        self.links.append(UdpLink("onboard", (config.bind_host, config.onboard_local_port), (host, config.onboard_port)))
         for link in self.links:
             self.selector.register(link.sock, selectors.EVENT_READ, link)
         self.tcp: TcpServer | None = None
         if config.tcp_port:
-            self.tcp = TcpServer("tcp", (config.bind_host, config.tcp_port))
+            self.tcp = TcpServer("tcp", (config.bind_host, config.tcp_port), on_drop=self._forget_connection)
             self.links.append(self.tcp)
             self.selector.register(self.tcp.sock, selectors.EVENT_READ, "accept")
 
@@ -222,6 +223,13 @@ class MavlinkEndpoint:
             link.close()
         self.selector.close()
 
+    def _forget_connection(self, conn) -> None:
+        """A TCP client went away (closed, reset, or dropped on a send error): its fd may be reused next."""
+        try:
+            self.selector.unregister(conn)
+        except (KeyError, ValueError, OSError):
+            pass
+
     def poll(self, timeout: float = 0.0) -> int:
         """Read whatever clients sent (waiting up to `timeout` s); returns packets handled."""
         handled = 0
@@ -236,11 +244,6 @@ class MavlinkEndpoint:
                 assert self.tcp is not None
                 conn = data[1]
                 chunks = self.tcp.receive(conn)
-                if conn not in self.tcp.peers:
-                    try:
-                        self.selector.unregister(conn)
-                    except (KeyError, ValueError):
-                        pass
             else:
                 chunks = data.receive()
             for peer, raw in chunks:

@@ -1,7 +1,8 @@
 """MAVLink transports as PX4 SITL lays them out, plus what Docker needs.
 
 A `UdpLink` is bound to a local port and sends to a fixed remote (PX4 SITL:
-18570 -> 14550 for ground stations, 14580 -> 14540 for the offboard API).
+18570 -> 14550 for ground stations, 14580 -> 14540 for the offboard API,
+14280 -> 14030 for the onboard payload: the companion computer).
 Unlike PX4 it also answers any client that sends to it, so a client behind
 Docker's port publishing can connect with `udpout://HOST:14580`. `TcpServer`
 accepts any number of clients on 5760. Every peer has its own parser, and a
@@ -13,6 +14,7 @@ from __future__ import annotations
 import errno
 import socket
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 
 from pymavlink.dialects.v20 import common as mavlink
@@ -92,8 +94,9 @@ class UdpLink:
 
 
 class TcpServer:
-    def __init__(self, name: str, bind: tuple[str, int]) -> None:
+    def __init__(self, name: str, bind: tuple[str, int], on_drop: Callable[[socket.socket], None] | None = None) -> None:
         self.name = name
+        self.on_drop = on_drop  # told before a connection is closed (the endpoint unregisters it from its selector)
         self.sock = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
         self.sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
         self.sock.bind(bind)
@@ -153,7 +156,8 @@ class TcpServer:
                 self.drop(conn)
 
     def drop(self, conn: socket.socket) -> None:
-        self.peers.pop(conn, None)
+        if self.peers.pop(conn, None) is not None and self.on_drop is not None:
+            self.on_drop(conn)
         try:
             conn.close()
         except OSError:
