@@ -1,7 +1,7 @@
 """`skytrack agent`: the companion computer, live over MAVLink and Zenoh.
 
 It sees only what a real companion computer sees: camera frames on Zenoh and
-the autopilot over MAVLink (any URL pymavlink takes: `udpin:0.0.0.0:14540`,
+the autopilot over MAVLink (any URL pymavlink takes: `udpin:0.0.0.0:14030`,
 `tcp:HOST:5760`, `/dev/ttyACM0,921600`). A ground station selects the target
 with MAV_CMD_CAMERA_TRACK_RECTANGLE or MAV_CMD_CAMERA_TRACK_POINT (and stops
 with MAV_CMD_CAMERA_STOP_TRACKING) addressed to this camera component; the
@@ -23,7 +23,9 @@ import math
 import os
 import threading
 import time
+from collections import deque
 from dataclasses import dataclass, field
+from pathlib import Path
 
 os.environ.setdefault("MAVLINK20", "1")
 from pymavlink import mavutil  # noqa: E402
@@ -45,7 +47,7 @@ LOST_AFTER_S = 1.0
 
 @dataclass
 class AgentConfig:
-    mavlink: str = "udpin:0.0.0.0:14540"
+    mavlink: str = "udpin:0.0.0.0:14030"  # PX4 SITL's onboard-payload link (14280 -> 14030)
     zenoh: ZenohConfig = field(default_factory=ZenohConfig)
     vehicle: str = "vehicle1"
     component_id: int = M.MAV_COMP_ID_CAMERA  # camera-tracking commands are addressed to a camera
@@ -53,6 +55,7 @@ class AgentConfig:
     policy: str = "pid"
     altitude_m: float = 25.0
     setpoints_before_offboard: int = 5
+    status_file: Path | None = None  # JSON status once a second (container healthchecks read it)
 
 
 class LiveAgent:
@@ -63,6 +66,8 @@ class LiveAgent:
         self._frame_lock = threading.Lock()
         self._frame: tuple[wire.FrameHeader, object] | None = None
         self._frame_rx = 0.0
+        self.frames_received = 0
+        self._last_status_file = 0.0
         self.session = open_session(config.zenoh)
         self._sub = self.session.declare_subscriber(wire.image_key(config.vehicle), self._on_frame)
         self._track_pub = self.session.declare_publisher(wire.track_key(config.vehicle))
@@ -82,8 +87,11 @@ class LiveAgent:
         self._autopilot_seen = 0.0
         self.mode = (0, 0)
         self.telemetry = Telemetry((0.0, 0.0, 0.0), 0.0, 0.0, 0.0, 0.0, 0.0)
-        self.latencies_ms: list[float] = []
+        self.latencies_ms: deque[float] = deque(maxlen=20000)  # frame published -> setpoint sent, the latest
+        self.setpoints_sent = 0
         self._stop = threading.Event()
+        self._started = time.monotonic()
+        self._frame_size = (0, 0)
 
     # ------------------------------------------------------------------ links
 
@@ -101,6 +109,7 @@ class LiveAgent:
         with self._frame_lock:
             self._frame = (header, image.copy())
             self._frame_rx = time.monotonic()
+            self.frames_received += 1
 
     def _take_frame(self):
         with self._frame_lock:
@@ -155,9 +164,21 @@ class LiveAgent:
         elif c == M.MAV_CMD_CAMERA_STOP_TRACKING:
             self._disengage()
             self.state = "idle"
+        elif c == M.MAV_CMD_REQUEST_MESSAGE and int(p[0]) == M.MAVLINK_MSG_ID_CAMERA_INFORMATION:
+            self.conn.mav.command_ack_send(c, result, 0, 0, msg.get_srcSystem(), msg.get_srcComponent())
+            self._send_camera_information()
+            return
         else:
             result = M.MAV_RESULT_UNSUPPORTED
         self.conn.mav.command_ack_send(c, result, 0, 0, msg.get_srcSystem(), msg.get_srcComponent())
+
+    def _send_camera_information(self) -> None:
+        """What a ground station (MAVSDK's camera plugin, QGroundControl) discovers us by."""
+        flags = M.CAMERA_CAP_FLAGS_HAS_TRACKING_POINT | M.CAMERA_CAP_FLAGS_HAS_TRACKING_RECTANGLE
+        w, h = self._frame_size
+        self.conn.mav.camera_information_send(
+            int((time.monotonic() - self._started) * 1000), list(b"skytrack".ljust(32, b"\0")), list(b"tracking agent".ljust(32, b"\0")),
+            0, float("nan"), float("nan"), float("nan"), w, h, 0, flags, 0, b"", 0, 0)
 
     def _start(self, rect) -> None:
         self._request = rect
@@ -186,10 +207,14 @@ class LiveAgent:
             self._on_new_frame(*frame, command=link_ok and frames_ok)
         if now - self._last_status_tx > 0.2:
             self._last_status_tx = now
-            self._send_status(frame[0] if frame else None)
+            self._send_status()
+        if self.config.status_file is not None and now - self._last_status_file > 1.0:
+            self._last_status_file = now
+            self._write_status_file(now, link_ok)
 
     def _on_new_frame(self, header, image, command: bool) -> None:
         w, h = header.width, header.height
+        self._frame_size = (w, h)
         if self.state == "pending" and self._request is not None:
             x0, y0, x1, y1 = self._request
             box = (x0 * w, y0 * h, (x1 - x0) * w, (y1 - y0) * h)
@@ -220,6 +245,7 @@ class LiveAgent:
         if command and self.engaged:
             self._send_setpoint(cmd)
             self.latencies_ms.append((time.time_ns() - header.publish_ns) / 1e6)
+            self.setpoints_sent += 1
 
     def _send_setpoint(self, cmd: VelocityCommand) -> None:
         mask = 0b0000_0101_1100_0111  # velocity + yaw rate (ignore position, acceleration, yaw)
@@ -234,18 +260,30 @@ class LiveAgent:
             self._we_set_offboard = True
             self.mode = (PX4_OFFBOARD, 0)  # expected; the next heartbeat confirms or a pilot overrides
 
-    def _send_status(self, header) -> None:
-        tracking = self.state == "tracking" and self.box is not None and header is not None
+    def _send_status(self) -> None:
+        w, h = self._frame_size
+        tracking = self.state == "tracking" and self.box is not None and w > 0
         nan = float("nan")
         if tracking:
             x, y, bw, bh = self.box
-            w, h = header.width, header.height
             args = (M.CAMERA_TRACKING_STATUS_FLAGS_ACTIVE, M.CAMERA_TRACKING_MODE_RECTANGLE, M.CAMERA_TRACKING_TARGET_DATA_IN_STATUS,
                     (x + bw / 2) / w, (y + bh / 2) / h, nan, x / w, y / h, (x + bw) / w, (y + bh) / h)
         else:
             status = M.CAMERA_TRACKING_STATUS_FLAGS_ERROR if self.state == "lost" else M.CAMERA_TRACKING_STATUS_FLAGS_IDLE
             args = (status, M.CAMERA_TRACKING_MODE_NONE, 0, nan, nan, nan, nan, nan, nan, nan)
         self.conn.mav.camera_tracking_image_status_send(*args)
+
+    def _write_status_file(self, now: float, link_ok: bool) -> None:
+        status = {"written": time.time(), "frames": self.frames_received,
+                  "last_frame_age_s": now - self._frame_rx if self.frames_received else None,
+                  "autopilot_link": link_ok, "state": self.state, "engaged": self.engaged, **self.summary()}
+        path = self.config.status_file
+        tmp = path.with_name(path.name + ".tmp")
+        try:
+            tmp.write_text(json.dumps(status))
+            tmp.replace(path)  # readers never see half a file
+        except OSError as exc:
+            log.warning("cannot write %s: %s", path, exc)
 
     def run(self, duration_s: float | None = None) -> dict:
         import signal
@@ -269,7 +307,7 @@ class LiveAgent:
         import numpy as np
 
         lat = np.array(self.latencies_ms) if self.latencies_ms else np.array([float("nan")])
-        return {"setpoints": len(self.latencies_ms), "latency_ms_p50": float(np.percentile(lat, 50)),
+        return {"setpoints": self.setpoints_sent, "latency_ms_p50": float(np.percentile(lat, 50)),
                 "latency_ms_p99": float(np.percentile(lat, 99)), "state": self.state}
 
     def close(self) -> None:

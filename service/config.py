@@ -29,6 +29,8 @@ class MavlinkConfig(_Model):
     gcs_local_port: int = Field(18570, ge=1, le=65535, description="Local port of the ground-station link.")
     api_port: int = Field(14540, ge=1, le=65535, description="Offboard-API port the SITL sends to (MAVSDK).")
     api_local_port: int = Field(14580, ge=1, le=65535, description="Local port of the offboard-API link.")
+    onboard_port: int = Field(14030, ge=1, le=65535, description="Onboard-payload port the SITL sends to (companion computer).")
+    onboard_local_port: int = Field(14280, ge=1, le=65535, description="Local port of the onboard-payload link.")
     tcp_port: int = Field(5760, ge=0, le=65535, description="TCP server port (0: no TCP server).")
 
 

@@ -116,6 +116,8 @@ class Sitl:
             if steps % self._world_every == 0:
                 dt = self._world_every * self.clock.dt
                 if not self.world_paused:
+                    if not self.autopilot.landed:
+                        self.world.vehicle_took_off()
                     self.world.step(dt)
                 self.gimbal.step(dt, self.autopilot.state.euler[2] if self.autopilot.state else 0.0)
             if steps % self._ap_every == 0:

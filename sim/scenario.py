@@ -29,6 +29,8 @@ live in `sim/scenarios/*.toml` and are loaded by name.
     colour = [200, 30, 30]               # RGB
     speed_mps = 8
     start = [40, 0]                      # north, east (m); snapped to the road or sidewalk
+    depart = "takeoff"                   # start (default) or takeoff: when it sets off
+    depart_delay_s = 5                   # ... and how long after that
 """
 
 from __future__ import annotations
@@ -36,6 +38,7 @@ from __future__ import annotations
 import tomllib
 from enum import Enum
 from pathlib import Path
+from typing import Literal
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
@@ -72,6 +75,9 @@ class TargetSpec(_Model):
     stop_probability: float = Field(0.3, ge=0.0, le=1.0, description="Road: chance of stopping at a junction.")
     stop_s: tuple[float, float] = Field((2.0, 6.0), description="Road: range of stop durations, s.")
     size_m: tuple[float, float, float] | None = Field(None, description="Length, width, height; default by kind.")
+    depart: Literal["start", "takeoff"] = Field(
+        "start", description="When the target sets off: at the simulation's start or when the vehicle first takes off.")
+    depart_delay_s: float = Field(0.0, ge=0.0, le=3600.0, description="Seconds after `depart` before it moves.")
 
     @model_validator(mode="after")
     def _consistent(self) -> "TargetSpec":

@@ -418,10 +418,21 @@ class World:
             for i, spec in enumerate(scenario.targets)
         ]
         self.time_s = 0.0
+        self.takeoff_time_s: float | None = None  # set by the simulator when the vehicle first leaves the ground
+
+    def vehicle_took_off(self) -> None:
+        if self.takeoff_time_s is None:
+            self.takeoff_time_s = self.time_s
+
+    def _departed(self, t: "Target") -> bool:
+        spec = t.spec
+        since = 0.0 if spec.depart == "start" else self.takeoff_time_s
+        return since is not None and self.time_s >= since + spec.depart_delay_s
 
     def step(self, dt: float) -> None:
         for t in self.targets:
-            t.step(dt)
+            if self._departed(t):
+                t.step(dt)
         self.time_s += dt
 
     def target_states(self) -> list[TargetState]:

@@ -47,6 +47,8 @@ def sitl(
     api_port: Optional[int] = typer.Option(None, help="Offboard-API UDP port to send to (default 14540)."),
     gcs_local_port: Optional[int] = typer.Option(None, help="Local port of the ground-station link (default 18570)."),
     api_local_port: Optional[int] = typer.Option(None, help="Local port of the offboard-API link (default 14580)."),
+    onboard_port: Optional[int] = typer.Option(None, help="Onboard-payload UDP port to send to, the agent's (default 14030)."),
+    onboard_local_port: Optional[int] = typer.Option(None, help="Local port of the onboard-payload link (default 14280)."),
     tcp_port: Optional[int] = typer.Option(None, help="TCP server port, 0 for none (default 5760)."),
     physics_rate: Optional[float] = typer.Option(None, help="Physics rate, Hz (default 250)."),
     autopilot_rate: Optional[float] = typer.Option(None, help="Autopilot rate, Hz (default 250)."),
@@ -89,6 +91,8 @@ def sitl(
             mavlink__api_port=api_port,
             mavlink__gcs_local_port=gcs_local_port,
             mavlink__api_local_port=api_local_port,
+            mavlink__onboard_port=onboard_port,
+            mavlink__onboard_local_port=onboard_local_port,
             mavlink__tcp_port=tcp_port,
             scenario=scenario,
             camera=camera,
@@ -112,7 +116,7 @@ def sitl(
     m = cfg.mavlink
     console.print(
         f"skytrack sitl: UDP {m.gcs_local_port}->{m.target_host}:{m.gcs_port}, "
-        f"{m.api_local_port}->{m.target_host}:{m.api_port}, TCP {m.tcp_port or 'off'}; "
+        f"{m.api_local_port}->{m.target_host}:{m.api_port}, {m.onboard_local_port}->{m.target_host}:{m.onboard_port}, TCP {m.tcp_port or 'off'}; "
         f"speed x{cfg.speed}, seed {cfg.seed}; scenario {sim.scenario.name}; "
         f"camera {'on' if sim.renderer else 'off'}; log {sim.tlog_path}"
     )
@@ -151,8 +155,9 @@ def demo(
 
 
 # The Zenoh flags of every client command (view, probe, agent), declared once.
-ZENOH_MODE = typer.Option("peer", help="Zenoh mode: peer, client or router.")
-ZENOH_CONNECT = typer.Option(None, help="Zenoh endpoint to connect to, repeatable (default tcp/127.0.0.1:7447).")
+ZENOH_MODE = typer.Option("peer", envvar="SKYTRACK_ZENOH_MODE", help="Zenoh mode: peer, client or router.")
+ZENOH_CONNECT = typer.Option(None, envvar="SKYTRACK_ZENOH_CONNECT",
+                             help="Zenoh endpoint to connect to, repeatable (default tcp/127.0.0.1:7447).")
 ZENOH_LISTEN = typer.Option(None, help="Zenoh endpoint to listen on (repeatable).")
 ZENOH_MULTICAST = typer.Option(False, "--multicast-scouting/--no-multicast-scouting",
                                help="Look for Zenoh peers by multicast (default off).")
@@ -310,11 +315,15 @@ def eval_closed_loop(
 
 @app.command()
 def agent(
-    mavlink: str = typer.Option("udpin:0.0.0.0:14540", help="Autopilot link: udpin:HOST:PORT, udpout:HOST:PORT, tcp:HOST:PORT or a serial device,baud."),
-    vehicle: str = typer.Option("vehicle1", help="<vehicle> in the Zenoh keys."),
-    tracker: str = typer.Option("csrt", help="Tracking unit: csrt, kcf, mil, nanotrack."),
-    policy: str = typer.Option("pid", help="Flight policy (pid; dqn once trained weights ship)."),
-    altitude: float = typer.Option(25.0, help="Altitude the policy holds, m."),
+    mavlink: str = typer.Option("udpin:0.0.0.0:14030", envvar="SKYTRACK_AGENT_MAVLINK",
+                                help="Autopilot link: udpin:HOST:PORT, udpout:HOST:PORT, tcp:HOST:PORT or a serial device,baud "
+                                     "(default: PX4 SITL's onboard-payload link)."),
+    vehicle: str = typer.Option("vehicle1", envvar="SKYTRACK_AGENT_VEHICLE", help="<vehicle> in the Zenoh keys."),
+    tracker: str = typer.Option("csrt", envvar="SKYTRACK_AGENT_TRACKER", help="Tracking unit: csrt, kcf, mil, nanotrack."),
+    policy: str = typer.Option("pid", envvar="SKYTRACK_AGENT_POLICY", help="Flight policy (pid; dqn once trained weights ship)."),
+    altitude: float = typer.Option(25.0, envvar="SKYTRACK_AGENT_ALTITUDE", help="Altitude the policy holds, m."),
+    status_file: Optional[Path] = typer.Option(None, envvar="SKYTRACK_AGENT_STATUS_FILE",
+                                               help="Write the agent's status (JSON) here once a second, for healthchecks."),
     zenoh_mode: str = ZENOH_MODE,
     zenoh_connect: Optional[list[str]] = ZENOH_CONNECT,
     zenoh_listen: Optional[list[str]] = ZENOH_LISTEN,
@@ -327,12 +336,43 @@ def agent(
     zc = _zenoh(zenoh_mode, zenoh_connect, zenoh_listen, multicast_scouting)
     try:
         live = LiveAgent(AgentConfig(mavlink=mavlink, zenoh=zc, vehicle=vehicle, tracker=tracker, policy=policy,
-                                     altitude_m=altitude))
+                                     altitude_m=altitude, status_file=status_file))
     except (ValueError, RuntimeError) as exc:
         _fail(str(exc))
     console.print(f"skytrack agent: MAVLink {mavlink}, camera {vehicle}; waiting for a track command")
     summary = live.run(duration)
     print(json.dumps(summary))
+
+
+health_app = typer.Typer(help="Healthchecks for containers: exit 0 when healthy.", no_args_is_help=True)
+app.add_typer(health_app, name="health")
+
+
+@health_app.command("sitl")
+def health_sitl(
+    url: str = typer.Option("tcp:127.0.0.1:5760", help="MAVLink URL of the SITL."),
+    timeout: float = typer.Option(3.0, help="Seconds to wait for the autopilot's status."),
+) -> None:
+    """Healthy when the autopilot is ready to arm (its pre-arm checks pass, as SYS_STATUS reports)."""
+    from skytrack.health import sitl_ready
+
+    ok, why = sitl_ready(url, timeout)
+    print(why)
+    raise typer.Exit(0 if ok else 1)
+
+
+@health_app.command("agent")
+def health_agent(
+    status_file: Path = typer.Option(Path("/runs/agent-status.json"), envvar="SKYTRACK_AGENT_STATUS_FILE",
+                                     help="The status file the agent writes."),
+    max_age: float = typer.Option(3.0, help="Frames must have arrived within this many seconds."),
+) -> None:
+    """Healthy when the agent receives camera frames (read from the status file it writes)."""
+    from skytrack.health import agent_receiving
+
+    ok, why = agent_receiving(status_file, max_age)
+    print(why)
+    raise typer.Exit(0 if ok else 1)
 
 
 @app.command()

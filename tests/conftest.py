@@ -45,10 +45,12 @@ class SitlProcess:
         self.params_file = tmp / "params.json"
         if default_ports:
             self.gcs_port, self.api_port, self.gcs_local, self.api_local, self.tcp_port = 14550, 14540, 18570, 14580, 5760
+            self.onboard_port, self.onboard_local = 14030, 14280
         else:
             self.gcs_port, self.api_port = free_udp_port(), free_udp_port()
             self.gcs_local, self.api_local = free_udp_port(), free_udp_port()
             self.tcp_port = free_tcp_port()
+            self.onboard_port, self.onboard_local = free_udp_port(), free_udp_port()
         self.speed = speed
         self.args = list(args or [])
         self.zenoh_port = free_tcp_port()
@@ -64,6 +66,7 @@ class SitlProcess:
             "--run-dir", str(self.run_dir), "--params-file", str(self.params_file),
             "--gcs-port", str(self.gcs_port), "--api-port", str(self.api_port),
             "--gcs-local-port", str(self.gcs_local), "--api-local-port", str(self.api_local),
+            "--onboard-port", str(self.onboard_port), "--onboard-local-port", str(self.onboard_local),
             "--tcp-port", str(self.tcp_port),
             "--zenoh-listen", self.zenoh, "--no-multicast-scouting", *self.args,
         ]

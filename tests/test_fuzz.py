@@ -38,7 +38,8 @@ class Rig:
             params_file=None,
             camera=False,  # this test is about MAVLink input
             mavlink=MavlinkConfig(gcs_port=free_udp_port(), gcs_local_port=free_udp_port(),
-                                  api_port=free_udp_port(), api_local_port=self.api_local, tcp_port=0),
+                                  api_port=free_udp_port(), api_local_port=self.api_local, tcp_port=0,
+                                  onboard_port=free_udp_port(), onboard_local_port=free_udp_port()),
         )
         self.sim = Sitl(cfg, tlog_path=tmp / "fuzz.tlog")
         self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)

@@ -44,7 +44,7 @@ def test_ground_station_selects_target_agent_keeps_it_in_view_and_yields_to_the_
     gcs = client_for(f"udpin:127.0.0.1:{sitl.gcs_port}")
     gcs.wait_ready()
     agent = subprocess.Popen(
-        [sys.executable, "-m", "skytrack", "agent", "--mavlink", f"udpin:127.0.0.1:{sitl.api_port}",
+        [sys.executable, "-m", "skytrack", "agent", "--mavlink", f"udpin:127.0.0.1:{sitl.onboard_port}",
          "--zenoh-connect", sitl.zenoh, "--tracker", "csrt", "--altitude", "20", "--duration", "120"],
         cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
     )

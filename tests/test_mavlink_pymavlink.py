@@ -289,3 +289,27 @@ def test_links_several_clients_message_interval_and_tlog(sitl_process, client_fo
     dump = subprocess.run([sys.executable, "-m", "pymavlink.tools.mavlogdump", "--types", "HEARTBEAT", str(log)],
                           capture_output=True, text=True, timeout=60)
     assert dump.returncode == 0 and "HEARTBEAT" in dump.stdout
+
+
+def test_tcp_clients_that_vanish_never_take_the_sitl_down(sitl_process, client_for):
+    """Healthchecks and crashed ground stations: connect, read a little, reset or close; over and over."""
+    import socket
+    import struct
+
+    sitl, gcs = _gcs(sitl_process, client_for, speed=1.0)
+    for i in range(40):
+        s = socket.create_connection(("127.0.0.1", sitl.tcp_port), timeout=2)
+        s.recv(64)  # the SITL is streaming to us
+        if i % 2:  # RST instead of FIN: the next send to it fails with ECONNRESET / EPIPE
+            s.setsockopt(socket.SOL_SOCKET, socket.SO_LINGER, struct.pack("ii", 1, 0))
+        s.close()
+        time.sleep(0.05)
+    assert sitl.proc.poll() is None, sitl.log.read_text()[-2000:]
+    tcp = client_for(f"tcp:127.0.0.1:{sitl.tcp_port}")
+    assert tcp.recv("HEARTBEAT", 5) is not None
+    gcs.drain()
+    assert gcs.recv("HEARTBEAT", 3) is not None
+    # the container healthcheck: ready to arm, over TCP
+    health = subprocess.run([sys.executable, "-m", "skytrack", "health", "sitl", "--url", f"tcp:127.0.0.1:{sitl.tcp_port}"],
+                            capture_output=True, text=True, timeout=60)
+    assert health.returncode == 0 and "ready to arm" in health.stdout, health.stdout + health.stderr

@@ -1,0 +1,69 @@
+#!/usr/bin/env python3
+"""Take off, hover, and land (or stay up): MAVSDK's `takeoff_and_land.py` with figures.
+
+    python -m scripts.takeoff_hover --altitude 20 --hover 10
+    python -m scripts.takeoff_hover --altitude 20 --hover 2 --no-land   # leave it hovering for the next script
+"""
+
+from __future__ import annotations
+
+import argparse
+import asyncio
+import math
+import time
+
+from mavsdk.asyncio.plugins.action import ActionAsync
+from mavsdk.asyncio.plugins.telemetry import TelemetryAsync
+
+from scripts.common import DEFAULT_ADDRESS, Watch, connect, wait_healthy
+
+
+async def run(address: str = DEFAULT_ADDRESS, altitude_m: float = 10.0, hover_s: float = 10.0, land: bool = True) -> dict:
+    """Fly it; returns the figures it measured (takeoff time, worst hover drift, landing time)."""
+    mavsdk, drone = await connect(address)
+    telemetry, action = TelemetryAsync(drone), ActionAsync(drone)
+    figures: dict[str, float | str] = {}
+    try:
+        await wait_healthy(telemetry)
+        async with Watch(telemetry) as w:
+            await action.set_takeoff_altitude(altitude_m)
+            print("-- Arming")
+            await action.arm()
+            print(f"-- Taking off to {altitude_m:.0f} m")
+            await action.takeoff()
+            figures["takeoff_s"] = await w.until(lambda s: -s.down > altitude_m - 0.3, 60, "takeoff")
+            await w.until(lambda s: s.flight_mode == "HOLD", 10, "Hold after takeoff")
+            await asyncio.sleep(2.0)  # settle
+            print(f"-- Hovering {hover_s:.0f} s")
+            n0, e0, d0 = w.north, w.east, w.down
+            start = time.monotonic()
+            drift = 0.0
+            while time.monotonic() - start < hover_s:
+                await asyncio.sleep(0.1)
+                drift = max(drift, math.dist((w.north, w.east, w.down), (n0, e0, d0)))
+            figures["hover_drift_m"] = drift
+            figures["altitude_m"] = -w.down
+            if land:
+                print("-- Landing")
+                await action.land()
+                figures["land_s"] = await w.until(lambda s: not s.in_air, 90, "landing")
+                await w.until(lambda s: not s.armed, 10, "auto-disarm")
+                figures["disarmed"] = "yes"
+    finally:
+        mavsdk.destroy()
+    print("-- Figures: " + ", ".join(f"{k}={v:.2f}" if isinstance(v, float) else f"{k}={v}" for k, v in figures.items()))
+    return figures
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--address", default=DEFAULT_ADDRESS, help="MAVSDK connection URL")
+    parser.add_argument("--altitude", type=float, default=10.0, help="takeoff altitude, m")
+    parser.add_argument("--hover", type=float, default=10.0, help="seconds to hover")
+    parser.add_argument("--no-land", dest="land", action="store_false", help="stay in the air (Hold) at the end")
+    args = parser.parse_args()
+    asyncio.run(run(args.address, args.altitude, args.hover, args.land))
+
+
+if __name__ == "__main__":
+    main()
