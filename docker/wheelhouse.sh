@@ -9,5 +9,7 @@ cd "$(dirname "$0")/.."
 PYTHON=${PYTHON:-python3}
 mkdir -p docker/wheels
 rm -f docker/wheels/skytrack-*.whl          # always rebuild the project's own wheel
-"$PYTHON" -m pip wheel --quiet --wheel-dir docker/wheels --find-links docker/wheels .
+# (pip's notes about index folders that lack a package are noise here)
+"$PYTHON" -m pip wheel --quiet --wheel-dir docker/wheels --find-links docker/wheels . \
+    2> >(grep -v "is ignored: it is neither a file nor a directory" >&2)
 echo "docker/wheels: $(ls docker/wheels | wc -l) wheels, $(du -sh docker/wheels | cut -f1)"

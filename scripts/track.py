@@ -23,7 +23,7 @@ import time
 from dataclasses import dataclass, field
 
 from mavsdk.asyncio.plugins.action import ActionAsync
-from mavsdk.asyncio.plugins.camera import CameraAsync
+from mavsdk.asyncio.plugins.camera import CameraAsync, CameraError
 from mavsdk.asyncio.plugins.mavlink_direct import MavlinkDirectAsync
 from mavsdk.asyncio.plugins.telemetry import TelemetryAsync
 
@@ -108,7 +108,10 @@ async def run(address: str = DEFAULT_ADDRESS, rect: tuple[float, float, float, f
             figures["tracked_fraction"] = (status.active - first_active) / reports if reports else 0.0
             figures["tracked_s"] = time.monotonic() - start
             print("-- Stop tracking")
-            await camera.track_stop(CAMERA_COMPONENT)
+            try:
+                await camera.track_stop(CAMERA_COMPONENT)
+            except CameraError as error:  # the agent is gone: nothing to stop
+                print(f"-- Stop tracking failed: {error}")
             if land:
                 print("-- Landing")
                 await action.land()

@@ -42,18 +42,25 @@ class FramePublisher:
         self._last_info = 0.0
         self.seq = 0
 
-    def publish(self, time_us: int, image: np.ndarray, pose: CameraPose, truths: list[TargetTruth]) -> None:
+    def publish(self, time_us: int, image: np.ndarray, pose: CameraPose | None, truths: list[TargetTruth] | None) -> None:
+        """One frame. A real camera has no truth, and no pose unless a gimbal reports one (None: unknown, NaN)."""
         k = self.k
+        if pose is None:
+            nan = float("nan")
+            position, quaternion, pitch, yaw = (nan, nan, nan), (nan, nan, nan, nan), nan, nan
+        else:
+            position, quaternion, pitch, yaw = tuple(float(v) for v in pose.position), pose.quaternion, pose.pitch, pose.yaw
         header = wire.FrameHeader(
             self.seq, time_us, time.time_ns(), k.width, k.height, wire.Encoding.BGR8, k.fx, k.fy, k.cx, k.cy,
-            tuple(float(v) for v in pose.position), pose.quaternion, pose.pitch, pose.yaw,
+            position, quaternion, pitch, yaw,
         ).pack()
         self._image.put(image.tobytes(), attachment=header)
         if self._jpeg.matching_status.matching:
             ok, jpg = cv2.imencode(".jpg", image, [cv2.IMWRITE_JPEG_QUALITY, self.jpeg_quality])
             if ok:
                 self._jpeg.put(jpg.tobytes(), attachment=header)
-        self._truth.put(json.dumps({"seq": self.seq, "time_us": time_us, "targets": [asdict(t) for t in truths]}))
+        if truths is not None:
+            self._truth.put(json.dumps({"seq": self.seq, "time_us": time_us, "targets": [asdict(t) for t in truths]}))
         now = time.monotonic()
         if now - self._last_info > 1.0:
             self._last_info = now

@@ -197,6 +197,35 @@ def view(
 
 
 @app.command()
+def camera(
+    source: str = typer.Option(..., "--source", envvar="SKYTRACK_CAMERA_SOURCE",
+                               help="V4L2 device (/dev/video0 or 0), stream URL (rtsp://...) or video file."),
+    vehicle: str = typer.Option("vehicle1", help="<vehicle> in the Zenoh keys."),
+    name: str = typer.Option("cam0", "--camera", help="<camera> in the Zenoh keys."),
+    width: Optional[int] = typer.Option(None, help="Resize frames to this width (keeping the aspect)."),
+    fov: float = typer.Option(80.0, help="Horizontal field of view of the lens, degrees (for the intrinsics)."),
+    rate: Optional[float] = typer.Option(None, help="Playback rate of a video file, Hz (default: the file's)."),
+    loop: bool = typer.Option(False, help="Start a video file over at its end."),
+    zenoh_mode: str = ZENOH_MODE,
+    zenoh_connect: Optional[list[str]] = typer.Option(None, help="Zenoh endpoint to connect to (repeatable)."),
+    zenoh_listen: Optional[list[str]] = typer.Option(None, help="Zenoh endpoint to listen on (default tcp/127.0.0.1:7447)."),
+    multicast_scouting: bool = ZENOH_MULTICAST,
+    duration: Optional[float] = typer.Option(None, help="Stop after this many seconds."),
+) -> None:
+    """Publish a real camera's frames on the simulator's Zenoh keys (the agent and viewer take them unchanged)."""
+    from skytrack.camera_source import CameraSource, CameraSourceError, run
+    from skytrack.zenoh_io import DEFAULT_ENDPOINT
+
+    logging.basicConfig(level=logging.INFO, format="%(name)s: %(message)s")
+    zc = _zenoh(zenoh_mode, zenoh_connect, zenoh_listen or ([] if zenoh_connect else [DEFAULT_ENDPOINT]), multicast_scouting)
+    try:
+        stats = run(CameraSource(source, width, fov, rate, loop), zc, vehicle, name, duration)
+    except (CameraSourceError, RuntimeError) as exc:
+        _fail(str(exc))
+    print(json.dumps(stats))
+
+
+@app.command()
 def probe(
     seconds: float = typer.Option(5.0, help="How long to listen after the first frame."),
     vehicle: str = typer.Option("vehicle1", help="<vehicle> in the Zenoh keys."),

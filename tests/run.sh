@@ -13,4 +13,9 @@ python3 -m venv .venv
 python3 -m venv .venv-mavproxy
 .venv-mavproxy/bin/pip install -q MAVProxy
 export MAVPROXY="$PWD/.venv-mavproxy/bin/mavproxy.py"
+# The container stage (tests/test_compose.py): Docker engine, Compose, a local base image, the wheelhouse.
+# If this cannot be set up here, that test fails and says why.
+if base=$(bash tests/docker_engine.sh | tail -1); then
+    export SKYTRACK_TEST_BASE_IMAGE="$base"
+fi
 exec .venv/bin/pytest "$@"

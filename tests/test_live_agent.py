@@ -9,34 +9,12 @@ import sys
 import threading
 import time
 
-import zenoh
 from pymavlink import mavutil
 
-from skytrack import wire
-from skytrack.zenoh_io import ZenohConfig
-from tests.conftest import REPO
+from tests.conftest import REPO, TruthWatch
 
 M = mavutil.mavlink
 SCENARIO = str(REPO / "tests" / "data" / "car-ahead.toml")
-
-
-class TruthWatch:
-    """The test's own view of the truth (the agent never sees it)."""
-
-    def __init__(self, endpoint: str) -> None:
-        self.session = zenoh.open(ZenohConfig(connect=[endpoint]).to_zenoh())
-        self.latest = None
-        self.log: list[tuple[float, float]] = []  # wall time, visible fraction of the car
-        self._sub = self.session.declare_subscriber(wire.truth_key(), self._on)
-
-    def _on(self, sample) -> None:
-        t = json.loads(sample.payload.to_bytes())["targets"][0]
-        self.latest = t
-        self.log.append((time.monotonic(), t["visible_fraction"] if t["box"] else 0.0))
-
-    def close(self) -> None:
-        self._sub.undeclare()
-        self.session.close()
 
 
 def test_ground_station_selects_target_agent_keeps_it_in_view_and_yields_to_the_pilot(sitl_process, client_for):

@@ -1,0 +1,153 @@
+"""The container stage: `docker compose up` on a real engine, driven from the host.
+
+The images are built from the project's wheelhouse on a locally made Debian base
+image (tests/docker_engine.sh, called by tests/run.sh, sets up the engine, Compose,
+the base image and the wheels). From outside the containers, over the published
+ports only: the MAVSDK scripts take off and ask the agent to track the car
+(the operator's rectangle is read from the simulator's truth on Zenoh, as a
+person would draw it on the video); the car must stay in view. Then the agent
+container is killed mid-flight: the vehicle must go to Hold within the offboard
+loss timeout. The agent is restarted and tracks again on command; the vehicle
+lands; `docker compose down` leaves nothing running.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import os
+import subprocess
+import threading
+import time
+
+import pytest
+from pymavlink import mavutil
+
+from scripts.takeoff_hover import run as takeoff_hover
+from scripts.track import run as track
+from tests.conftest import REPO, TruthWatch
+
+PROJECT = "skytrack-test"
+COMPOSE = ["docker", "compose", "-p", PROJECT, "-f", str(REPO / "docker" / "compose.yaml")]
+ADDRESS = "udpout://127.0.0.1:14580"  # a client connecting in through Docker's port publishing
+HOLD = (4, 3)  # PX4 AUTO.LOITER
+OFFBOARD = (6, 0)
+
+
+def compose(env: dict[str, str], *args: str, timeout: float = 900) -> subprocess.CompletedProcess:
+    r = subprocess.run([*COMPOSE, *args], cwd=REPO, env=env, capture_output=True, text=True, timeout=timeout)
+    assert r.returncode == 0, f"docker compose {' '.join(args)} failed:\n{r.stdout[-3000:]}\n{r.stderr[-3000:]}"
+    return r
+
+
+class ModeWatch:
+    """A ground station on the host's 14550 (the SITL sends there through host-gateway): the vehicle's mode over time."""
+
+    def __init__(self) -> None:
+        self.conn = mavutil.mavlink_connection("udpin:0.0.0.0:14550", source_system=254, dialect="common")
+        self.log: list[tuple[float, tuple[int, int]]] = []
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, daemon=True)
+        self._thread.start()
+
+    def _run(self) -> None:
+        while not self._stop.is_set():
+            msg = self.conn.recv_match(type="HEARTBEAT", blocking=True, timeout=0.2)
+            if msg is not None and msg.get_srcComponent() == 1 and msg.autopilot != mavutil.mavlink.MAV_AUTOPILOT_INVALID:
+                self.log.append((time.monotonic(), ((msg.custom_mode >> 16) & 0xFF, (msg.custom_mode >> 24) & 0xFF)))
+
+    def first(self, mode: tuple[int, int], after: float) -> float | None:
+        return next((t for t, m in self.log if t >= after and m == mode), None)
+
+    def close(self) -> None:
+        self._stop.set()
+        self._thread.join(2)
+        self.conn.close()
+
+
+@pytest.fixture(scope="module")
+def stack(tmp_path_factory):
+    base = os.environ.get("SKYTRACK_TEST_BASE_IMAGE")
+    if not base:
+        pytest.fail("no local base image: run the tests with `bash tests/run.sh`, which sets up the Docker engine, "
+                    "Compose and the base image (tests/docker_engine.sh)")
+    env = {**os.environ, "BASE_IMAGE": base, "SKYTRACK_TAG": "test"}
+    t0 = time.monotonic()
+    compose(env, "build")
+    built = time.monotonic()
+    compose(env, "up", "-d", "--wait", "--wait-timeout", "300")
+    figures = {"build_s": built - t0, "time_to_healthy_s": time.monotonic() - built}
+    print(f"\nimages built in {figures['build_s']:.0f} s; stack healthy {figures['time_to_healthy_s']:.1f} s after `up`")
+    try:
+        yield env, figures
+    finally:
+        logs = subprocess.run([*COMPOSE, "logs", "--no-color"], cwd=REPO, env=env, capture_output=True, text=True)
+        (tmp_path_factory.getbasetemp() / "compose.log").write_text(logs.stdout + logs.stderr)
+        subprocess.run([*COMPOSE, "down", "-v", "--timeout", "20"], cwd=REPO, env=env, capture_output=True, timeout=300)
+
+
+def test_compose_stack_tracks_from_the_host_survives_an_agent_crash_and_comes_down_clean(stack):
+    env, figures = stack
+    truth = TruthWatch("tcp/127.0.0.1:7447")  # the SITL's published Zenoh port
+    modes = ModeWatch()
+    try:
+        lift = asyncio.run(takeoff_hover(ADDRESS, altitude_m=20.0, hover_s=2.0, land=False))
+        assert lift["altitude_m"] > 19.0
+
+        # 1. the operator selects the car; the agent keeps it in view
+        rect = truth.wait_box(40)
+        start = time.monotonic()
+        flown = asyncio.run(track(ADDRESS, rect=rect, seconds=30.0, land=False))
+        in_view, frames = truth.in_view_since(start)
+        figures["in_view_fraction"] = in_view
+        print(f"car in view {in_view:.1%} of {frames} frames; the agent reported tracking {flown['tracked_fraction']:.0%}")
+        assert frames > 300 and in_view > 0.9
+        assert flown["tracked_fraction"] > 0.9
+        end = time.monotonic() + 5  # tracking stopped: setpoints stop, the failsafe holds
+        while modes.log[-1][1] != HOLD and time.monotonic() < end:
+            time.sleep(0.1)
+        assert modes.log[-1][1] == HOLD
+
+        # 2. the agent's container dies mid-flight: the autopilot's offboard-loss failsafe holds the vehicle
+        async def track_then_kill() -> float:
+            task = asyncio.create_task(track(ADDRESS, rect=truth.wait_box(20), seconds=120.0, land=False))
+            while not modes.log or modes.log[-1][1] != OFFBOARD:
+                await asyncio.sleep(0.1)
+            await asyncio.sleep(5.0)
+            killed = time.monotonic()
+            await asyncio.get_running_loop().run_in_executor(None, lambda: compose(env, "kill", "-s", "KILL", "agent"))
+            result = await asyncio.wait_for(task, 60)  # the script sees the mode change and stops
+            assert result["tracked_s"] < 60
+            return killed
+
+        killed = asyncio.run(track_then_kill())
+        held = modes.first(HOLD, killed)
+        assert held is not None, modes.log[-10:]
+        figures["hold_after_kill_s"] = held - killed
+        print(f"agent killed: Hold {held - killed:.2f} s later (COM_OF_LOSS_T 1.0 s; heartbeats at 1 Hz)")
+        assert held - killed < 1.0 + 1.5
+
+        # 3. restarted, it waits for a command, then tracks again; then land
+        t0 = time.monotonic()
+        compose(env, "up", "-d", "--wait", "--no-deps", "agent")
+        figures["agent_restart_s"] = time.monotonic() - t0
+        print(f"agent restarted and healthy in {figures['agent_restart_s']:.1f} s")
+        assert modes.log[-1][1] == HOLD, "a restarted agent must not take control before it is asked"
+        start = time.monotonic()
+        again = asyncio.run(track(ADDRESS, rect=truth.wait_box(20), seconds=15.0, land=True))
+        in_view, frames = truth.in_view_since(start)
+        print(f"after the restart: car in view {in_view:.1%} of {frames} frames; landed in {again['land_s']:.1f} s")
+        assert in_view > 0.8 and again["tracked_fraction"] > 0.8
+
+        # the run folder on the volume has the flight log
+        ls = compose(env, "exec", "-T", "sitl", "sh", "-c", "ls /runs")
+        assert ".tlog" in ls.stdout and "agent-status.json" in ls.stdout, ls.stdout
+    finally:
+        truth.close()
+        modes.close()
+    compose(env, "down", "-v", "--timeout", "20")
+    left = subprocess.run(["docker", "ps", "-a", "-q", "--filter", f"label=com.docker.compose.project={PROJECT}"],
+                          capture_output=True, text=True)
+    nets = subprocess.run(["docker", "network", "ls", "-q", "--filter", f"label=com.docker.compose.project={PROJECT}"],
+                          capture_output=True, text=True)
+    assert left.stdout.strip() == "" and nets.stdout.strip() == ""
+    print("figures: " + ", ".join(f"{k}={v:.2f}" for k, v in figures.items()))
