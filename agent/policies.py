@@ -14,11 +14,16 @@ class PidVisualServo:
     """Image-based visual servo: yaw centres the box horizontally, forward speed vertically, altitude held.
 
     The forward loop has an integral term: following a car at a steady speed
-    needs a steady forward velocity with the box centred.
+    needs a steady forward velocity with the box centred. Near the standoff
+    (gimbal 45 deg down, 20-25 m up) the box moves about 0.03-0.04 of the half
+    image per metre of range, so k_fwd = 8 closes the range at ~0.3 /s and the
+    integral (ki_fwd * 10 = 1.5 per second) adds a pole pair damped at about
+    0.65. The earlier gains (9 / 2.5 / 0.6: damping ~0.3) swung the drone
+    +-20 m behind a 2.5 m/s car with the live agent.
     """
 
     def __init__(self, width: int, height: int, altitude_m: float = 25.0, rate_hz: float = 30.0,
-                 k_yaw: float = 1.6, k_fwd: float = 9.0, ki_fwd: float = 2.5, kd_fwd: float = 0.6, k_alt: float = 0.6) -> None:
+                 k_yaw: float = 1.6, k_fwd: float = 8.0, ki_fwd: float = 0.15, kd_fwd: float = 0.3, k_alt: float = 0.6) -> None:
         self.width, self.height, self.altitude = width, height, altitude_m
         self.dt = 1.0 / rate_hz
         self.k_yaw, self.k_fwd, self.ki_fwd, self.kd_fwd, self.k_alt = k_yaw, k_fwd, ki_fwd, kd_fwd, k_alt

@@ -212,8 +212,8 @@ class TruthWatch:
             time.sleep(0.05)
         raise TimeoutError(f"the target did not come into view; latest truth: {self.latest}")
 
-    def in_view_since(self, start: float, threshold: float = 0.2) -> tuple[float, int]:
-        window = [v for t, v in self.log if t >= start]
+    def in_view_since(self, start: float, threshold: float = 0.2, until: float = float("inf")) -> tuple[float, int]:
+        window = [v for t, v in self.log if start <= t < until]
         return (sum(v > threshold for v in window) / len(window) if window else 0.0), len(window)
 
 

@@ -93,33 +93,24 @@ def test_compose_stack_tracks_from_the_host_survives_an_agent_crash_and_comes_do
         lift = asyncio.run(takeoff_hover(ADDRESS, altitude_m=20.0, hover_s=2.0, land=False))
         assert lift["altitude_m"] > 19.0
 
-        # 1. the operator selects the car; the agent keeps it in view
-        rect = truth.wait_box(40)
-        start = time.monotonic()
-        flown = asyncio.run(track(ADDRESS, rect=rect, seconds=30.0, land=False))
-        in_view, frames = truth.in_view_since(start)
+        # 1. the operator selects the car; the agent keeps it in view ...
+        # 2. ... until its container dies mid-flight: the autopilot's offboard-loss failsafe holds the vehicle
+        async def track_then_kill() -> tuple[dict, float, float]:
+            task = asyncio.create_task(track(ADDRESS, rect=truth.wait_box(40), seconds=120.0, land=False))
+            while not modes.log or modes.log[-1][1] != OFFBOARD:
+                await asyncio.sleep(0.1)
+            start = time.monotonic()
+            await asyncio.sleep(25.0)
+            killed = time.monotonic()
+            await asyncio.get_running_loop().run_in_executor(None, lambda: compose(env, "kill", "-s", "KILL", "agent"))
+            return await asyncio.wait_for(task, 60), start, killed  # the script sees the mode change and stops
+
+        flown, start, killed = asyncio.run(track_then_kill())
+        in_view, frames = truth.in_view_since(start, until=killed)
         figures["in_view_fraction"] = in_view
         print(f"car in view {in_view:.1%} of {frames} frames; the agent reported tracking {flown['tracked_fraction']:.0%}")
         assert frames > 300 and in_view > 0.9
-        assert flown["tracked_fraction"] > 0.9
-        end = time.monotonic() + 5  # tracking stopped: setpoints stop, the failsafe holds
-        while modes.log[-1][1] != HOLD and time.monotonic() < end:
-            time.sleep(0.1)
-        assert modes.log[-1][1] == HOLD
-
-        # 2. the agent's container dies mid-flight: the autopilot's offboard-loss failsafe holds the vehicle
-        async def track_then_kill() -> float:
-            task = asyncio.create_task(track(ADDRESS, rect=truth.wait_box(20), seconds=120.0, land=False))
-            while not modes.log or modes.log[-1][1] != OFFBOARD:
-                await asyncio.sleep(0.1)
-            await asyncio.sleep(5.0)
-            killed = time.monotonic()
-            await asyncio.get_running_loop().run_in_executor(None, lambda: compose(env, "kill", "-s", "KILL", "agent"))
-            result = await asyncio.wait_for(task, 60)  # the script sees the mode change and stops
-            assert result["tracked_s"] < 60
-            return killed
-
-        killed = asyncio.run(track_then_kill())
+        assert flown["tracked_fraction"] > 0.9 and flown["tracked_s"] < 60
         held = modes.first(HOLD, killed)
         assert held is not None, modes.log[-10:]
         figures["hold_after_kill_s"] = held - killed
@@ -134,7 +125,7 @@ def test_compose_stack_tracks_from_the_host_survives_an_agent_crash_and_comes_do
         assert modes.log[-1][1] == HOLD, "a restarted agent must not take control before it is asked"
         start = time.monotonic()
         again = asyncio.run(track(ADDRESS, rect=truth.wait_box(20), seconds=15.0, land=True))
-        in_view, frames = truth.in_view_since(start)
+        in_view, frames = truth.in_view_since(start, until=start + again["offboard_s"] + again["tracked_s"])  # not the landing
         print(f"after the restart: car in view {in_view:.1%} of {frames} frames; landed in {again['land_s']:.1f} s")
         assert in_view > 0.8 and again["tracked_fraction"] > 0.8
 

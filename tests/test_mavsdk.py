@@ -22,3 +22,23 @@ def test_mavsdk_takeoff_offboard_square_land(sitl_process):
     assert figures["corner_error_m"] < 1.5  # velocity legs timed by the client's clock
     assert sitl.stop() == 0
     assert sitl.tlogs()
+
+
+def test_mavsdk_mission_script_flies_the_box_and_returns_home(sitl_process):
+    from scripts.mission import run as fly_mission
+
+    sitl = sitl_process(speed=2.0, default_ports=True)
+    figures = asyncio.run(asyncio.wait_for(fly_mission(altitude_m=10.0, side_m=20.0, speed_mps=5.0), 240))
+    assert figures["finished"] == "yes"
+    assert figures["disarmed"] == "yes"
+    assert figures["home_error_m"] < 3.0
+    assert sitl.stop() == 0
+
+
+def test_mavsdk_takeoff_hover_script(sitl_process):
+    from scripts.takeoff_hover import run as takeoff_hover
+
+    sitl_process(speed=2.0, default_ports=True)
+    figures = asyncio.run(asyncio.wait_for(takeoff_hover(altitude_m=8.0, hover_s=5.0), 150))
+    assert figures["hover_drift_m"] < 0.3 and abs(figures["altitude_m"] - 8.0) < 0.3
+    assert figures["disarmed"] == "yes"
