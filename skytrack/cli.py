@@ -126,17 +126,36 @@ def sitl(
 
 @app.command()
 def demo(
-    run_dir: Path = typer.Option(Path("runs/demo"), help="Folder for the demo's flight log."),
-    speed: float = typer.Option(1.0, help="Real-time factor of the SITL."),
+    flight: str = typer.Option("track", help="track: follow a car for a minute with the agent; square: the offboard square."),
+    seconds: float = typer.Option(60.0, help="track: how long the agent follows the car."),
+    tracker: str = typer.Option("csrt", help="track: the agent's tracking unit."),
+    viewer_port: int = typer.Option(8080, help="track: HTTP port of the live viewer while it flies."),
+    run_dir: Path = typer.Option(Path("runs/demo"), help="Folder for the flight log, the video, logs and metrics.json."),
 ) -> None:
-    """Start `skytrack sitl` and fly the MAVSDK demonstration: take off, a square in offboard, land."""
+    """The whole stack natively: the SITL, the agent and the viewer; take off, follow a car, land; print the metrics."""
+    run_dir.mkdir(parents=True, exist_ok=True)
+    if flight == "square":
+        figures = _demo_square(run_dir)
+    elif flight == "track":
+        from skytrack.demo import run as run_demo
+
+        console.print(f"skytrack demo: SITL (car-follow), agent ({tracker}) and viewer (http://127.0.0.1:{viewer_port}/); "
+                      f"take off, follow the car for {seconds:.0f} s, land")
+        try:
+            figures = run_demo(run_dir, seconds, tracker, viewer_port=viewer_port)
+        except (RuntimeError, TimeoutError) as exc:
+            _fail(f"demo failed: {exc} (logs in {run_dir})")
+    else:
+        _fail(f"unknown flight {flight!r}: track or square")
+    console.print("[bold green]demo finished[/]")
+    for key, value in figures.items():
+        print(f"{key:>24}: {value:.3f}" if isinstance(value, float) else f"{key:>24}: {value}")
+
+
+def _demo_square(run_dir: Path) -> dict:
     from scripts.offboard_square import run as fly_square
 
-    run_dir.mkdir(parents=True, exist_ok=True)
-    cmd = [
-        sys.executable, "-m", "skytrack", "sitl", "--run-dir", str(run_dir),
-        "--params-file", str(run_dir / "params.json"), "--speed", str(speed),
-    ]
+    cmd = [sys.executable, "-m", "skytrack", "sitl", "--run-dir", str(run_dir), "--params-file", str(run_dir / "params.json")]
     proc = subprocess.Popen(cmd, env={**os.environ, "PYTHONUNBUFFERED": "1"})
     try:
         time.sleep(1.0)
@@ -146,12 +165,10 @@ def demo(
     finally:
         proc.terminate()
         proc.wait(timeout=20)
-    console.print("[bold green]demo finished[/]")
-    for key, value in figures.items():
-        print(f"{key:>22}: {value:.2f}" if isinstance(value, float) else f"{key:>22}: {value}")
     logs = sorted(run_dir.glob("*.tlog"))
     if logs:
-        print(f"{'flight_log':>22}: {logs[-1]}")
+        figures["flight_log"] = str(logs[-1])
+    return figures
 
 
 # The Zenoh flags of every client command (view, probe, agent), declared once.

@@ -13,15 +13,13 @@ from contextlib import closing
 from pathlib import Path
 
 import pytest
-import zenoh
 
 os.environ.setdefault("MAVLINK20", "1")  # pymavlink clients speak MAVLink 2, as the SITL does
 from pymavlink import mavutil  # noqa: E402
 
 from service.config import SitlConfig
 from service.sitl import Sitl
-from skytrack import wire
-from skytrack.zenoh_io import ZenohConfig
+from skytrack.truth import TruthWatch  # noqa: F401  (tests import it from here)
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -179,42 +177,6 @@ class MavClient:
     def velocity_setpoint(self, vn: float, ve: float, vd: float, frame: int = 1, yaw_rate: float = 0.0) -> None:
         mask = 0b0000_1101_1100_0111  # ignore position, acceleration and yaw; use velocity and yaw rate
         self.mav.set_position_target_local_ned_send(0, 1, 1, frame, mask, 0, 0, 0, vn, ve, vd, 0, 0, 0, 0, yaw_rate)
-
-
-class TruthWatch:
-    """The test's own view of the truth on Zenoh (agents never see it): the primary target's box and visibility."""
-
-    def __init__(self, endpoint: str) -> None:
-        self.session = zenoh.open(ZenohConfig(connect=[endpoint]).to_zenoh())
-        self.latest = None
-        self.log: list[tuple[float, float]] = []  # wall time, visible fraction of the car
-        self._sub = self.session.declare_subscriber(wire.truth_key(), self._on)
-
-    def _on(self, sample) -> None:
-        t = json.loads(sample.payload.to_bytes())["targets"][0]
-        self.latest = t
-        self.log.append((time.monotonic(), t["visible_fraction"] if t["box"] else 0.0))
-
-    def close(self) -> None:
-        self._sub.undeclare()
-        self.session.close()
-
-
-
-    def wait_box(self, timeout_s: float = 20.0) -> tuple[float, float, float, float]:
-        """The target's box once it is in view, normalised (x0, y0, x1, y1): what an operator would draw."""
-        end = time.monotonic() + timeout_s
-        while time.monotonic() < end:
-            t = self.latest
-            if t is not None and t["box"] and t["visible_fraction"] > 0.5:
-                x, y, w, h = t["box"]
-                return x / 640, y / 480, (x + w) / 640, (y + h) / 480
-            time.sleep(0.05)
-        raise TimeoutError(f"the target did not come into view; latest truth: {self.latest}")
-
-    def in_view_since(self, start: float, threshold: float = 0.2, until: float = float("inf")) -> tuple[float, int]:
-        window = [v for t, v in self.log if start <= t < until]
-        return (sum(v > threshold for v in window) / len(window) if window else 0.0), len(window)
 
 
 @pytest.fixture

@@ -108,11 +108,19 @@ def test_builtin_scenarios_load_and_move():
     from sim.scenario import builtin_names
 
     names = builtin_names()
-    assert {"car-straight", "car-turns", "pedestrian-walk", "under-trees", "look-alikes"} <= set(names)
+    assert {"car-straight", "car-turns", "pedestrian-walk", "under-trees", "look-alikes", "car-follow"} <= set(names)
     for name in names:
         world = World(load_scenario(name))
         start = [(t.north, t.east) for t in world.target_states()]
-        for _ in range(500):
+        waits = [s for s in world.scenario.targets if s.depart == "takeoff"]
+        for _ in range(100):
+            world.step(0.02)
+        for spec in waits:  # targets that set off at take-off wait for it
+            t = next(t for t in world.target_states() if t.id == spec.id)
+            assert (t.north, t.east) == start[world.scenario.targets.index(spec)], (name, spec.id)
+        world.vehicle_took_off()
+        delay = max((s.depart_delay_s for s in world.scenario.targets), default=0.0)
+        for _ in range(500 + int(delay / 0.02)):
             world.step(0.02)
         for (n0, e0), t in zip(start, world.target_states()):
             spec = next(s for s in world.scenario.targets if s.id == t.id)
@@ -146,7 +154,7 @@ def test_bad_scenario_files_name_file_field_and_reason(tmp_path, text, field, re
 
 
 def test_unknown_scenario_name_lists_the_builtins():
-    with pytest.raises(ScenarioError, match="built in: car-straight"):
+    with pytest.raises(ScenarioError, match="built in: car-follow, car-straight"):
         load_scenario("no-such-scenario")
 
 

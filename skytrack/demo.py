@@ -1,0 +1,112 @@
+"""`skytrack demo`: the whole stack natively, following a car for a minute, with its metrics and a video.
+
+Processes, as a user would start them: `skytrack sitl` (scenario `car-follow`,
+PX4 SITL's ports), `skytrack agent` (the companion computer, on the SITL's
+onboard link) and `skytrack view --record` (the annotated video). The demo then
+plays the ground station with the MAVSDK scripts: take off to 20 m, select the
+car (the rectangle an operator would draw on the video; here read from the
+simulator's truth) and ask the agent to track it, follow it for `seconds`,
+stop tracking and land. It measures what the camera saw against the truth and
+prints: time in view, centre error, time to first loss, the agent's latency.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import json
+import os
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+
+from scripts.takeoff_hover import run as takeoff_hover
+from scripts.track import run as track
+from skytrack.truth import TruthWatch
+from skytrack.zenoh_io import DEFAULT_ENDPOINT
+
+ALTITUDE_M = 20.0
+
+
+class _Proc:
+    """A child process with its output kept in a log file (and the last lines in memory)."""
+
+    def __init__(self, name: str, args: list[str], log: Path) -> None:
+        self.name = name
+        self.lines: list[str] = []
+        self.log = open(log, "w")
+        self.proc = subprocess.Popen([sys.executable, "-m", "skytrack", *args], stdout=subprocess.PIPE,
+                                     stderr=subprocess.STDOUT, text=True, env={**os.environ, "PYTHONUNBUFFERED": "1"})
+        self._reader = threading.Thread(target=self._read, daemon=True)
+        self._reader.start()
+
+    def _read(self) -> None:
+        for line in iter(self.proc.stdout.readline, ""):
+            self.log.write(line)
+            self.log.flush()
+            self.lines = (self.lines + [line.rstrip()])[-50:]
+
+    def alive(self) -> bool:
+        return self.proc.poll() is None
+
+    def stop(self, timeout: float = 20.0) -> int:
+        if self.alive():
+            self.proc.terminate()
+            try:
+                self.proc.wait(timeout)
+            except subprocess.TimeoutExpired:
+                self.proc.kill()
+                self.proc.wait()
+        self._reader.join(5)
+        self.log.close()
+        return self.proc.returncode
+
+
+def run(run_dir: Path, seconds: float = 60.0, tracker: str = "csrt", policy: str = "pid", viewer_port: int = 8080,
+        scenario: str = "car-follow") -> dict:
+    run_dir.mkdir(parents=True, exist_ok=True)
+    video = run_dir / "demo.mp4"
+    procs: list[_Proc] = []
+    try:
+        sitl = _Proc("sitl", ["sitl", "--scenario", scenario, "--run-dir", str(run_dir),
+                              "--params-file", str(run_dir / "params.json")], run_dir / "sitl.log")
+        procs.append(sitl)
+        time.sleep(2.0)
+        if not sitl.alive():
+            raise RuntimeError("the SITL exited at start:\n" + "\n".join(sitl.lines[-10:]))
+        agent = _Proc("agent", ["agent", "--tracker", tracker, "--policy", policy, "--altitude", str(ALTITUDE_M),
+                                "--status-file", str(run_dir / "agent-status.json")], run_dir / "agent.log")
+        viewer = _Proc("viewer", ["view", "--port", str(viewer_port), "--record", str(video)], run_dir / "viewer.log")
+        procs += [agent, viewer]
+        truth = TruthWatch(DEFAULT_ENDPOINT)
+        try:
+            lift = asyncio.run(takeoff_hover(altitude_m=ALTITUDE_M, hover_s=1.0, land=False))
+            rect = truth.wait_box(30)
+            start = time.monotonic()
+            flown = asyncio.run(track(rect=rect, altitude_m=ALTITUDE_M, seconds=seconds, land=True))
+            until = start + flown["offboard_s"] + flown["tracked_s"]
+            seen = truth.metrics(start, until)
+        finally:
+            truth.close()
+        if not agent.alive():
+            raise RuntimeError("the agent died:\n" + "\n".join(agent.lines[-10:]))
+    finally:
+        for p in reversed(procs):
+            p.stop()
+    summary = next((json.loads(line) for line in reversed(agent.lines) if line.startswith("{")), {})
+    figures = {
+        "takeoff_s": lift["takeoff_s"],
+        "followed_s": flown["tracked_s"],
+        "in_view_fraction": seen["in_view_fraction"],
+        "mean_center_error": seen["mean_center_error"],
+        "time_to_first_loss_s": seen["time_to_first_loss_s"],
+        "agent_tracking_fraction": flown["tracked_fraction"],
+        "agent_latency_ms_p50": summary.get("latency_ms_p50"),
+        "agent_latency_ms_p99": summary.get("latency_ms_p99"),
+        "land_s": flown.get("land_s"),
+        "video": str(video) if video.exists() and video.stat().st_size > 0 else None,
+        "flight_log": str(max(run_dir.glob("*.tlog"), key=os.path.getmtime, default="")) or None,
+    }
+    (run_dir / "metrics.json").write_text(json.dumps(figures, indent=1))
+    return figures

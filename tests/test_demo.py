@@ -1,0 +1,26 @@
+"""The README's main command, shortened: `skytrack demo` runs the stack natively and follows the car."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+
+import cv2
+
+from tests.conftest import REPO, free_tcp_port
+
+
+def test_demo_follows_the_car_and_writes_metrics_video_and_log(tmp_path):
+    run_dir = tmp_path / "demo"
+    r = subprocess.run([sys.executable, "-m", "skytrack", "demo", "--seconds", "12", "--run-dir", str(run_dir),
+                        "--viewer-port", str(free_tcp_port())], cwd=REPO, capture_output=True, text=True, timeout=280)
+    assert r.returncode == 0, (r.stdout + r.stderr)[-3000:]
+    assert "in_view_fraction" in r.stdout
+    m = json.loads((run_dir / "metrics.json").read_text())
+    assert m["in_view_fraction"] > 0.9 and m["followed_s"] > 11
+    assert m["mean_center_error"] < 0.3
+    assert m["agent_latency_ms_p99"] is not None
+    video = cv2.VideoCapture(m["video"])
+    assert video.isOpened() and video.get(cv2.CAP_PROP_FRAME_COUNT) > 300
+    assert m["flight_log"].endswith(".tlog")
