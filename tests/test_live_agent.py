@@ -48,9 +48,8 @@ def test_ground_station_selects_target_agent_keeps_it_in_view_and_yields_to_the_
         assert status is not None and 0 <= status.point_x <= 1
         start = time.monotonic()
         time.sleep(15)
-        window = [v for t, v in truth.log if t >= start]
-        in_view = sum(v > 0.2 for v in window) / len(window)
-        print(f"car in view {in_view:.0%} of {len(window)} frames while the agent flew")
+        in_view, frames = truth.in_view_since(start)
+        print(f"car in view {in_view:.0%} of {frames} frames while the agent flew")
         assert in_view > 0.8
 
         # the pilot takes over: Hold. The agent must not take OFFBOARD back.
@@ -68,3 +67,65 @@ def test_ground_station_selects_target_agent_keeps_it_in_view_and_yields_to_the_
     summary = json.loads(next(line for line in reversed(output) if line.startswith("{")))
     print("agent latency frame->setpoint p50 %.1f ms p99 %.1f ms" % (summary["latency_ms_p50"], summary["latency_ms_p99"]))
     assert summary["setpoints"] > 100
+
+
+def _status(path) -> dict:
+    for _ in range(20):
+        try:
+            return json.loads(path.read_text())
+        except (OSError, ValueError):
+            time.sleep(0.1)
+    raise AssertionError(f"no agent status in {path}")
+
+
+def _wait_status(path, predicate, timeout: float, what: str) -> dict:
+    end = time.monotonic() + timeout
+    while time.monotonic() < end:
+        s = _status(path)
+        if predicate(s):
+            return s
+        time.sleep(0.2)
+    raise AssertionError(f"agent never {what}: {_status(path)}")
+
+
+def test_agent_outlives_a_killed_sitl_reconnects_to_its_restart_and_tracks_again(sitl_process, client_for, tmp_path):
+    sitl = sitl_process(speed=1.0, args=["--scenario", "car-follow"])  # the car waits for the take-off
+    status = tmp_path / "agent-status.json"
+    agent = subprocess.Popen(
+        [sys.executable, "-m", "skytrack", "agent", "--mavlink", f"udpin:127.0.0.1:{sitl.onboard_port}",
+         "--zenoh-connect", sitl.zenoh, "--tracker", "csrt", "--altitude", "20", "--status-file", str(status)],
+        cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+    )
+    truth = None
+    try:
+        _wait_status(status, lambda s: s["autopilot_link"] and (s["last_frame_age_s"] or 9) < 1, 30, "saw the SITL")
+        sitl.proc.kill()  # the SITL crashes: no frames, no heartbeats
+        sitl.proc.wait()
+        gone = _wait_status(status, lambda s: not s["autopilot_link"] and s["last_frame_age_s"] > 1.5, 10, "noticed the loss")
+        assert agent.poll() is None and not gone["engaged"]
+        sitl.start()  # the same ports again
+        back = _wait_status(status, lambda s: s["autopilot_link"] and s["last_frame_age_s"] < 1 and s["frames"] > gone["frames"],
+                            40, "reconnected to the restarted SITL")
+        assert agent.poll() is None, "the agent died with its peer"
+
+        gcs = client_for(f"udpin:127.0.0.1:{sitl.gcs_port}")
+        gcs.wait_ready()
+        truth = TruthWatch(sitl.zenoh)
+        gcs.mav.param_set_send(1, 1, b"MIS_TAKEOFF_ALT", 20.0, M.MAV_PARAM_TYPE_REAL32)
+        assert gcs.recv("PARAM_VALUE", 3, cond=lambda m: m.param_id == "MIS_TAKEOFF_ALT") is not None
+        assert gcs.command(M.MAV_CMD_COMPONENT_ARM_DISARM, 1) == 0
+        assert gcs.command(M.MAV_CMD_NAV_TAKEOFF) == 0
+        gcs.wait_for(lambda m: m.get_srcComponent() == 1 and m.custom_mode == (4 << 16 | 3 << 24), 30, "hold at 20 m", "HEARTBEAT")
+        x0, y0, x1, y1 = truth.wait_box(10)
+        assert gcs.command(M.MAV_CMD_CAMERA_TRACK_RECTANGLE, x0, y0, x1, y1, target_component=M.MAV_COMP_ID_CAMERA) == 0
+        gcs.wait_for(lambda m: m.get_srcComponent() == 1 and (m.custom_mode >> 16) & 0xFF == 6, 10, "OFFBOARD", "HEARTBEAT")
+        start = time.monotonic()
+        time.sleep(8)
+        in_view, frames = truth.in_view_since(start)
+        print(f"after the SITL's restart (frames {gone['frames']} -> {back['frames']}): car in view {in_view:.0%} of {frames} frames")
+        assert in_view > 0.8
+    finally:
+        if truth is not None:
+            truth.close()
+        agent.terminate()
+        agent.wait(timeout=20)
