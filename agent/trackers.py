@@ -78,13 +78,27 @@ def _nanotrack(model_dir: Path | None) -> Callable[[], "cv2.Tracker"]:
     return make
 
 
-PEERS = ("csrt", "kcf", "mil", "nanotrack")
+def _csrt_fast() -> "cv2.Tracker":
+    """CSRT with a 100-px template and 17 scales instead of 200 and 33: for a live agent on a small computer.
+
+    Measured on the six shared sequences (2-core x86_64, one thread): AUC 0.396
+    / P@20 0.631 against the default's 0.445 / 0.674, 2.8x faster per update on
+    the simulator's 640x480 frames (13 ms against 37 ms).
+    """
+    params = cv2.TrackerCSRT_Params()
+    params.template_size = 100
+    params.number_of_scales = 17
+    return cv2.TrackerCSRT_create(params)
+
+
+PEERS = ("csrt", "csrt-fast", "kcf", "mil", "nanotrack")
 
 
 def make_tracker(name: str, nanotrack_dir: Path | None = None) -> Tracker:
     """A tracker by its command-line name."""
     factories: dict[str, Callable[[], Callable[[], "cv2.Tracker"]]] = {
         "csrt": lambda: cv2.TrackerCSRT_create,
+        "csrt-fast": lambda: _csrt_fast,
         "kcf": lambda: cv2.TrackerKCF_create,
         "mil": lambda: cv2.TrackerMIL_create,
         "nanotrack": lambda: _nanotrack(nanotrack_dir),

@@ -128,7 +128,7 @@ def sitl(
 def demo(
     flight: str = typer.Option("track", help="track: follow a car for a minute with the agent; square: the offboard square."),
     seconds: float = typer.Option(60.0, help="track: how long the agent follows the car."),
-    tracker: str = typer.Option("csrt", help="track: the agent's tracking unit."),
+    tracker: str = typer.Option("csrt-fast", help="track: the agent's tracking unit."),
     viewer_port: int = typer.Option(8080, help="track: HTTP port of the live viewer while it flies."),
     run_dir: Path = typer.Option(Path("runs/demo"), help="Folder for the flight log, the video, logs and metrics.json."),
 ) -> None:
@@ -266,7 +266,7 @@ app.add_typer(eval_app, name="eval")
 @eval_app.command("tracker")
 def eval_tracker(
     data: Path = typer.Option(..., help="Benchmark folder in OTB, UAV123 or VisDrone-SOT layout."),
-    tracker: list[str] = typer.Option(["csrt"], help="Tracker to run (repeatable): csrt, kcf, mil, nanotrack."),
+    tracker: list[str] = typer.Option(["csrt"], help="Tracker to run (repeatable): csrt, csrt-fast, kcf, mil, nanotrack."),
     sequence: Optional[list[str]] = typer.Option(None, help="Only these sequences (repeatable)."),
     json_out: Optional[Path] = typer.Option(None, "--json", help="Write the results here as JSON."),
     plots: Optional[Path] = typer.Option(None, help="Write success and precision plots (PNG) into this folder."),
@@ -365,7 +365,7 @@ def agent(
                                 help="Autopilot link: udpin:HOST:PORT, udpout:HOST:PORT, tcp:HOST:PORT or a serial device,baud "
                                      "(default: PX4 SITL's onboard-payload link)."),
     vehicle: str = typer.Option("vehicle1", envvar="SKYTRACK_AGENT_VEHICLE", help="<vehicle> in the Zenoh keys."),
-    tracker: str = typer.Option("csrt", envvar="SKYTRACK_AGENT_TRACKER", help="Tracking unit: csrt, kcf, mil, nanotrack."),
+    tracker: str = typer.Option("csrt-fast", envvar="SKYTRACK_AGENT_TRACKER", help="Tracking unit: csrt-fast, csrt, kcf, mil, nanotrack."),
     policy: str = typer.Option("pid", envvar="SKYTRACK_AGENT_POLICY", help="Flight policy (pid; dqn once trained weights ship)."),
     altitude: float = typer.Option(25.0, envvar="SKYTRACK_AGENT_ALTITUDE", help="Altitude the policy holds, m."),
     status_file: Optional[Path] = typer.Option(None, envvar="SKYTRACK_AGENT_STATUS_FILE",
