@@ -62,6 +62,8 @@ services:
     image: skytrack-sitl:${SKYTRACK_TAG:-latest}
     entrypoint: ["skytrack", "view"]
     command: ["--port", "8080", "--zenoh-connect", "tcp/sitl:7447"]
+    environment:
+      - SKYTRACK_VIEWER_RECORD  # e.g. /runs/flight.mp4: the annotated video on the runs volume (unset: no recording)
     ports:
       - "${SKYTRACK_VIEWER_PORT:-8080}:8080/tcp"
     volumes:

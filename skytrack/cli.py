@@ -196,7 +196,7 @@ def view(
     port: int = typer.Option(8080, help="HTTP port of the viewer page."),
     host: str = typer.Option("0.0.0.0", help="Address the HTTP server binds to."),
     vehicle: str = typer.Option("vehicle1", help="<vehicle> in the Zenoh keys."),
-    record: Optional[Path] = typer.Option(None, help="Also write the annotated frames to this MP4 file."),
+    record: Optional[Path] = typer.Option(None, envvar="SKYTRACK_VIEWER_RECORD", help="Also write the annotated frames to this MP4 file."),
     zenoh_mode: str = ZENOH_MODE,
     zenoh_connect: Optional[list[str]] = ZENOH_CONNECT,
     zenoh_listen: Optional[list[str]] = ZENOH_LISTEN,
