@@ -56,6 +56,8 @@ class AgentConfig:
     altitude_m: float = 25.0
     setpoints_before_offboard: int = 5
     status_file: Path | None = None  # JSON status once a second (container healthchecks read it)
+    detector: str = "sim"  # sim (the project's), none, or a path to a user's ONNX detector
+    auto_acquire: str | None = None  # car | pedestrian: start tracking the nearest one to the centre once hovering
 
 
 class LiveAgent:
@@ -72,6 +74,18 @@ class LiveAgent:
         self._sub = self.session.declare_subscriber(wire.image_key(config.vehicle), self._on_frame)
         self._track_pub = self.session.declare_publisher(wire.track_key(config.vehicle))
         self.conn = self._connect()
+        self.detector = None
+        if config.detector != "none":
+            from agent.detector import make_detector
+
+            self.detector = make_detector(None if config.detector == "sim" else Path(config.detector))
+        if config.auto_acquire is not None and self.detector is None:
+            raise ValueError("--auto-acquire needs a detector")
+        self._auto_done = False  # auto acquisition fires once per arming
+        self._armed = False
+        self._relative_alt = 0.0
+        self._last_detect = 0.0
+        self._point = None  # (x, y, r) of a TRACK_POINT request, normalised
         self.tracker = None
         self.policy: PidVisualServo | None = None
         self.state = "idle"  # idle | pending | tracking | lost
@@ -131,6 +145,10 @@ class LiveAgent:
             t = msg.get_type()
             if t == "HEARTBEAT" and msg.get_srcComponent() == 1 and msg.autopilot != M.MAV_AUTOPILOT_INVALID:
                 self._autopilot_seen = time.monotonic()
+                armed = bool(msg.base_mode & M.MAV_MODE_FLAG_SAFETY_ARMED)
+                if not armed:
+                    self._auto_done = False
+                self._armed = armed
                 new_mode = ((msg.custom_mode >> 16) & 0xFF, (msg.custom_mode >> 24) & 0xFF)
                 if self.engaged and self.mode[0] == PX4_OFFBOARD and new_mode[0] != PX4_OFFBOARD:
                     log.info("pilot left OFFBOARD: stop commanding until the next track command")
@@ -160,7 +178,7 @@ class LiveAgent:
             if not (0.0 <= x <= 1.0 and 0.0 <= y <= 1.0 and 0.0 < r <= 0.5):
                 result = M.MAV_RESULT_DENIED
             else:
-                self._start((max(0.0, x - r), max(0.0, y - r), min(1.0, x + r), min(1.0, y + r)))
+                self._start((max(0.0, x - r), max(0.0, y - r), min(1.0, x + r), min(1.0, y + r)), point=(x, y, r))
         elif c == M.MAV_CMD_CAMERA_STOP_TRACKING:
             self._disengage()
             self.state = "idle"
@@ -180,8 +198,9 @@ class LiveAgent:
             int((time.monotonic() - self._started) * 1000), list(b"skytrack".ljust(32, b"\0")), list(b"tracking agent".ljust(32, b"\0")),
             0, float("nan"), float("nan"), float("nan"), w, h, 0, flags, 0, b"", 0, 0)
 
-    def _start(self, rect) -> None:
+    def _start(self, rect, point=None) -> None:
         self._request = rect
+        self._point = point
         self.state = "pending"
         self.engaged = True
         self._sent = 0
@@ -215,9 +234,19 @@ class LiveAgent:
     def _on_new_frame(self, header, image, command: bool) -> None:
         w, h = header.width, header.height
         self._frame_size = (w, h)
+        if self.state == "idle" and self.config.auto_acquire and not self._auto_done:
+            self._maybe_auto_acquire(image)
         if self.state == "pending" and self._request is not None:
             x0, y0, x1, y1 = self._request
             box = (x0 * w, y0 * h, (x1 - x0) * w, (y1 - y0) * h)
+            if self._point is not None and self.detector is not None:
+                # a point: the detection under it gives the box (else the point's square)
+                from agent.detector import nearest
+
+                px, py, r = self._point
+                found = nearest(self.detector.detect(image), (px * w, py * h), max_distance=max(2 * r * w, 40.0))
+                if found is not None:
+                    box = found.box
             self.tracker = make_tracker(self.config.tracker)
             self.tracker.init(image, box)
             self.policy = PidVisualServo(w, h, self.config.altitude_m)
@@ -246,6 +275,23 @@ class LiveAgent:
             self._send_setpoint(cmd)
             self.latencies_ms.append((time.time_ns() - header.publish_ns) / 1e6)
             self.setpoints_sent += 1
+
+    def _maybe_auto_acquire(self, image) -> None:
+        """Hovering (armed, Hold, airborne) and asked to acquire by itself: the nearest target of the class."""
+        from agent.detector import nearest
+
+        now = time.monotonic()
+        hovering = self._armed and self.mode == (4, 3) and self.telemetry.altitude_m > 3.0
+        if not hovering or now - self._last_detect < 0.5:
+            return
+        self._last_detect = now
+        h, w = image.shape[:2]
+        found = nearest(self.detector.detect(image), (w / 2, h / 2), kind=self.config.auto_acquire)
+        if found is not None:
+            x, y, bw, bh = found.box
+            log.info("auto-acquired a %s at %s (score %.2f)", found.kind, tuple(round(v) for v in found.box), found.score)
+            self._auto_done = True
+            self._start((max(0.0, x / w), max(0.0, y / h), min(1.0, (x + bw) / w), min(1.0, (y + bh) / h)))
 
     def _send_setpoint(self, cmd: VelocityCommand) -> None:
         mask = 0b0000_0101_1100_0111  # velocity + yaw rate (ignore position, acceleration, yaw)

@@ -313,6 +313,37 @@ def eval_tracker(
             console.print(f"plot: {path}")
 
 
+@eval_app.command("detector")
+def eval_detector(
+    weights: Path = typer.Option(Path("agent/weights/detector.pt"), help="The project's detector weights."),
+    onnx: Optional[Path] = typer.Option(None, help="Evaluate an ONNX detector (YOLOv8 layout) instead."),
+    scenes: int = typer.Option(200, help="Held-out simulator scenes (those `train-detector --seed` holds out)."),
+    seed: int = typer.Option(0, help="The training seed whose held-out scenes to use."),
+    json_out: Optional[Path] = typer.Option(None, "--json", help="Write the figures here."),
+) -> None:
+    """AP50, recall and precision per class of a detector on held-out simulator scenes."""
+    import time as _time
+
+    from agent.detector import DetectorError, OnnxDetector, SimDetector
+    from agent.training.detector import evaluate, held_out_scenes
+
+    try:
+        det = OnnxDetector(onnx, threshold=0.05) if onnx else SimDetector(weights, threshold=0.05)
+    except DetectorError as exc:
+        _fail(str(exc))
+    views = held_out_scenes(scenes, seed)
+    t0 = _time.perf_counter()
+    report = evaluate(det.detect, views)
+    ms = (_time.perf_counter() - t0) / len(views) * 1000
+    for kind, r in report.items():
+        console.print(f"{kind:>10}: AP50 {r['ap50']:.3f}; at score {r['operating_threshold']}: recall {r['recall']:.3f}, "
+                      f"precision {r['precision']:.3f} ({r['objects']} objects in {len(views)} scenes)")
+    console.print(f"{ms:.1f} ms a frame on {_machine()}")
+    if json_out:
+        json_out.write_text(json.dumps({"classes": report, "ms_per_frame": ms, "scenes": len(views), "machine": _machine()},
+                                       indent=1))
+
+
 @eval_app.command("closed-loop")
 def eval_closed_loop(
     scenario: list[str] = typer.Option(["car-turns"], help="Scenario (repeatable); 'all' for every built-in one."),
@@ -370,6 +401,12 @@ def agent(
     altitude: float = typer.Option(25.0, envvar="SKYTRACK_AGENT_ALTITUDE", help="Altitude the policy holds, m."),
     status_file: Optional[Path] = typer.Option(None, envvar="SKYTRACK_AGENT_STATUS_FILE",
                                                help="Write the agent's status (JSON) here once a second, for healthchecks."),
+    detector: str = typer.Option("sim", envvar="SKYTRACK_AGENT_DETECTOR",
+                                 help="Target detector: sim (the project's, trained on simulator frames), none, "
+                                      "or a path to your ONNX detector (YOLOv8 export layout, COCO classes)."),
+    auto_acquire: Optional[str] = typer.Option(None, envvar="SKYTRACK_AGENT_AUTO_ACQUIRE",
+                                               help="car or pedestrian: once the vehicle hovers (Hold), track the "
+                                                    "nearest one to the image centre without a command."),
     zenoh_mode: str = ZENOH_MODE,
     zenoh_connect: Optional[list[str]] = ZENOH_CONNECT,
     zenoh_listen: Optional[list[str]] = ZENOH_LISTEN,
@@ -379,10 +416,15 @@ def agent(
     """The companion computer: track what a ground station selects and fly to keep it in view."""
     from agent.live import AgentConfig, LiveAgent
 
+    logging.basicConfig(level=logging.INFO, format="%(name)s: %(message)s")
+
     zc = _zenoh(zenoh_mode, zenoh_connect, zenoh_listen, multicast_scouting)
     try:
+        if auto_acquire not in (None, "car", "pedestrian"):
+            raise ValueError(f"--auto-acquire {auto_acquire!r}: car or pedestrian")
         live = LiveAgent(AgentConfig(mavlink=mavlink, zenoh=zc, vehicle=vehicle, tracker=tracker, policy=policy,
-                                     altitude_m=altitude, status_file=status_file))
+                                     altitude_m=altitude, status_file=status_file, detector=detector,
+                                     auto_acquire=auto_acquire))
     except (ValueError, RuntimeError) as exc:
         _fail(str(exc))
     console.print(f"skytrack agent: MAVLink {mavlink}, camera {vehicle}; waiting for a track command")
@@ -419,6 +461,28 @@ def health_agent(
     ok, why = agent_receiving(status_file, max_age)
     print(why)
     raise typer.Exit(0 if ok else 1)
+
+
+@app.command("train-detector")
+def train_detector(
+    images: int = typer.Option(2000, help="Training scenes to render."),
+    epochs: int = typer.Option(14, help="Passes over them."),
+    eval_images: int = typer.Option(200, help="Held-out scenes (other seeds) for the AP figures."),
+    seed: int = typer.Option(0, help="Seed of the scenes and of the network's initialisation."),
+    out: Path = typer.Option(Path("agent/weights/detector.pt"), help="Where the weights go (a .json report beside)."),
+) -> None:
+    """Train the acquisition detector (cars, pedestrians) on simulator frames; prints held-out AP50.
+
+    The shipped agent/weights/detector.pt was made by this command with its defaults.
+    """
+    from agent.training.detector import train as train_det
+
+    report = train_det(images=images, epochs=epochs, eval_images=eval_images, seed=seed, out=out,
+                       progress=lambda line: console.print(line))
+    for kind, r in report["held_out"].items():
+        console.print(f"{kind:>10}: AP50 {r['ap50']:.3f}, recall {r['recall']:.3f}, precision {r['precision']:.3f} "
+                      f"({r['objects']} objects)")
+    console.print(f"weights: {report['weights']} ({report['parameters']} parameters, {report['seconds']:.0f} s)")
 
 
 @app.command()

@@ -129,3 +129,41 @@ def test_agent_outlives_a_killed_sitl_reconnects_to_its_restart_and_tracks_again
             truth.close()
         agent.terminate()
         agent.wait(timeout=20)
+
+
+def test_agent_acquires_the_car_by_itself_once_hovering(sitl_process, client_for, tmp_path):
+    """--auto-acquire car: the detector's car nearest the image centre, taken once the pilot has it hovering."""
+    sitl = sitl_process(speed=1.0, args=["--scenario", "car-follow"])
+    agent = subprocess.Popen(
+        [sys.executable, "-m", "skytrack", "agent", "--mavlink", f"udpin:127.0.0.1:{sitl.onboard_port}",
+         "--zenoh-connect", sitl.zenoh, "--altitude", "20", "--auto-acquire", "car", "--duration", "90"],
+        cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+    )
+    output: list[str] = []
+    threading.Thread(target=lambda: output.extend(iter(agent.stdout.readline, "")), daemon=True).start()
+    truth = TruthWatch(sitl.zenoh)
+    try:
+        gcs = client_for(f"udpin:127.0.0.1:{sitl.gcs_port}")
+        gcs.wait_ready()
+        gcs.mav.param_set_send(1, 1, b"MIS_TAKEOFF_ALT", 20.0, M.MAV_PARAM_TYPE_REAL32)
+        assert gcs.recv("PARAM_VALUE", 3, cond=lambda m: m.param_id == "MIS_TAKEOFF_ALT") is not None
+        assert gcs.command(M.MAV_CMD_COMPONENT_ARM_DISARM, 1) == 0
+        assert gcs.command(M.MAV_CMD_NAV_TAKEOFF) == 0
+        assert gcs.mode(3) != (6, 0), "the agent must not take control while taking off"
+        gcs.wait_for(lambda m: m.get_srcComponent() == 1 and (m.custom_mode >> 16) & 0xFF == 6, 40,
+                     "the agent taking OFFBOARD by itself", "HEARTBEAT")
+        status = gcs.recv("CAMERA_TRACKING_IMAGE_STATUS", 3, cond=lambda m: m.tracking_status == M.CAMERA_TRACKING_STATUS_FLAGS_ACTIVE)
+        assert status is not None
+        x, y = status.point_x * 640, status.point_y * 480
+        bx, by, bw, bh = truth.latest["box"]
+        assert bx - 10 <= x <= bx + bw + 10 and by - 10 <= y <= by + bh + 10, "it acquired something else than the car"
+        start = time.monotonic()
+        time.sleep(10)
+        in_view, frames = truth.in_view_since(start)
+        print(f"auto-acquired: car in view {in_view:.0%} of {frames} frames")
+        assert in_view > 0.8
+    finally:
+        truth.close()
+        agent.terminate()
+        agent.wait(timeout=20)
+    assert any("auto-acquired a car" in line for line in output), output[-5:]
