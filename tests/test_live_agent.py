@@ -69,20 +69,18 @@ def test_ground_station_selects_target_agent_keeps_it_in_view_and_yields_to_the_
     assert summary["setpoints"] > 100
 
 
-def _status(path) -> dict:
-    for _ in range(20):
-        try:
-            return json.loads(path.read_text())
-        except (OSError, ValueError):
-            time.sleep(0.1)
-    raise AssertionError(f"no agent status in {path}")
+def _status(path) -> dict | None:
+    try:
+        return json.loads(path.read_text())
+    except (OSError, ValueError):  # not written yet (the agent is still starting)
+        return None
 
 
 def _wait_status(path, predicate, timeout: float, what: str) -> dict:
     end = time.monotonic() + timeout
     while time.monotonic() < end:
         s = _status(path)
-        if predicate(s):
+        if s is not None and predicate(s):
             return s
         time.sleep(0.2)
     raise AssertionError(f"agent never {what}: {_status(path)}")
