@@ -96,6 +96,7 @@ class Sitl:
                 gimbal=self.gimbal,
             )
         self.world_paused = False  # setup code (training resets) may hold the targets still
+        self.camera_paused = False  # ... and skip rendering frames nobody looks at
         self._stop = False
         self._autopilot_step()  # telemetry has a state to report from the first packet on
 
@@ -124,7 +125,8 @@ class Sitl:
                 self._autopilot_step()
                 if self.renderer is not None and self.clock.time_us >= self._next_frame_us:
                     self._next_frame_us += self._frame_period_us
-                    self.capture()
+                    if not self.camera_paused:
+                        self.capture()
                 if self.endpoint is not None:
                     self.endpoint.poll(0.0)
                     self.endpoint.service(self.clock.time_us)

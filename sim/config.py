@@ -62,6 +62,8 @@ class VehicleConfig(_Model):
     home_lon_deg: float = Field(8.545594, ge=-180.0, le=180.0, description="Home longitude, deg.")
     home_alt_m: float = Field(488.0, description="Ground elevation at home, m above MSL.")
     home_heading_deg: float = Field(0.0, description="Heading the vehicle starts with, deg.")
+    start_north_m: float = Field(0.0, ge=-5000.0, le=5000.0, description="Where it stands at start, m north of home.")
+    start_east_m: float = Field(0.0, ge=-5000.0, le=5000.0, description="Where it stands at start, m east of home.")
     wind: WindConfig = Field(default_factory=WindConfig)
     battery: BatteryConfig = Field(default_factory=BatteryConfig)
     noise: NoiseConfig = Field(default_factory=NoiseConfig)

@@ -79,8 +79,9 @@ class Multicopter:
                 raise RuntimeError("JSBSim could not load its F450 model")
         fdm.set_dt(self.dt)
         fdm["simulation/randomseed"] = seed
-        fdm["ic/lat-geod-deg"] = config.home_lat_deg
-        fdm["ic/long-gc-deg"] = config.home_lon_deg
+        start_lat, start_lon, _ = self.frame.to_global(config.start_north_m, config.start_east_m, 0.0)
+        fdm["ic/lat-geod-deg"] = start_lat
+        fdm["ic/long-gc-deg"] = start_lon
         fdm["ic/terrain-elevation-ft"] = config.home_alt_m / FT
         fdm["ic/h-agl-ft"] = 0.5
         fdm["ic/psi-true-deg"] = config.home_heading_deg

@@ -493,6 +493,7 @@ def train(
     total_timesteps: int = typer.Option(200_000, help="Environment steps (camera frames) over all environments."),
     num_envs: int = typer.Option(2, help="Environments in parallel (one process each when more than one)."),
     episode_s: float = typer.Option(60.0, help="Episode time limit, s of sim time."),
+    image_scale: float = typer.Option(0.5, help="Render and track at this fraction of 640x480 (observations are normalised)."),
     seed: int = typer.Option(1, help="Seeds Python, NumPy, torch and the worlds."),
     learning_rate: float = typer.Option(5e-4, help="Adam learning rate."),
     buffer_size: int = typer.Option(100_000, help="Replay memory capacity, steps."),
@@ -511,7 +512,7 @@ def train(
     if resume is not None and not resume.is_file():
         _fail(f"checkpoint {resume} does not exist")
     args = Args(run_dir=run_dir, scenarios=tuple(scenario), tracker=tracker, total_timesteps=total_timesteps,
-                num_envs=num_envs, episode_s=episode_s, seed=seed, learning_rate=learning_rate,
+                num_envs=num_envs, episode_s=episode_s, image_scale=image_scale, seed=seed, learning_rate=learning_rate,
                 buffer_size=buffer_size, seq_len=seq_len, batch_size=batch_size, learning_starts=learning_starts,
                 target_network_frequency=target_network_frequency, exploration_fraction=exploration_fraction,
                 double_dqn=double_dqn, checkpoint_every=checkpoint_every, resume=resume)

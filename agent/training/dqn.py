@@ -46,6 +46,8 @@ class Args:
     """tracking unit the agent sees through"""
     episode_s: float = 60.0
     """episode time limit, seconds of sim time"""
+    image_scale: float = 0.5
+    """render and track at this fraction of the camera's 640x480 (observations are normalised, so the policy flies at any size)"""
     seed: int = 1
     """seeds Python, NumPy, torch and the worlds"""
     total_timesteps: int = 200_000
@@ -98,11 +100,11 @@ def linear_schedule(start_e: float, end_e: float, duration: int, t: int) -> floa
     return max(slope * t + start_e, end_e)
 
 
-def make_env(scenario: str, tracker: str, episode_s: float) -> Callable[[], gym.Env]:
+def make_env(scenario: str, tracker: str, episode_s: float, image_scale: float = 1.0) -> Callable[[], gym.Env]:
     def thunk() -> gym.Env:
         from agent.training.env import EnvConfig, TrackingEnv
 
-        return TrackingEnv(EnvConfig(scenario=scenario, tracker=tracker, episode_s=episode_s))
+        return TrackingEnv(EnvConfig(scenario=scenario, tracker=tracker, episode_s=episode_s, image_scale=image_scale))
 
     return thunk
 
@@ -180,7 +182,8 @@ def train(args: Args) -> dict:
     writer.add_text("hyperparameters", "|param|value|\n|-|-|\n" + "\n".join(f"|{k}|{v}|" for k, v in asdict(args).items()))
     (run_dir / "args.json").write_text(json.dumps({k: str(v) for k, v in asdict(args).items()}, indent=1))
 
-    thunks = [make_env(args.scenarios[i % len(args.scenarios)], args.tracker, args.episode_s) for i in range(args.num_envs)]
+    thunks = [make_env(args.scenarios[i % len(args.scenarios)], args.tracker, args.episode_s, args.image_scale)
+              for i in range(args.num_envs)]
     if args.num_envs > 1:
         envs = gym.vector.AsyncVectorEnv(thunks, autoreset_mode=gym.vector.AutoresetMode.SAME_STEP)
     else:

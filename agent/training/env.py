@@ -35,7 +35,9 @@ from service.autopilot import OffboardFrame, OffboardSetpoint
 from service.config import SitlConfig
 from service.modes import FlightMode
 from service.sitl import Sitl
+from sim.config import VehicleConfig
 from sim.scenario import Scenario, load_scenario
+from sim.world import World
 
 STANDOFF_PITCH_DEG = -60.0
 
@@ -49,6 +51,7 @@ class EnvConfig:
     lost_timeout_s: float = 3.0
     min_visible: float = 0.2  # truth visible fraction that counts as "in view"
     reward: RewardConfig = RewardConfig()
+    image_scale: float = 1.0  # render (and track) at this fraction of the scenario's camera size; observations are normalised
 
 
 def telemetry_of(sim: Sitl) -> Telemetry:
@@ -65,9 +68,14 @@ class TrackingEnv(gym.Env):
     def __init__(self, config: EnvConfig = EnvConfig(), render_mode: str | None = None) -> None:
         self.config = config
         self.render_mode = render_mode
-        self.base_scenario: Scenario = load_scenario(config.scenario)
-        if self.base_scenario.primary_target is None:
-            raise ValueError(f"scenario {self.base_scenario.name} names no primary_target to track")
+        base = load_scenario(config.scenario)
+        if base.primary_target is None:
+            raise ValueError(f"scenario {base.name} names no primary_target to track")
+        if config.image_scale != 1.0:
+            cam = base.camera
+            base = base.model_copy(update={"camera": cam.model_copy(update={
+                "width": int(round(cam.width * config.image_scale)), "height": int(round(cam.height * config.image_scale))})})
+        self.base_scenario: Scenario = base
         cam = self.base_scenario.camera
         self.width, self.height = cam.width, cam.height
         self.observation_space = gym.spaces.Box(-OBS_LIMIT, OBS_LIMIT, (ObservationBuilder.SIZE,), np.float32)
@@ -87,9 +95,19 @@ class TrackingEnv(gym.Env):
         scenario = self.base_scenario
         if self.sim is not None:
             self.sim.close()
-        self.sim = Sitl(SitlConfig(params_file=None, seed=episode_seed), with_mavlink=False, with_zenoh=False,
-                        scenario=scenario)
+        # start on the ground below the set-up position (behind the target, facing its way), so the
+        # set-up flight is the climb only; the SITL builds the same world from the same seed
+        target = next(t for t in World(scenario, episode_seed=episode_seed).target_states()
+                      if t.id == scenario.primary_target)
+        ahead = self.config.altitude_m / math.tan(math.radians(-STANDOFF_PITCH_DEG))
+        vehicle = VehicleConfig(start_north_m=target.north - ahead * math.cos(target.yaw),
+                                start_east_m=target.east - ahead * math.sin(target.yaw),
+                                home_heading_deg=math.degrees(target.yaw))
+        self.sim = Sitl(SitlConfig(params_file=None, seed=episode_seed, vehicle=vehicle), with_mavlink=False,
+                        with_zenoh=False, scenario=scenario)
+        self.sim.camera_paused = True  # nothing looks at the set-up flight
         self._fly_to_start()
+        self.sim.camera_paused = False
         frame = self.sim.capture()
         truth = self._truth(frame)
         if truth is None or truth.box is None:
