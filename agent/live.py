@@ -32,7 +32,7 @@ from pymavlink import mavutil  # noqa: E402
 from pymavlink.dialects.v20 import common as M  # noqa: E402
 
 from agent.flight import Telemetry, VelocityCommand  # noqa: E402
-from agent.policies import PidVisualServo  # noqa: E402
+from agent.policies import DqnPolicy, PidVisualServo  # noqa: E402
 from agent.trackers import make_tracker  # noqa: E402
 from skytrack import wire  # noqa: E402
 from skytrack.zenoh_io import ZenohConfig, open_session  # noqa: E402
@@ -62,8 +62,13 @@ class AgentConfig:
 
 class LiveAgent:
     def __init__(self, config: AgentConfig) -> None:
-        if config.policy != "pid":
-            raise ValueError(f"policy {config.policy!r} is not available yet; use pid")
+        if config.policy not in ("pid", "dqn"):
+            raise ValueError(f"unknown policy {config.policy!r}: pid or dqn")
+        if config.policy == "dqn":
+            from agent.policies import FLIGHT_WEIGHTS
+
+            if not FLIGHT_WEIGHTS.is_file():
+                raise ValueError(f"{FLIGHT_WEIGHTS}: no flight weights (train them with `skytrack train`)")
         self.config = config
         self._frame_lock = threading.Lock()
         self._frame: tuple[wire.FrameHeader, object] | None = None
@@ -87,7 +92,7 @@ class LiveAgent:
         self._last_detect = 0.0
         self._point = None  # (x, y, r) of a TRACK_POINT request, normalised
         self.tracker = None
-        self.policy: PidVisualServo | None = None
+        self.policy: PidVisualServo | DqnPolicy | None = None
         self.state = "idle"  # idle | pending | tracking | lost
         self._request = None  # normalised (x0, y0, x1, y1) from the ground station
         self.box = None
@@ -249,7 +254,8 @@ class LiveAgent:
                     box = found.box
             self.tracker = make_tracker(self.config.tracker)
             self.tracker.init(image, box)
-            self.policy = PidVisualServo(w, h, self.config.altitude_m)
+            self.policy = (DqnPolicy(w, h) if self.config.policy == "dqn"
+                           else PidVisualServo(w, h, self.config.altitude_m))
             self.box, self.confidence, self.state = box, 1.0, "tracking"
             self._lost_since = None
             return

@@ -5,9 +5,11 @@ Both see only what the deployed agent sees (the tracker's box and telemetry).
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
 
-from agent.flight import MAX_XY, MAX_YAW_RATE, Box, FlightAction, Telemetry, VelocityCommand
+from agent.flight import MAX_XY, MAX_YAW_RATE, Box, FlightAction, ObservationBuilder, Telemetry, VelocityCommand
 
 
 class PidVisualServo:
@@ -48,6 +50,44 @@ class PidVisualServo:
         forward = max(-MAX_XY, min(MAX_XY, -self.k_fwd * ey + self._integral - self.kd_fwd * d))
         yaw_rate = max(-MAX_YAW_RATE, min(MAX_YAW_RATE, self.k_yaw * ex))
         return VelocityCommand(forward, 0.0, down, yaw_rate)
+
+
+FLIGHT_WEIGHTS = Path(__file__).with_name("weights") / "flight_dqn.pt"
+
+
+class DqnPolicy:
+    """The trained recurrent Q-network flying the seed's discrete velocity changes, greedily.
+
+    It sees what it saw in training: the tracker's box and confidence with their
+    history, telemetry and the velocity it commands (agent.flight.ObservationBuilder).
+    """
+
+    def __init__(self, width: int, height: int, weights: Path = FLIGHT_WEIGHTS) -> None:
+        import torch
+
+        from agent.qnet import RecurrentQNetwork
+
+        if not Path(weights).is_file():
+            raise FileNotFoundError(f"{weights}: no flight weights (train them with `skytrack train`)")
+        self.net = RecurrentQNetwork(ObservationBuilder.SIZE, len(FlightAction))
+        self.net.load_state_dict(torch.load(weights, map_location="cpu", weights_only=True))
+        self.net.eval()
+        self._obs = ObservationBuilder(width, height)
+        self.reset()
+
+    def reset(self) -> None:
+        self._obs.reset()
+        self._state = self.net.initial_state(1)
+        self.command = VelocityCommand()
+
+    def act(self, box: Box | None, confidence: float, telemetry: Telemetry) -> VelocityCommand:
+        import torch
+
+        obs = self._obs(box if confidence > 0 else None, confidence, telemetry, self.command)
+        with torch.no_grad():
+            q, self._state = self.net.step(torch.from_numpy(obs)[None], self._state, torch.zeros(1))
+        self.command = self.command.apply(int(q.argmax(1)))
+        return self.command
 
 
 class RandomPolicy:

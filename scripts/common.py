@@ -93,3 +93,16 @@ class Watch:
                 raise TimeoutError(f"{what} did not happen within {timeout_s:.0f} s")
             await asyncio.sleep(0.05)
         return time.monotonic() - start
+
+
+async def land_and_disarm(action, watch: Watch, timeout_s: float = 90.0) -> float:
+    """Land and wait for the automatic disarm; returns the seconds until touchdown."""
+    print("-- Landing")
+    await action.land()
+    took = await watch.until(lambda s: not s.in_air, timeout_s, "landing")
+    await watch.until(lambda s: not s.armed, 10, "auto-disarm")
+    return took
+
+
+def print_figures(figures: dict) -> None:
+    print("-- Figures: " + ", ".join(f"{k}={v:.2f}" if isinstance(v, float) else f"{k}={v}" for k, v in figures.items()))

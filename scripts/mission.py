@@ -20,7 +20,7 @@ from mavsdk.asyncio.plugins.action import ActionAsync
 from mavsdk.asyncio.plugins.mission import MissionAsync, MissionItem, MissionPlan
 from mavsdk.asyncio.plugins.telemetry import TelemetryAsync
 
-from scripts.common import DEFAULT_ADDRESS, Watch, connect, wait_healthy
+from scripts.common import DEFAULT_ADDRESS, Watch, connect, print_figures, wait_healthy
 
 EARTH_RADIUS_M = 6_371_000.0
 
@@ -71,7 +71,7 @@ async def run(address: str = DEFAULT_ADDRESS, altitude_m: float = 15.0, side_m: 
             figures["disarmed"] = "yes"
     finally:
         mavsdk.destroy()
-    print("-- Figures: " + ", ".join(f"{k}={v:.2f}" if isinstance(v, float) else f"{k}={v}" for k, v in figures.items()))
+    print_figures(figures)
     return figures
 
 

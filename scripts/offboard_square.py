@@ -20,7 +20,7 @@ from mavsdk.asyncio.plugins.action import ActionAsync
 from mavsdk.asyncio.plugins.offboard import OffboardAsync, OffboardError, VelocityBodyYawspeed, VelocityNedYaw
 from mavsdk.asyncio.plugins.telemetry import TelemetryAsync
 
-from scripts.common import DEFAULT_ADDRESS, Watch, connect, wait_healthy
+from scripts.common import DEFAULT_ADDRESS, Watch, connect, land_and_disarm, print_figures, wait_healthy
 
 
 async def run(address: str = DEFAULT_ADDRESS, altitude_m: float = 10.0, side_m: float = 10.0, speed_mps: float = 2.0) -> dict:
@@ -81,15 +81,12 @@ async def run(address: str = DEFAULT_ADDRESS, altitude_m: float = 10.0, side_m: 
             await offboard.stop()
             await w.until(lambda s: s.flight_mode == "HOLD", 5, "hold after offboard")
             figures["mode_after_offboard"] = w.flight_mode
-            print("-- Landing")
-            await action.land()
-            figures["land_s"] = await w.until(lambda s: not s.in_air, 60, "landing")
-            await w.until(lambda s: not s.armed, 10, "auto-disarm")
+            figures["land_s"] = await land_and_disarm(action, w, 60)
             figures["disarmed"] = "yes"
             figures["flight_s"] = time.monotonic() - start
     finally:
         mavsdk.destroy()
-    print("-- Figures: " + ", ".join(f"{k}={v:.2f}" if isinstance(v, float) else f"{k}={v}" for k, v in figures.items()))
+    print_figures(figures)
     return figures
 
 

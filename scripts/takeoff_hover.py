@@ -15,7 +15,7 @@ import time
 from mavsdk.asyncio.plugins.action import ActionAsync
 from mavsdk.asyncio.plugins.telemetry import TelemetryAsync
 
-from scripts.common import DEFAULT_ADDRESS, Watch, connect, wait_healthy
+from scripts.common import DEFAULT_ADDRESS, Watch, connect, land_and_disarm, print_figures, wait_healthy
 
 
 async def run(address: str = DEFAULT_ADDRESS, altitude_m: float = 10.0, hover_s: float = 10.0, land: bool = True) -> dict:
@@ -44,14 +44,11 @@ async def run(address: str = DEFAULT_ADDRESS, altitude_m: float = 10.0, hover_s:
             figures["hover_drift_m"] = drift
             figures["altitude_m"] = -w.down
             if land:
-                print("-- Landing")
-                await action.land()
-                figures["land_s"] = await w.until(lambda s: not s.in_air, 90, "landing")
-                await w.until(lambda s: not s.armed, 10, "auto-disarm")
+                figures["land_s"] = await land_and_disarm(action, w)
                 figures["disarmed"] = "yes"
     finally:
         mavsdk.destroy()
-    print("-- Figures: " + ", ".join(f"{k}={v:.2f}" if isinstance(v, float) else f"{k}={v}" for k, v in figures.items()))
+    print_figures(figures)
     return figures
 
 

@@ -27,7 +27,7 @@ from mavsdk.asyncio.plugins.camera import CameraAsync, CameraError
 from mavsdk.asyncio.plugins.mavlink_direct import MavlinkDirectAsync
 from mavsdk.asyncio.plugins.telemetry import TelemetryAsync
 
-from scripts.common import DEFAULT_ADDRESS, Watch, connect, wait_healthy
+from scripts.common import DEFAULT_ADDRESS, Watch, connect, land_and_disarm, print_figures, wait_healthy
 
 CAMERA_COMPONENT = 100  # MAV_COMP_ID_CAMERA: where `skytrack agent` listens
 TRACKING_ACTIVE = 1  # CAMERA_TRACKING_STATUS_FLAGS_ACTIVE
@@ -113,15 +113,12 @@ async def run(address: str = DEFAULT_ADDRESS, rect: tuple[float, float, float, f
             except CameraError as error:  # the agent is gone: nothing to stop
                 print(f"-- Stop tracking failed: {error}")
             if land:
-                print("-- Landing")
-                await action.land()
-                figures["land_s"] = await w.until(lambda s: not s.in_air, 90, "landing")
-                await w.until(lambda s: not s.armed, 10, "auto-disarm")
+                figures["land_s"] = await land_and_disarm(action, w)
     finally:
         status_task.cancel()
         await asyncio.gather(status_task, return_exceptions=True)
         mavsdk.destroy()
-    print("-- Figures: " + ", ".join(f"{k}={v:.2f}" if isinstance(v, float) else f"{k}={v}" for k, v in figures.items()))
+    print_figures(figures)
     return figures
 
 

@@ -348,7 +348,8 @@ def eval_detector(
 def eval_closed_loop(
     scenario: list[str] = typer.Option(["car-turns"], help="Scenario (repeatable); 'all' for every built-in one."),
     seed: list[int] = typer.Option([0], help="World seed (repeatable)."),
-    policy: str = typer.Option("pid", help="Policy: pid, oracle or random (dqn: not trained yet)."),
+    policy: str = typer.Option("pid", help="Policy: dqn, pid, oracle or random."),
+    weights: Path = typer.Option(Path("agent/weights/flight_dqn.pt"), help="dqn: the flight weights (from skytrack train)."),
     duration: float = typer.Option(60.0, help="Seconds of sim time per run."),
     tracker: str = typer.Option("kcf", help="Tracking unit the policy sees through: csrt, kcf, mil."),
     json_out: Optional[Path] = typer.Option(None, "--json", help="Write the metrics here as JSON."),
@@ -362,6 +363,8 @@ def eval_closed_loop(
 
     if policy not in POLICIES:
         _fail(f"unknown policy {policy!r}; known: {', '.join(POLICIES)}")
+    if policy == "dqn" and not weights.is_file():
+        _fail(f"{weights}: no flight weights (train them with `skytrack train`)")
     names = builtin_names() if scenario == ["all"] else scenario
     try:
         for name in names:
@@ -375,7 +378,7 @@ def eval_closed_loop(
         for name in names:
             for s in seed:
                 progress.update(task, description=f"{policy} {name} seed {s}")
-                traces.append(run_episode(policy, name, s, duration, tracker))
+                traces.append(run_episode(policy, name, s, duration, tracker, weights))
                 progress.advance(task)
     report = {"policy": policy, "tracker": tracker, "duration_s": duration, **summarise(traces)}
     o = report["overall"]
@@ -397,7 +400,8 @@ def agent(
                                      "(default: PX4 SITL's onboard-payload link)."),
     vehicle: str = typer.Option("vehicle1", envvar="SKYTRACK_AGENT_VEHICLE", help="<vehicle> in the Zenoh keys."),
     tracker: str = typer.Option("csrt-fast", envvar="SKYTRACK_AGENT_TRACKER", help="Tracking unit: csrt-fast, csrt, kcf, mil, nanotrack."),
-    policy: str = typer.Option("pid", envvar="SKYTRACK_AGENT_POLICY", help="Flight policy (pid; dqn once trained weights ship)."),
+    policy: str = typer.Option("pid", envvar="SKYTRACK_AGENT_POLICY",
+                               help="Flight policy: pid (the tuned visual servo) or dqn (agent/weights/flight_dqn.pt)."),
     altitude: float = typer.Option(25.0, envvar="SKYTRACK_AGENT_ALTITUDE", help="Altitude the policy holds, m."),
     status_file: Optional[Path] = typer.Option(None, envvar="SKYTRACK_AGENT_STATUS_FILE",
                                                help="Write the agent's status (JSON) here once a second, for healthchecks."),

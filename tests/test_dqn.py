@@ -69,3 +69,24 @@ def test_training_smoke_checkpoint_and_resume(tmp_path):
     r = CliRunner().invoke(app, common + ["--total-timesteps", "300", "--resume", str(ckpts[-1])])
     assert r.exit_code == 0, r.output
     assert "trained 300 steps" in r.output
+
+
+def test_dqn_policy_flies_its_weights_in_closed_loop(tmp_path):
+    import torch
+
+    from agent.flight import N_FLIGHT_ACTIONS, ObservationBuilder, Telemetry
+    from agent.policies import DqnPolicy
+    from agent.qnet import RecurrentQNetwork
+    from agent.training.closed_loop import run_episode
+
+    weights = tmp_path / "flight.pt"
+    torch.manual_seed(0)
+    torch.save(RecurrentQNetwork(ObservationBuilder.SIZE, N_FLIGHT_ACTIONS).state_dict(), weights)
+    policy = DqnPolicy(640, 480, weights)
+    tel = Telemetry((0.0, 0.0, 0.0), 25.0, 0.0, 0.0, 0.0, 0.0)
+    first = policy.act((300, 220, 40, 40), 1.0, tel)
+    second = policy.act((300, 220, 40, 40), 1.0, tel)
+    for a, b in ((first.forward, second.forward), (first.right, second.right), (first.down, second.down)):
+        assert abs(a - b) <= 0.25 + 1e-9  # one discrete change a frame
+    trace = run_episode("dqn", "car-straight", 0, duration_s=2.0, weights=weights)
+    assert len(trace.times) >= 55 and not trace.crashed

@@ -15,6 +15,17 @@ from tests.conftest import REPO, TruthWatch
 
 M = mavutil.mavlink
 SCENARIO = str(REPO / "tests" / "data" / "car-ahead.toml")
+HOLD = 4 << 16 | 3 << 24  # PX4 AUTO.LOITER
+
+
+def _take_off(gcs, altitude_m: float, wait_hold: bool = True) -> None:
+    """The pilot's part: take-off altitude, arm, take off (and wait for the hover in Hold)."""
+    gcs.mav.param_set_send(1, 1, b"MIS_TAKEOFF_ALT", altitude_m, M.MAV_PARAM_TYPE_REAL32)
+    assert gcs.recv("PARAM_VALUE", 3, cond=lambda m: m.param_id == "MIS_TAKEOFF_ALT") is not None
+    assert gcs.command(M.MAV_CMD_COMPONENT_ARM_DISARM, 1) == 0
+    assert gcs.command(M.MAV_CMD_NAV_TAKEOFF) == 0
+    if wait_hold:
+        gcs.wait_for(lambda m: m.get_srcComponent() == 1 and m.custom_mode == HOLD, 40, "hold after take-off", "HEARTBEAT")
 
 
 def test_ground_station_selects_target_agent_keeps_it_in_view_and_yields_to_the_pilot(sitl_process, client_for):
@@ -30,11 +41,7 @@ def test_ground_station_selects_target_agent_keeps_it_in_view_and_yields_to_the_
     threading.Thread(target=lambda: output.extend(iter(agent.stdout.readline, "")), daemon=True).start()
     truth = TruthWatch(sitl.zenoh)
     try:
-        gcs.mav.param_set_send(1, 1, b"MIS_TAKEOFF_ALT", 20.0, M.MAV_PARAM_TYPE_REAL32)
-        assert gcs.recv("PARAM_VALUE", 3, cond=lambda m: m.param_id == "MIS_TAKEOFF_ALT") is not None
-        assert gcs.command(M.MAV_CMD_COMPONENT_ARM_DISARM, 1) == 0
-        assert gcs.command(M.MAV_CMD_NAV_TAKEOFF) == 0
-        gcs.wait_for(lambda m: m.get_srcComponent() == 1 and m.custom_mode == (4 << 16 | 3 << 24), 30, "hold at 20 m", "HEARTBEAT")
+        _take_off(gcs, 20.0)
         end = time.monotonic() + 10
         while (truth.latest is None or not truth.latest["box"]) and time.monotonic() < end:
             time.sleep(0.1)
@@ -109,11 +116,7 @@ def test_agent_outlives_a_killed_sitl_reconnects_to_its_restart_and_tracks_again
         gcs = client_for(f"udpin:127.0.0.1:{sitl.gcs_port}")
         gcs.wait_ready()
         truth = TruthWatch(sitl.zenoh)
-        gcs.mav.param_set_send(1, 1, b"MIS_TAKEOFF_ALT", 20.0, M.MAV_PARAM_TYPE_REAL32)
-        assert gcs.recv("PARAM_VALUE", 3, cond=lambda m: m.param_id == "MIS_TAKEOFF_ALT") is not None
-        assert gcs.command(M.MAV_CMD_COMPONENT_ARM_DISARM, 1) == 0
-        assert gcs.command(M.MAV_CMD_NAV_TAKEOFF) == 0
-        gcs.wait_for(lambda m: m.get_srcComponent() == 1 and m.custom_mode == (4 << 16 | 3 << 24), 30, "hold at 20 m", "HEARTBEAT")
+        _take_off(gcs, 20.0)
         x0, y0, x1, y1 = truth.wait_box(10)
         assert gcs.command(M.MAV_CMD_CAMERA_TRACK_RECTANGLE, x0, y0, x1, y1, target_component=M.MAV_COMP_ID_CAMERA) == 0
         gcs.wait_for(lambda m: m.get_srcComponent() == 1 and (m.custom_mode >> 16) & 0xFF == 6, 10, "OFFBOARD", "HEARTBEAT")
@@ -143,10 +146,7 @@ def test_agent_acquires_the_car_by_itself_once_hovering(sitl_process, client_for
     try:
         gcs = client_for(f"udpin:127.0.0.1:{sitl.gcs_port}")
         gcs.wait_ready()
-        gcs.mav.param_set_send(1, 1, b"MIS_TAKEOFF_ALT", 20.0, M.MAV_PARAM_TYPE_REAL32)
-        assert gcs.recv("PARAM_VALUE", 3, cond=lambda m: m.param_id == "MIS_TAKEOFF_ALT") is not None
-        assert gcs.command(M.MAV_CMD_COMPONENT_ARM_DISARM, 1) == 0
-        assert gcs.command(M.MAV_CMD_NAV_TAKEOFF) == 0
+        _take_off(gcs, 20.0, wait_hold=False)
         assert gcs.mode(3) != (6, 0), "the agent must not take control while taking off"
         gcs.wait_for(lambda m: m.get_srcComponent() == 1 and (m.custom_mode >> 16) & 0xFF == 6, 40,
                      "the agent taking OFFBOARD by itself", "HEARTBEAT")

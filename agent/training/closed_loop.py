@@ -11,14 +11,15 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
+from pathlib import Path
 
 import numpy as np
 
-from agent.policies import PidVisualServo, RandomPolicy
+from agent.policies import FLIGHT_WEIGHTS, DqnPolicy, PidVisualServo, RandomPolicy
 from agent.training.env import STANDOFF_PITCH_DEG, EnvConfig, TrackingEnv, telemetry_of
 from service.autopilot import OffboardFrame, OffboardSetpoint
 
-POLICIES = ("pid", "oracle", "random")
+POLICIES = ("dqn", "pid", "oracle", "random")
 
 
 @dataclass
@@ -74,7 +75,8 @@ def oracle_setpoint(env: TrackingEnv) -> OffboardSetpoint:
     )
 
 
-def run_episode(policy: str, scenario: str, seed: int, duration_s: float = 60.0, tracker: str = "kcf") -> RunTrace:
+def run_episode(policy: str, scenario: str, seed: int, duration_s: float = 60.0, tracker: str = "kcf",
+                weights: Path = FLIGHT_WEIGHTS) -> RunTrace:
     if policy not in POLICIES:
         raise ValueError(f"unknown policy {policy!r}; known: {', '.join(POLICIES)}")
     env = TrackingEnv(EnvConfig(scenario=scenario, tracker=tracker, episode_s=duration_s))
@@ -82,10 +84,13 @@ def run_episode(policy: str, scenario: str, seed: int, duration_s: float = 60.0,
     try:
         env.reset(seed=seed)
         pid = PidVisualServo(env.width, env.height, env.config.altitude_m)
+        dqn = DqnPolicy(env.width, env.height, weights) if policy == "dqn" else None
         rnd = RandomPolicy(seed)
         while True:
             if policy == "pid":
                 command = pid.act(env.box, env.confidence, telemetry_of(env.sim))
+            elif policy == "dqn":
+                command = dqn.act(env.box, env.confidence, telemetry_of(env.sim))
             elif policy == "oracle":
                 command = oracle_setpoint(env)
             else:
