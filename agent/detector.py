@@ -24,10 +24,12 @@ from typing import Protocol
 import cv2
 import numpy as np
 
+from agent import WEIGHTS_DIR
+
 CLASSES = ("car", "pedestrian")
 INPUT_W, INPUT_H = 320, 240
 STRIDE = 4
-WEIGHTS = Path(__file__).with_name("weights") / "detector.pt"
+WEIGHTS = WEIGHTS_DIR / "detector.pt"
 
 
 @dataclass(frozen=True)

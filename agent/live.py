@@ -32,13 +32,14 @@ from pymavlink import mavutil  # noqa: E402
 from pymavlink.dialects.v20 import common as M  # noqa: E402
 
 from agent.flight import Telemetry, VelocityCommand  # noqa: E402
-from agent.policies import DqnPolicy, PidVisualServo  # noqa: E402
+from agent.policies import FLIGHT_WEIGHTS, DqnPolicy, PidVisualServo, require_weights  # noqa: E402
 from agent.trackers import make_tracker  # noqa: E402
 from skytrack import wire  # noqa: E402
 from skytrack.zenoh_io import ZenohConfig, open_session  # noqa: E402
 
 log = logging.getLogger("skytrack.agent")
 PX4_OFFBOARD = 6
+PX4_HOLD = (4, 3)  # AUTO.LOITER: main and sub mode
 SEARCH_YAW_RATE = math.radians(10.0)
 LINK_TIMEOUT_S = 1.5
 FRAME_TIMEOUT_S = 1.0
@@ -65,10 +66,7 @@ class LiveAgent:
         if config.policy not in ("pid", "dqn"):
             raise ValueError(f"unknown policy {config.policy!r}: pid or dqn")
         if config.policy == "dqn":
-            from agent.policies import FLIGHT_WEIGHTS
-
-            if not FLIGHT_WEIGHTS.is_file():
-                raise ValueError(f"{FLIGHT_WEIGHTS}: no flight weights (train them with `skytrack train`)")
+            require_weights(FLIGHT_WEIGHTS)
         self.config = config
         self._frame_lock = threading.Lock()
         self._frame: tuple[wire.FrameHeader, object] | None = None
@@ -88,7 +86,6 @@ class LiveAgent:
             raise ValueError("--auto-acquire needs a detector")
         self._auto_done = False  # auto acquisition fires once per arming
         self._armed = False
-        self._relative_alt = 0.0
         self._last_detect = 0.0
         self._point = None  # (x, y, r) of a TRACK_POINT request, normalised
         self.tracker = None
@@ -287,7 +284,7 @@ class LiveAgent:
         from agent.detector import nearest
 
         now = time.monotonic()
-        hovering = self._armed and self.mode == (4, 3) and self.telemetry.altitude_m > 3.0
+        hovering = self._armed and self.mode == PX4_HOLD and self.telemetry.altitude_m > 3.0
         if not hovering or now - self._last_detect < 0.5:
             return
         self._last_detect = now

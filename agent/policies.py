@@ -9,6 +9,7 @@ from pathlib import Path
 
 import numpy as np
 
+from agent import WEIGHTS_DIR
 from agent.flight import MAX_XY, MAX_YAW_RATE, Box, FlightAction, ObservationBuilder, Telemetry, VelocityCommand
 
 
@@ -52,7 +53,14 @@ class PidVisualServo:
         return VelocityCommand(forward, 0.0, down, yaw_rate)
 
 
-FLIGHT_WEIGHTS = Path(__file__).with_name("weights") / "flight_dqn.pt"
+FLIGHT_WEIGHTS = WEIGHTS_DIR / "flight_dqn.pt"
+
+
+def require_weights(path: Path) -> Path:
+    """`path` if it is a file; else a ValueError that says how to make it."""
+    if not Path(path).is_file():
+        raise ValueError(f"{path}: no flight weights (train them with `skytrack train`)")
+    return Path(path)
 
 
 class DqnPolicy:
@@ -67,8 +75,7 @@ class DqnPolicy:
 
         from agent.qnet import RecurrentQNetwork
 
-        if not Path(weights).is_file():
-            raise FileNotFoundError(f"{weights}: no flight weights (train them with `skytrack train`)")
+        require_weights(weights)
         self.net = RecurrentQNetwork(ObservationBuilder.SIZE, len(FlightAction))
         self.net.load_state_dict(torch.load(weights, map_location="cpu", weights_only=True))
         self.net.eval()

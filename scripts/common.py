@@ -95,6 +95,18 @@ class Watch:
         return time.monotonic() - start
 
 
+async def take_off(action, watch: Watch, altitude_m: float, tolerance_m: float = 0.3) -> float:
+    """Arm and take off to `altitude_m`; returns the seconds until it is there, then waits for the hover (Hold)."""
+    await action.set_takeoff_altitude(altitude_m)
+    print("-- Arming")
+    await action.arm()
+    print(f"-- Taking off to {altitude_m:.0f} m")
+    await action.takeoff()
+    took = await watch.until(lambda s: -s.down > altitude_m - tolerance_m, 60, "takeoff")
+    await watch.until(lambda s: s.flight_mode == "HOLD", 10, "Hold after takeoff")
+    return took
+
+
 async def land_and_disarm(action, watch: Watch, timeout_s: float = 90.0) -> float:
     """Land and wait for the automatic disarm; returns the seconds until touchdown."""
     print("-- Landing")

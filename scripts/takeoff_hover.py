@@ -15,7 +15,7 @@ import time
 from mavsdk.asyncio.plugins.action import ActionAsync
 from mavsdk.asyncio.plugins.telemetry import TelemetryAsync
 
-from scripts.common import DEFAULT_ADDRESS, Watch, connect, land_and_disarm, print_figures, wait_healthy
+from scripts.common import DEFAULT_ADDRESS, Watch, connect, land_and_disarm, print_figures, take_off, wait_healthy
 
 
 async def run(address: str = DEFAULT_ADDRESS, altitude_m: float = 10.0, hover_s: float = 10.0, land: bool = True) -> dict:
@@ -26,13 +26,7 @@ async def run(address: str = DEFAULT_ADDRESS, altitude_m: float = 10.0, hover_s:
     try:
         await wait_healthy(telemetry)
         async with Watch(telemetry) as w:
-            await action.set_takeoff_altitude(altitude_m)
-            print("-- Arming")
-            await action.arm()
-            print(f"-- Taking off to {altitude_m:.0f} m")
-            await action.takeoff()
-            figures["takeoff_s"] = await w.until(lambda s: -s.down > altitude_m - 0.3, 60, "takeoff")
-            await w.until(lambda s: s.flight_mode == "HOLD", 10, "Hold after takeoff")
+            figures["takeoff_s"] = await take_off(action, w, altitude_m)
             await asyncio.sleep(2.0)  # settle
             print(f"-- Hovering {hover_s:.0f} s")
             n0, e0, d0 = w.north, w.east, w.down

@@ -27,7 +27,7 @@ from mavsdk.asyncio.plugins.camera import CameraAsync, CameraError
 from mavsdk.asyncio.plugins.mavlink_direct import MavlinkDirectAsync
 from mavsdk.asyncio.plugins.telemetry import TelemetryAsync
 
-from scripts.common import DEFAULT_ADDRESS, Watch, connect, land_and_disarm, print_figures, wait_healthy
+from scripts.common import DEFAULT_ADDRESS, Watch, connect, land_and_disarm, print_figures, take_off, wait_healthy
 
 CAMERA_COMPONENT = 100  # MAV_COMP_ID_CAMERA: where `skytrack agent` listens
 TRACKING_ACTIVE = 1  # CAMERA_TRACKING_STATUS_FLAGS_ACTIVE
@@ -77,13 +77,7 @@ async def run(address: str = DEFAULT_ADDRESS, rect: tuple[float, float, float, f
             async for airborne in telemetry.subscribe_in_air():
                 break
             if not airborne:
-                await action.set_takeoff_altitude(altitude_m)
-                print("-- Arming")
-                await action.arm()
-                print(f"-- Taking off to {altitude_m:.0f} m")
-                await action.takeoff()
-                figures["takeoff_s"] = await w.until(lambda s: -s.down > altitude_m - 0.5, 60, "takeoff")
-                await w.until(lambda s: s.flight_mode == "HOLD", 10, "hover (Hold) after takeoff")
+                figures["takeoff_s"] = await take_off(action, w, altitude_m, tolerance_m=0.5)
             await asyncio.sleep(1.0)
             if rect is not None:
                 print("-- Asking the camera to track rectangle (%.3f, %.3f)-(%.3f, %.3f)" % rect)

@@ -25,6 +25,8 @@ import typer
 from pydantic import ValidationError
 from rich.console import Console
 
+from agent import WEIGHTS_DIR
+
 app = typer.Typer(add_completion=False, no_args_is_help=True, help=__doc__.splitlines()[0])
 console = Console(stderr=True, soft_wrap=True)
 
@@ -315,7 +317,7 @@ def eval_tracker(
 
 @eval_app.command("detector")
 def eval_detector(
-    weights: Path = typer.Option(Path("agent/weights/detector.pt"), help="The project's detector weights."),
+    weights: Path = typer.Option(WEIGHTS_DIR / "detector.pt", help="The project's detector weights."),
     onnx: Optional[Path] = typer.Option(None, help="Evaluate an ONNX detector (YOLOv8 layout) instead."),
     scenes: int = typer.Option(200, help="Held-out simulator scenes (those `train-detector --seed` holds out)."),
     seed: int = typer.Option(0, help="The training seed whose held-out scenes to use."),
@@ -349,7 +351,7 @@ def eval_closed_loop(
     scenario: list[str] = typer.Option(["car-turns"], help="Scenario (repeatable); 'all' for every built-in one."),
     seed: list[int] = typer.Option([0], help="World seed (repeatable)."),
     policy: str = typer.Option("pid", help="Policy: dqn, pid, oracle or random."),
-    weights: Path = typer.Option(Path("agent/weights/flight_dqn.pt"), help="dqn: the flight weights (from skytrack train)."),
+    weights: Path = typer.Option(WEIGHTS_DIR / "flight_dqn.pt", help="dqn: the flight weights (from skytrack train)."),
     duration: float = typer.Option(60.0, help="Seconds of sim time per run."),
     tracker: str = typer.Option("kcf", help="Tracking unit the policy sees through: csrt, kcf, mil."),
     json_out: Optional[Path] = typer.Option(None, "--json", help="Write the metrics here as JSON."),
@@ -363,8 +365,13 @@ def eval_closed_loop(
 
     if policy not in POLICIES:
         _fail(f"unknown policy {policy!r}; known: {', '.join(POLICIES)}")
-    if policy == "dqn" and not weights.is_file():
-        _fail(f"{weights}: no flight weights (train them with `skytrack train`)")
+    if policy == "dqn":
+        from agent.policies import require_weights
+
+        try:
+            require_weights(weights)
+        except ValueError as exc:
+            _fail(str(exc))
     names = builtin_names() if scenario == ["all"] else scenario
     try:
         for name in names:
@@ -473,7 +480,7 @@ def train_detector(
     epochs: int = typer.Option(14, help="Passes over them."),
     eval_images: int = typer.Option(200, help="Held-out scenes (other seeds) for the AP figures."),
     seed: int = typer.Option(0, help="Seed of the scenes and of the network's initialisation."),
-    out: Path = typer.Option(Path("agent/weights/detector.pt"), help="Where the weights go (a .json report beside)."),
+    out: Path = typer.Option(WEIGHTS_DIR / "detector.pt", help="Where the weights go (a .json report beside)."),
 ) -> None:
     """Train the acquisition detector (cars, pedestrians) on simulator frames; prints held-out AP50.
 

@@ -21,6 +21,7 @@ from pathlib import Path
 import numpy as np
 
 from agent.detector import CLASSES, INPUT_H, INPUT_W, STRIDE, WEIGHTS, Detection, build_network, decode, to_input
+from agent.metrics import rect_iou
 from sim.camera import CameraPose, Renderer, camera_rotation
 from sim.scenario import Behaviour, TargetKind, TargetSpec, builtin_names, load_scenario
 from sim.world import World, city_for
@@ -143,33 +144,25 @@ def _loss(pred, heat, size, offset, mask):
     return focal + reg + off
 
 
-def _iou(a, b) -> float:
-    ax, ay, aw, ah = a
-    bx, by, bw, bh = b
-    iw = max(0.0, min(ax + aw, bx + bw) - max(ax, bx))
-    ih = max(0.0, min(ay + ah, by + bh) - max(ay, by))
-    inter = iw * ih
-    return inter / (aw * ah + bw * bh - inter) if inter > 0 else 0.0
-
-
 def evaluate(detect, scenes: list[Scene], operating: float = 0.35) -> dict:
     """Per class: AP at IoU 0.5 (all-point interpolation) over every detection `detect` returns (give it
     a low threshold), and recall / precision of those scoring at least `operating` (the agent's threshold)."""
+    found = [detect(s.image) for s in scenes]  # once per scene, for every class
     report = {}
     for kind in CLASSES:
         scored, n_true = [], 0
-        for s in scenes:
-            truth = [b for b, k in zip(s.boxes, s.kinds) if k == kind]
+        for s, dets in zip(scenes, found):
+            truth = np.array([b for b, k in zip(s.boxes, s.kinds) if k == kind], float).reshape(-1, 4)
             n_true += len(truth)
-            used = set()
-            for d in sorted((d for d in detect(s.image) if d.kind == kind), key=lambda d: -d.score):
-                best, best_iou = None, 0.5
-                for i, b in enumerate(truth):
-                    if i not in used and (iou := _iou(d.box, b)) >= best_iou:
-                        best, best_iou = i, iou
-                if best is not None:
-                    used.add(best)
-                scored.append((d.score, best is not None))
+            used = np.zeros(len(truth), bool)
+            for d in sorted((d for d in dets if d.kind == kind), key=lambda d: -d.score):
+                hit = False
+                if len(truth):
+                    ious = np.where(used, 0.0, rect_iou(np.tile(d.box, (len(truth), 1)), truth))
+                    best = int(ious.argmax())
+                    if ious[best] >= 0.5:
+                        used[best] = hit = True
+                scored.append((d.score, hit))
         scored.sort(key=lambda r: -r[0])
         tp = np.cumsum([hit for _, hit in scored]) if scored else np.zeros(0)
         fp = np.cumsum([not hit for _, hit in scored]) if scored else np.zeros(0)
