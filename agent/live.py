@@ -52,7 +52,7 @@ class AgentConfig:
     zenoh: ZenohConfig = field(default_factory=ZenohConfig)
     vehicle: str = "vehicle1"
     component_id: int = M.MAV_COMP_ID_CAMERA  # camera-tracking commands are addressed to a camera
-    tracker: str = "csrt-fast"
+    tracker: str = "dqn"
     policy: str = "pid"
     altitude_m: float = 25.0
     setpoints_before_offboard: int = 5

@@ -23,24 +23,37 @@ class PidVisualServo:
     integral (ki_fwd * 10 = 1.5 per second) adds a pole pair damped at about
     0.65. The earlier gains (9 / 2.5 / 0.6: damping ~0.3) swung the drone
     +-20 m behind a 2.5 m/s car with the live agent.
+
+    When the tracker loses the target (an occlusion: a tree, a bridge) it
+    coasts: it keeps the last forward speed and yaw rate for `coast_s`, as a
+    constant-velocity prediction of where the target went, so that the target
+    is in the frame when it reappears; then it holds and waits.
     """
 
     def __init__(self, width: int, height: int, altitude_m: float = 25.0, rate_hz: float = 30.0,
-                 k_yaw: float = 1.6, k_fwd: float = 8.0, ki_fwd: float = 0.15, kd_fwd: float = 0.3, k_alt: float = 0.6) -> None:
+                 k_yaw: float = 1.6, k_fwd: float = 8.0, ki_fwd: float = 0.15, kd_fwd: float = 0.3, k_alt: float = 0.6,
+                 coast_s: float = 3.0) -> None:
         self.width, self.height, self.altitude = width, height, altitude_m
         self.dt = 1.0 / rate_hz
         self.k_yaw, self.k_fwd, self.ki_fwd, self.kd_fwd, self.k_alt = k_yaw, k_fwd, ki_fwd, kd_fwd, k_alt
+        self.coast_steps = int(round(coast_s * rate_hz))
         self.reset()
 
     def reset(self) -> None:
         self._integral = 0.0
         self._last_ey: float | None = None
+        self._last = (0.0, 0.0)  # forward speed, yaw rate
+        self._lost_steps = 0
 
     def act(self, box: Box | None, confidence: float, telemetry: Telemetry) -> VelocityCommand:
         down = self.k_alt * (telemetry.altitude_m - self.altitude)
         if box is None or confidence <= 0.0:
             self._last_ey = None
+            self._lost_steps += 1
+            if self._lost_steps <= self.coast_steps:
+                return VelocityCommand(self._last[0], 0.0, down, self._last[1])  # coast through the occlusion
             return VelocityCommand(0.0, 0.0, down, 0.0)  # lost: hold and wait for re-acquisition
+        self._lost_steps = 0
         x, y, w, h = box
         ex = (x + w / 2 - self.width / 2) / (self.width / 2)
         ey = (y + h / 2 - self.height / 2) / (self.height / 2)
@@ -50,6 +63,7 @@ class PidVisualServo:
         self._last_ey = ey
         forward = max(-MAX_XY, min(MAX_XY, -self.k_fwd * ey + self._integral - self.kd_fwd * d))
         yaw_rate = max(-MAX_YAW_RATE, min(MAX_YAW_RATE, self.k_yaw * ex))
+        self._last = (forward, yaw_rate)
         return VelocityCommand(forward, 0.0, down, yaw_rate)
 
 

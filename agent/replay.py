@@ -24,6 +24,7 @@ class SequenceReplayMemory:
         self.rewards = np.zeros(shape, np.float32)
         self.dones = np.zeros(shape, np.float32)  # the episode ended after this step
         self.terminals = np.zeros(shape, np.float32)  # ... and nothing follows it (terminated, not truncated)
+        self.labels = np.full(shape, -1, np.int64)  # an expert's action for the state, where one is known
         self.pos = np.zeros(n_streams, np.int64)
         self.count = np.zeros(n_streams, np.int64)
         self.rng = np.random.default_rng(seed)
@@ -33,10 +34,13 @@ class SequenceReplayMemory:
 
     @property
     def nbytes(self) -> int:
-        return sum(a.nbytes for a in (self.obs, self.next_obs, self.actions, self.rewards, self.dones, self.terminals))
+        return sum(a.nbytes for a in (self.obs, self.next_obs, self.actions, self.rewards, self.dones, self.terminals,
+                                      self.labels))
 
-    def add(self, stream: int, obs, action: int, reward: float, next_obs, done: bool, terminal: bool) -> None:
+    def add(self, stream: int, obs, action: int, reward: float, next_obs, done: bool, terminal: bool,
+            label: int = -1) -> None:
         i = self.pos[stream]
+        self.labels[stream, i] = label
         self.obs[stream, i], self.next_obs[stream, i] = obs, next_obs
         self.actions[stream, i] = action
         self.rewards[stream, i] = np.clip(reward, -1.0, 1.0)  # the seed's clipped rewards
@@ -66,5 +70,6 @@ class SequenceReplayMemory:
             "actions": self.actions[rows, idx],
             "rewards": self.rewards[rows, idx],
             "terminals": self.terminals[rows, idx],
+            "labels": self.labels[rows, idx],
             "mask": (~ended).astype(np.float32),
         }

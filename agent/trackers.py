@@ -92,10 +92,22 @@ def _csrt_fast() -> "cv2.Tracker":
 
 
 PEERS = ("csrt", "csrt-fast", "kcf", "mil", "nanotrack")
+OWN = ("dqn", "dqn-adapt", "dqn-pretrained", "dqn-peak")  # the project's tracker; its ablations (agent.boxdqn)
+NAMES = OWN + PEERS
 
 
 def make_tracker(name: str, nanotrack_dir: Path | None = None) -> Tracker:
     """A tracker by its command-line name."""
+    if name in OWN:
+        from agent import boxdqn
+
+        if name == "dqn-peak":
+            return boxdqn.DqnTracker(mode="peak")
+        try:
+            weights = boxdqn.load_weights(boxdqn.PRETRAINED if name == "dqn-pretrained" else boxdqn.WEIGHTS)
+        except FileNotFoundError as e:
+            raise TrackerError(str(e)) from None
+        return boxdqn.DqnTracker(weights, name=name, adapt=name == "dqn-adapt")
     factories: dict[str, Callable[[], Callable[[], "cv2.Tracker"]]] = {
         "csrt": lambda: cv2.TrackerCSRT_create,
         "csrt-fast": lambda: _csrt_fast,
@@ -104,5 +116,5 @@ def make_tracker(name: str, nanotrack_dir: Path | None = None) -> Tracker:
         "nanotrack": lambda: _nanotrack(nanotrack_dir),
     }
     if name not in factories:
-        raise TrackerError(f"unknown tracker {name!r}; known: {', '.join(factories)}")
+        raise TrackerError(f"unknown tracker {name!r}; known: {', '.join(NAMES)}")
     return OpenCVTracker(name, factories[name]())

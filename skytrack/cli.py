@@ -130,7 +130,7 @@ def sitl(
 def demo(
     flight: str = typer.Option("track", help="track: follow a car for a minute with the agent; square: the offboard square."),
     seconds: float = typer.Option(60.0, help="track: how long the agent follows the car."),
-    tracker: str = typer.Option("csrt-fast", help="track: the agent's tracking unit."),
+    tracker: str = typer.Option("dqn", help="track: the agent's tracking unit."),
     viewer_port: int = typer.Option(8080, help="track: HTTP port of the live viewer while it flies."),
     run_dir: Path = typer.Option(Path("runs/demo"), help="Folder for the flight log, the video, logs and metrics.json."),
 ) -> None:
@@ -268,7 +268,9 @@ app.add_typer(eval_app, name="eval")
 @eval_app.command("tracker")
 def eval_tracker(
     data: Path = typer.Option(..., help="Benchmark folder in OTB, UAV123 or VisDrone-SOT layout."),
-    tracker: list[str] = typer.Option(["csrt"], help="Tracker to run (repeatable): csrt, csrt-fast, kcf, mil, nanotrack."),
+    tracker: list[str] = typer.Option(["dqn"], help="Tracker to run (repeatable): dqn (the project's own), its ablations "
+                                      "dqn-adapt (with online adaptation), dqn-pretrained (no Q-learning), dqn-peak (no "
+                                      "Q-network), and csrt, csrt-fast, kcf, mil, nanotrack."),
     sequence: Optional[list[str]] = typer.Option(None, help="Only these sequences (repeatable)."),
     json_out: Optional[Path] = typer.Option(None, "--json", help="Write the results here as JSON."),
     plots: Optional[Path] = typer.Option(None, help="Write success and precision plots (PNG) into this folder."),
@@ -353,7 +355,7 @@ def eval_closed_loop(
     policy: str = typer.Option("pid", help="Policy: dqn, pid, oracle or random."),
     weights: Path = typer.Option(WEIGHTS_DIR / "flight_dqn.pt", help="dqn: the flight weights (from skytrack train)."),
     duration: float = typer.Option(60.0, help="Seconds of sim time per run."),
-    tracker: str = typer.Option("kcf", help="Tracking unit the policy sees through: csrt, kcf, mil."),
+    tracker: str = typer.Option("dqn", help="Tracking unit the policy sees through (any `eval tracker` name)."),
     json_out: Optional[Path] = typer.Option(None, "--json", help="Write the metrics here as JSON."),
     plots: Optional[Path] = typer.Option(None, help="Top-down trajectory and error plots into this folder."),
 ) -> None:
@@ -406,7 +408,7 @@ def agent(
                                 help="Autopilot link: udpin:HOST:PORT, udpout:HOST:PORT, tcp:HOST:PORT or a serial device,baud "
                                      "(default: PX4 SITL's onboard-payload link)."),
     vehicle: str = typer.Option("vehicle1", envvar="SKYTRACK_AGENT_VEHICLE", help="<vehicle> in the Zenoh keys."),
-    tracker: str = typer.Option("csrt-fast", envvar="SKYTRACK_AGENT_TRACKER", help="Tracking unit: csrt-fast, csrt, kcf, mil, nanotrack."),
+    tracker: str = typer.Option("dqn", envvar="SKYTRACK_AGENT_TRACKER", help="Tracking unit: dqn, csrt-fast, csrt, kcf, mil, nanotrack."),
     policy: str = typer.Option("pid", envvar="SKYTRACK_AGENT_POLICY",
                                help="Flight policy: pid (the tuned visual servo) or dqn (agent/weights/flight_dqn.pt)."),
     altitude: float = typer.Option(25.0, envvar="SKYTRACK_AGENT_ALTITUDE", help="Altitude the policy holds, m."),
@@ -494,6 +496,59 @@ def train_detector(
         console.print(f"{kind:>10}: AP50 {r['ap50']:.3f}, recall {r['recall']:.3f}, precision {r['precision']:.3f} "
                       f"({r['objects']} objects)")
     console.print(f"weights: {report['weights']} ({report['parameters']} parameters, {report['seconds']:.0f} s)")
+
+
+@app.command("train-tracker")
+def train_tracker(
+    pretrain_sequences: int = typer.Option(240, help="Rendered sequences for supervised pretraining."),
+    rl_sequences: int = typer.Option(120, help="Rendered sequences for deep Q-learning after it."),
+    test_sequences: int = typer.Option(40, help="Held-out sequences (other seeds) for the AUC figures."),
+    frames: int = typer.Option(60, help="Frames per sequence (10 a second)."),
+    epochs: int = typer.Option(30, help="Pretraining passes (the best on held-out states is kept)."),
+    seed: int = typer.Option(0, help="Seed of the sequences, the exploration and the network's initialisation."),
+    out: Path = typer.Option(WEIGHTS_DIR / "tracker_dqn.npz", help="Where the weights go (the pretrained-only "
+                             "weights and a .json report beside)."),
+    pretrained: Optional[Path] = typer.Option(None, help="Skip pretraining: Q-learning from these weights (e.g. a "
+                                              "run's tracker_dqn_pretrained.npz)."),
+) -> None:
+    """Train the box-action DQN tracker on simulator sequences: pretraining on expert actions, then Q-learning.
+
+    The shipped agent/weights/tracker_dqn.npz was made by this command with its defaults.
+    """
+    from agent.training.tracker import TrackerArgs
+    from agent.training.tracker import train as train_trk
+
+    report = train_trk(TrackerArgs(pretrain_sequences=pretrain_sequences, rl_sequences=rl_sequences,
+                                   test_sequences=test_sequences, frames=frames, epochs=epochs, seed=seed, out=out,
+                                   pretrained=pretrained),
+                       progress=lambda line: console.print(line))
+    for name, r in report["held_out"].items():
+        console.print(f"{name:>15}: held-out AUC {r['auc']:.3f}, P@20 {r['precision20']:.3f}, {r['fps']:.0f} FPS")
+    console.print(f"weights: {out} ({report['parameters']} parameters, {report['seconds']:.0f} s)")
+
+
+@app.command("make-sequences")
+def make_sequences(
+    out: Path = typer.Argument(..., help="Folder to write, in OTB layout (SEQ/img/0001.jpg, SEQ/groundtruth_rect.txt)."),
+    count: int = typer.Option(40, help="How many sequences."),
+    frames: int = typer.Option(60, help="Frames per sequence (10 a second)."),
+    seed: int = typer.Option(10_000, help="Seed; 10000 gives the held-out set of `train-tracker --seed 0`."),
+) -> None:
+    """Render labelled tracking sequences from the simulator, for `skytrack eval tracker --data`."""
+    import cv2
+    import numpy as np
+
+    from agent.training.tracker import SequenceMaker
+
+    maker = SequenceMaker(seed)
+    for _ in range(count):
+        seq = maker.sequence(frames)
+        (out / seq.name / "img").mkdir(parents=True, exist_ok=True)
+        for i, image in enumerate(seq.images, 1):
+            cv2.imwrite(str(out / seq.name / "img" / f"{i:04d}.jpg"), image, [cv2.IMWRITE_JPEG_QUALITY, 92])
+        lines = [",".join("nan" if np.isnan(v) else f"{v:.1f}" for v in row) for row in seq.groundtruth]
+        (out / seq.name / "groundtruth_rect.txt").write_text("\n".join(lines) + "\n")
+    console.print(f"{count} sequences of {frames} frames in {out}")
 
 
 @app.command()

@@ -63,7 +63,7 @@ class _Proc:
         return self.proc.returncode
 
 
-def run(run_dir: Path, seconds: float = 60.0, tracker: str = "csrt-fast", policy: str = "pid", viewer_port: int = 8080,
+def run(run_dir: Path, seconds: float = 60.0, tracker: str = "dqn", policy: str = "pid", viewer_port: int = 8080,
         scenario: str = "car-follow") -> dict:
     run_dir.mkdir(parents=True, exist_ok=True)
     video = run_dir / "demo.mp4"

@@ -75,7 +75,7 @@ def oracle_setpoint(env: TrackingEnv) -> OffboardSetpoint:
     )
 
 
-def run_episode(policy: str, scenario: str, seed: int, duration_s: float = 60.0, tracker: str = "kcf",
+def run_episode(policy: str, scenario: str, seed: int, duration_s: float = 60.0, tracker: str = "dqn",
                 weights: Path = FLIGHT_WEIGHTS) -> RunTrace:
     if policy not in POLICIES:
         raise ValueError(f"unknown policy {policy!r}; known: {', '.join(POLICIES)}")

@@ -49,7 +49,8 @@ class SceneMaker:
         self._scenario_name = ""
         self._left = 0
 
-    def _scenario(self, name: str):
+    def crowded_scenario(self, name: str):
+        """The built-in scenario `name` with its city crowded: 14 driving cars, 14 pedestrians, the parked cars as targets."""
         base = load_scenario(name)
         parked = city_for(base.world, base.seed).parked
         world_spec = base.world.model_copy(update={"parked_cars": 0})
@@ -72,7 +73,7 @@ class SceneMaker:
         rng = self.rng
         if self._world is None or self._left == 0:  # a fresh crowd every 24 views
             name = self.names[rng.integers(len(self.names))]
-            scenario = self._scenario(name)
+            scenario = self.crowded_scenario(name)
             self._world = World(scenario, episode_seed=int(rng.integers(1 << 30)))
             self._scenario_name, self._left = name, 24
             if name not in self._renderers:

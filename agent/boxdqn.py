@@ -1,0 +1,592 @@
+"""The project's own tracker: box actions chosen by a recurrent Deep Q-Network (ADNet's action set).
+
+Per frame the tracker computes, once, two generic appearance cues that it
+adapts online to the target, so that nothing in them is specific to the
+simulator's look:
+
+- a discriminative correlation filter (multi-channel, DSST's closed form) over
+  gradient-orientation, brightness and colour-opponent cells, evaluated in a
+  search window around the last box at three scales: a response map per scale;
+- a colour model: the probability that a pixel's colour belongs to the target
+  rather than its surroundings (histograms of the box and of a ring around it).
+
+The box starts at the filter's peak, at its best scale; then the Q-network (LSTM 64 -> Dense 32
+relu -> one Q value per action) moves it with the seed's actions (left, right,
+up, down, the same moves twice as far, scale up, scale down, stop) until it
+stops or has taken MAX_STEPS. Its input is only what those cues say around the
+current box (the three response maps sampled on a 5x5 grid of action steps,
+the colour evidence of each action's outcome, where the global peak lies) and
+the recent actions, so the network trained on simulator sequences sees the
+same kind of numbers on real footage. When the filter's peak-to-sidelobe
+ratio, or its peak against the peak's running mean, says the target is lost, the box stays where the
+target was last seen, the models stop adapting, and re-detection searches windows on a ring around it (wider
+with every lost frame) until a clear peak of the target's colours reappears.
+
+Inference is NumPy only (the weights are an .npz of the trained network).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from agent import WEIGHTS_DIR
+
+Box = tuple[float, float, float, float]
+
+ACTIONS = ("left", "right", "up", "down", "left2", "right2", "up2", "down2", "bigger", "smaller", "stop")
+N_ACTIONS = len(ACTIONS)
+STOP = ACTIONS.index("stop")
+MOVE = 0.05  # a single move, as a fraction of the box's width or height; double moves are twice as far
+SCALE = 1.05
+MAX_STEPS = 6
+HISTORY = 3  # past actions in the state, one-hot
+
+GRID = 32  # filter cells per side of the search window
+CELL = 4
+PATCH = GRID * CELL
+SEARCH = 2.0  # search window side at the first frame, in units of the context-padded box (SiamFC's
+#               sqrt((w+p)(h+p)), p = (w+h)/2); afterwards its width and height follow the box's
+Q = 1.04
+SIZES = ((1.0, 1.0), (Q, Q), (1 / Q, 1 / Q))  # (width, height) factors searched per frame
+MAX_ASPECT_CHANGE = 3.0  # the box's aspect ratio stays within this factor of the first frame's
+LAMBDA = 1e-2
+FILTER_RATE = 0.02
+COLOUR_RATE = 0.04
+SIGMA = 0.1  # label width, fraction of the target's size in cells
+LOST_PSR = 4.0  # below: no adaptation, and re-detection starts on the next frame
+FOUND_PSR = 6.0  # re-detection accepts a peak this clear
+LOST_PEAK = 0.35  # ... or a peak this much lower than its running mean while tracking: lost
+FOUND_PEAK = 0.7  # re-detection accepts a peak this high against that mean
+FOUND_COLOUR = 0.6  # ... whose box is this target-coloured against the running mean while tracking
+PEAK_RATE = 0.1
+SEARCH_RINGS = 3  # re-detection looks ever further around the last box, up to this many windows away
+BINS = 9
+COLOUR_BITS = 3  # 8 levels per channel, 512 colours
+
+ADAPT_VIEWS, ADAPT_STARTS, ADAPT_STEPS, ADAPT_LR, ADAPT_SEED = 8, 6, 40, 0.2, 0  # online adaptation at init
+
+OFFSETS = np.array([-2, -1, 0, 1, 2], float)
+WIDE = 0.25  # the wide view of the response: 5x5 samples this many box sizes apart
+COLOUR_GRID = 6  # the colour model's target probability, averaged on 6x6 cells over the box grown 1.6 times
+COLOUR_SPAN = 1.6
+STATE_SIZE = (len(SIZES) * 25 + 25 + 3 + N_ACTIONS + 2 + COLOUR_GRID**2 + 2 + HISTORY * N_ACTIONS + 1)
+WEIGHTS = WEIGHTS_DIR / "tracker_dqn.npz"
+PRETRAINED = WEIGHTS_DIR / "tracker_dqn_pretrained.npz"  # after supervised pretraining only (the ablation)
+
+
+def _action_table() -> np.ndarray:
+    """Per action: (dx / w, dy / h, scale factor)."""
+    table = np.zeros((N_ACTIONS, 3))
+    table[:, 2] = 1.0
+    for a, name in enumerate(ACTIONS):
+        step = MOVE * (2 if name.endswith("2") else 1)
+        base = name.rstrip("2")
+        table[a, 0] = {"left": -step, "right": step}.get(base, 0.0)
+        table[a, 1] = {"up": -step, "down": step}.get(base, 0.0)
+        table[a, 2] = {"bigger": SCALE, "smaller": 1 / SCALE}.get(name, 1.0)
+    return table
+
+
+ACTION_TABLE = _action_table()
+
+
+def apply_actions(box: np.ndarray) -> np.ndarray:
+    """(N_ACTIONS, 4): the box (x, y, w, h) after each action; scaling keeps the centre."""
+    x, y, w, h = box
+    dx, dy, f = ACTION_TABLE.T
+    return np.stack([x + dx * w + (1 - f) * w / 2, y + dy * h + (1 - f) * h / 2, w * f, h * f], axis=1)
+
+
+def apply_action(box: np.ndarray, action: int) -> np.ndarray:
+    """The box (x, y, w, h) after one action."""
+    dx, dy, f = ACTION_TABLE[action]
+    x, y, w, h = box
+    return np.array([x + dx * w + (1 - f) * w / 2, y + dy * h + (1 - f) * h / 2, w * f, h * f])
+
+
+EXPERT_MARGIN = 0.02
+
+
+def expert_action(box: np.ndarray, gt: np.ndarray) -> int:
+    """The action whose box overlaps `gt` most; stop unless one raises the overlap by EXPERT_MARGIN
+    (smaller gains are within the ground truth's own noise, and would teach restlessness)."""
+    from agent.metrics import rect_iou
+
+    ious = rect_iou(apply_actions(box), np.tile(gt, (N_ACTIONS, 1)))
+    ious[STOP] += EXPERT_MARGIN
+    return int(ious.argmax())
+
+
+def _hann(n: int) -> np.ndarray:
+    h = np.hanning(n + 2)[1:-1]
+    return np.outer(h, h).astype(np.float32)
+
+
+HANN = _hann(GRID)
+_PIXEL_BASE = np.arange(PATCH * PATCH) * BINS
+_NEXT_BIN = (np.arange(BINS) + 1) % BINS
+_COLOUR_WEIGHT = np.array([1.0, 2.0, 2.0], np.float32)
+
+
+def features(patch: np.ndarray) -> np.ndarray:
+    """(PATCH, PATCH, 3) BGR uint8 -> (GRID, GRID, BINS + 3) float32 cells: gradient orientation
+    (unsigned, soft-binned, contrast-normalised per cell), brightness and two colour-opponent channels."""
+    gray = cv2.cvtColor(patch, cv2.COLOR_BGR2GRAY).astype(np.float32) * (1 / 255)
+    gx = cv2.Sobel(gray, cv2.CV_32F, 1, 0, ksize=1)
+    gy = cv2.Sobel(gray, cv2.CV_32F, 0, 1, ksize=1)
+    mag, ang = cv2.cartToPolar(gx, gy)
+    pos = (ang * np.float32(BINS / math.pi)).ravel()  # 0 .. 2 BINS: unsigned orientation is pos mod BINS
+    lo = pos.astype(np.int32)
+    upper = mag.ravel() * (pos - lo)
+    lo %= BINS
+    hist = np.zeros(PATCH * PATCH * BINS, np.float32)
+    hist[_PIXEL_BASE + lo] = mag.ravel() - upper
+    hist[_PIXEL_BASE + _NEXT_BIN[lo]] += upper
+    cells = cv2.resize(hist.reshape(PATCH, PATCH, BINS), (GRID, GRID), interpolation=cv2.INTER_AREA)
+    cells /= np.sqrt((cells * cells).sum(axis=2, keepdims=True)) + 0.02
+    small = cv2.cvtColor(cv2.resize(patch, (GRID, GRID), interpolation=cv2.INTER_AREA), cv2.COLOR_BGR2Lab)
+    small = small.astype(np.float32) * (1 / 255)
+    small -= small.reshape(-1, 3).mean(axis=0)
+    out = np.concatenate([cells * 0.5, small * _COLOUR_WEIGHT], axis=2)
+    return out * HANN[:, :, None]
+
+
+def _square_side(box: np.ndarray) -> float:
+    w, h = box[2], box[3]
+    p = (w + h) / 2
+    return math.sqrt((w + p) * (h + p)) * SEARCH
+
+
+def crop(frame: np.ndarray, cx: float, cy: float, side_x: float, side_y: float, size: int = PATCH) -> np.ndarray:
+    """The window side_x x side_y pixels centred on (cx, cy), resized to size x size; edges replicated.
+    A window more than twice the output is first shrunk by an integer factor (area filter), its region only."""
+    s_x, s_y = size / side_x, size / side_y
+    k = int(1 / max(s_x, s_y)) if max(s_x, s_y) < 0.5 else 1
+    ox = oy = 0.0
+    if k > 1:
+        h, w = frame.shape[:2]
+        x0 = max(0, int(math.floor(cx - side_x / 2)) - k)
+        y0 = max(0, int(math.floor(cy - side_y / 2)) - k)
+        x1 = min(w, int(math.ceil(cx + side_x / 2)) + k)
+        y1 = min(h, int(math.ceil(cy + side_y / 2)) + k)
+        x1, y1 = x0 + (x1 - x0) // k * k, y0 + (y1 - y0) // k * k
+        if x1 > x0 and y1 > y0:
+            frame = cv2.resize(frame[y0:y1, x0:x1], ((x1 - x0) // k, (y1 - y0) // k), interpolation=cv2.INTER_AREA)
+            ox, oy = x0 + (k - 1) / 2, y0 + (k - 1) / 2  # small pixel i is centred on frame pixel ox + k i
+        else:
+            k = 1
+    m = np.array([[s_x * k, 0, s_x * (ox - cx) + size / 2], [0, s_y * k, s_y * (oy - cy) + size / 2]], np.float32)
+    return cv2.warpAffine(frame, m, (size, size), flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+
+
+def _label(tw: float, th: float) -> np.ndarray:
+    sigma = SIGMA * math.sqrt(tw * th)
+    d = np.fft.fftfreq(GRID, 1 / GRID)
+    g = np.exp(-(d[:, None] ** 2 + d[None, :] ** 2) / (2 * max(sigma, 0.5) ** 2))
+    return np.fft.fft2(g)
+
+
+def _subpixel(r: np.ndarray, i: int, j: int) -> tuple[float, float]:
+    def vertex(a, b, c):
+        den = a - 2 * b + c
+        return 0.0 if abs(den) < 1e-9 else float(np.clip(0.5 * (a - c) / den, -0.5, 0.5))
+
+    n = r.shape[0]
+    dy = vertex(r[(i - 1) % n, j], r[i, j], r[(i + 1) % n, j])
+    dx = vertex(r[i, (j - 1) % n], r[i, j], r[i, (j + 1) % n])
+    return i + dy, j + dx
+
+
+def psr(r: np.ndarray, i: int, j: int) -> float:
+    """Peak-to-sidelobe ratio of a response map, excluding 5x5 cells around the peak."""
+    mask = np.ones_like(r, bool)
+    n = r.shape[0]
+    rows = np.arange(i - 2, i + 3) % n
+    cols = np.arange(j - 2, j + 3) % n
+    mask[np.ix_(rows, cols)] = False
+    side = r[mask]
+    return float((r[i, j] - side.mean()) / (side.std() + 1e-6))
+
+
+@dataclass
+class FrameCues:
+    """What the appearance models say about one frame, in frame coordinates."""
+
+    responses: np.ndarray  # (len(SIZES), GRID, GRID), circularly shifted: zero displacement at (GRID/2, GRID/2)
+    centre: tuple[float, float]  # window centre, frame pixels
+    sides: tuple[float, float]  # window width and height at SIZES[0], frame pixels
+    peak: np.ndarray  # the best peak's box (x, y, w, h) at the best size
+    psr: float
+    fg_integral: np.ndarray  # integral image of the colour model's target probability over the SIZES[0] window
+    norm: float  # the best response value (states divide by it)
+
+
+class Appearance:
+    """The online correlation filter and colour model. The search window keeps the target on the same
+    cells as in the first frame: its width and height scale with the box's."""
+
+    def __init__(self) -> None:
+        self.num: np.ndarray | None = None
+        self.den: np.ndarray | None = None
+        self.fg = np.ones(1 << (3 * COLOUR_BITS), np.float32)
+        self.bg = np.ones(1 << (3 * COLOUR_BITS), np.float32)
+        self.label: np.ndarray | None = None
+        self.ref = np.ones(3)  # first box's width, height and the window side then
+
+    def window(self, box: np.ndarray) -> tuple[float, float]:
+        return self.ref[2] * box[2] / self.ref[0], self.ref[2] * box[3] / self.ref[1]
+
+    def learn(self, frame: np.ndarray, box: np.ndarray, rate: float) -> None:
+        if self.label is None or rate >= 1.0:
+            side = _square_side(box)
+            self.ref = np.array([box[2], box[3], side])
+            self.label = _label(box[2] * GRID / side, box[3] * GRID / side)
+        cx, cy = box[0] + box[2] / 2, box[1] + box[3] / 2
+        patch = crop(frame, cx, cy, *self.window(box))
+        f = np.fft.fft2(features(patch), axes=(0, 1))
+        num = np.conj(self.label)[:, :, None] * f
+        den = (np.conj(f) * f).real.sum(axis=2)
+        if self.num is None or rate >= 1.0:
+            self.num, self.den = num, den
+        else:
+            self.num = (1 - rate) * self.num + rate * num
+            self.den = (1 - rate) * self.den + rate * den
+        self._learn_colour(patch, 1.0 if rate >= 1.0 else COLOUR_RATE)
+
+    def _learn_colour(self, patch: np.ndarray, rate: float) -> None:
+        idx = _colour_index(patch)
+        w, h = self.ref[0] * PATCH / self.ref[2], self.ref[1] * PATCH / self.ref[2]  # the box, in the patch
+        x0, y0 = int(round(PATCH / 2 - w / 2)), int(round(PATCH / 2 - h / 2))
+        x1, y1 = int(round(PATCH / 2 + w / 2)), int(round(PATCH / 2 + h / 2))
+        inside = np.zeros((PATCH, PATCH), bool)
+        inside[max(0, y0):max(0, y1), max(0, x0):max(0, x1)] = True
+        n = 1 << (3 * COLOUR_BITS)
+        fg = np.bincount(idx[inside], minlength=n).astype(np.float32)
+        bg = np.bincount(idx[~inside], minlength=n).astype(np.float32)
+        fg /= max(fg.sum(), 1.0)
+        bg /= max(bg.sum(), 1.0)
+        self.fg = (1 - rate) * self.fg / max(self.fg.sum(), 1e-9) + rate * fg
+        self.bg = (1 - rate) * self.bg / max(self.bg.sum(), 1e-9) + rate * bg
+
+    def cues(self, frame: np.ndarray, box: np.ndarray, sizes: int = len(SIZES)) -> FrameCues:
+        """The filter's responses for the first `sizes` of SIZES around the box, its best peak, the colour map."""
+        cx, cy = box[0] + box[2] / 2, box[1] + box[3] / 2
+        sx, sy = self.window(box)
+        resp = np.zeros((len(SIZES), GRID, GRID), np.float32)
+        best, best_k, best_ij = -np.inf, 0, (0, 0)
+        colour_patch = None
+        for k, (fx, fy) in enumerate(SIZES[:sizes]):
+            patch = crop(frame, cx, cy, sx * fx, sy * fy)
+            if k == 0:
+                colour_patch = patch
+            z = np.fft.fft2(features(patch), axes=(0, 1))
+            r = np.fft.ifft2((np.conj(self.num) * z).sum(axis=2) / (self.den + LAMBDA)).real
+            r = np.fft.fftshift(r)  # zero displacement at (GRID/2, GRID/2)
+            resp[k] = r
+            i, j = np.unravel_index(int(r.argmax()), r.shape)
+            if r[i, j] > best:
+                best, best_k, best_ij = float(r[i, j]), k, (int(i), int(j))
+        i, j = _subpixel(resp[best_k], *best_ij)
+        fx, fy = SIZES[best_k]
+        px, py = cx + (j - GRID / 2) * sx * fx / GRID, cy + (i - GRID / 2) * sy * fy / GRID
+        w, h = box[2] * fx, box[3] * fy
+        prob = self.fg / (self.fg + self.bg + 1e-6)
+        integral = cv2.integral(prob[_colour_index(colour_patch)].astype(np.float64))
+        return FrameCues(resp, (cx, cy), (sx, sy), np.array([px - w / 2, py - h / 2, w, h]),
+                         psr(resp[best_k], *best_ij), integral, max(best, 1e-6))
+
+
+def _colour_index(patch: np.ndarray) -> np.ndarray:
+    q = (patch >> (8 - COLOUR_BITS)).astype(np.int32)
+    return (q[:, :, 0] << (2 * COLOUR_BITS)) | (q[:, :, 1] << COLOUR_BITS) | q[:, :, 2]
+
+
+def _box_mean(integral: np.ndarray, x0, y0, x1, y1) -> np.ndarray:
+    n = integral.shape[0] - 1
+    x0, x1 = np.clip(np.round(x0), 0, n).astype(int), np.clip(np.round(x1), 0, n).astype(int)
+    y0, y1 = np.clip(np.round(y0), 0, n).astype(int), np.clip(np.round(y1), 0, n).astype(int)
+    total = integral[y1, x1] - integral[y0, x1] - integral[y1, x0] + integral[y0, x0]
+    area = np.maximum((x1 - x0) * (y1 - y0), 1)
+    return total / area
+
+
+def colour_score(cues: FrameCues, box: np.ndarray) -> float:
+    """The colour model's mean target probability inside `box` (frame pixels), within the cues' window."""
+    psx, psy = PATCH / cues.sides[0], PATCH / cues.sides[1]
+    x0 = (box[0] - cues.centre[0]) * psx + PATCH / 2
+    y0 = (box[1] - cues.centre[1]) * psy + PATCH / 2
+    return float(_box_mean(cues.fg_integral, np.array([x0]), np.array([y0]), np.array([x0 + box[2] * psx]),
+                           np.array([y0 + box[3] * psy]))[0])
+
+
+def _bilinear(maps: np.ndarray, u: np.ndarray, v: np.ndarray) -> np.ndarray:
+    """maps (K, G, G) sampled at (row v[k], column u[k]) for each map k; u, v (K, N); outside: 0."""
+    k, g = maps.shape[0], maps.shape[1]
+    u0, v0 = np.floor(u).astype(np.int64), np.floor(v).astype(np.int64)
+    fu, fv = u - u0, v - v0
+    flat = maps.reshape(k, -1)
+    rows = np.arange(k)[:, None]
+    out = np.zeros(u.shape, np.float32)
+    for du, dv, wgt in ((0, 0, (1 - fu) * (1 - fv)), (1, 0, fu * (1 - fv)), (0, 1, (1 - fu) * fv), (1, 1, fu * fv)):
+        uu, vv = u0 + du, v0 + dv
+        ok = (uu >= 0) & (uu < g) & (vv >= 0) & (vv < g)
+        vals = flat[rows, np.clip(vv, 0, g - 1) * g + np.clip(uu, 0, g - 1)]
+        out += np.where(ok, vals, 0.0) * wgt
+    return out
+
+
+_GX, _GY = np.meshgrid(OFFSETS * MOVE, OFFSETS * MOVE)
+_SIZE_X = np.array([f[0] for f in SIZES] + [1.0])[:, None]  # the last row: the wide view, on SIZES[0]
+_SIZE_Y = np.array([f[1] for f in SIZES] + [1.0])[:, None]
+_SPACING = np.array([MOVE] * len(SIZES) + [WIDE])[:, None]
+_CELL_EDGES = np.linspace(-COLOUR_SPAN / 2, COLOUR_SPAN / 2, COLOUR_GRID + 1)
+_CX0, _CY0 = np.meshgrid(_CELL_EDGES[:-1], _CELL_EDGES[:-1])
+_CX1, _CY1 = np.meshgrid(_CELL_EDGES[1:], _CELL_EDGES[1:])
+_HIST_EYE = np.eye(N_ACTIONS, dtype=np.float32)
+
+
+def state(cues: FrameCues, box: np.ndarray, prev_box: np.ndarray, history: list[int], step: int) -> np.ndarray:
+    """The Q-network's input for box `box` in a frame: see the module's docstring."""
+    x, y, w, h = box
+    bx, by = x + w / 2, y + h / 2
+    sx, sy = cues.sides
+    u = (bx - cues.centre[0] + _GX.ravel()[None, :] / MOVE * _SPACING * w) * (GRID / sx / _SIZE_X) + GRID / 2
+    v = (by - cues.centre[1] + _GY.ravel()[None, :] / MOVE * _SPACING * h) * (GRID / sy / _SIZE_Y) + GRID / 2
+    maps = np.concatenate([cues.responses, cues.responses[:1]])
+    local = _bilinear(maps, u, v).ravel() / cues.norm
+    pk = cues.peak
+    peak = np.array([np.clip((pk[0] + pk[2] / 2 - bx) / w, -2, 2), np.clip((pk[1] + pk[3] / 2 - by) / h, -2, 2),
+                     min(cues.psr, 20.0) / 10.0], np.float32)
+    cands = apply_actions(box)
+    psx, psy = PATCH / sx, PATCH / sy
+    x0 = (cands[:, 0] - cues.centre[0]) * psx + PATCH / 2
+    y0 = (cands[:, 1] - cues.centre[1]) * psy + PATCH / 2
+    x1, y1 = x0 + cands[:, 2] * psx, y0 + cands[:, 3] * psy
+    bw, bh = w * psx, h * psy
+    sx0, sy0 = x0[STOP], y0[STOP]
+    ring_x0, ring_y0 = np.array([sx0 - bw * 0.25]), np.array([sy0 - bh * 0.25])
+    means = _box_mean(cues.fg_integral, np.append(x0, ring_x0), np.append(y0, ring_y0),
+                      np.append(x1, sx0 + bw * 1.25), np.append(y1, sy0 + bh * 1.25))
+    inside, ring = means[:N_ACTIONS], means[N_ACTIONS]
+    ring_only = (ring * 2.25 - inside[STOP]) / 1.25  # the ring around the box, without the box
+    gx0 = (bx - cues.centre[0]) * psx + PATCH / 2
+    gy0 = (by - cues.centre[1]) * psy + PATCH / 2
+    n = cues.fg_integral.shape[0] - 1
+    level = cues.fg_integral[n, n] / (n * n)
+    grid = _box_mean(cues.fg_integral, (gx0 + _CX0 * bw).ravel(), (gy0 + _CY0 * bh).ravel(),
+                     (gx0 + _CX1 * bw).ravel(), (gy0 + _CY1 * bh).ravel()) - level
+    recent = history[-HISTORY:][::-1]
+    return np.concatenate([
+        local, peak, (inside - inside[STOP]) * 10.0, [inside[STOP], ring_only], grid * 2.0,
+        [math.log(w / prev_box[2]) * 10, math.log(h / prev_box[3]) * 10],
+        _HIST_EYE[recent].ravel(), [step / MAX_STEPS]]).astype(np.float32)
+
+
+class NumpyQNet:
+    """Inference of agent.qnet.RecurrentQNetwork from its weights, one step at a time."""
+
+    def __init__(self, weights: dict[str, np.ndarray]) -> None:
+        self.w_ih, self.w_hh = weights["lstm.weight_ih_l0"], weights["lstm.weight_hh_l0"]
+        self.b = weights["lstm.bias_ih_l0"] + weights["lstm.bias_hh_l0"]
+        self.w1, self.b1 = weights["head.0.weight"], weights["head.0.bias"]
+        self.w2, self.b2 = weights["head.2.weight"], weights["head.2.bias"]
+        self.n = self.w_hh.shape[1]
+
+    def initial_state(self):
+        return np.zeros(self.n, np.float32), np.zeros(self.n, np.float32)
+
+    def step(self, obs: np.ndarray, hc):
+        h, c = hc
+        z = self.w_ih @ obs + self.w_hh @ h + self.b
+        n = self.n
+        i, f = 1 / (1 + np.exp(-z[:n])), 1 / (1 + np.exp(-z[n:2 * n]))
+        g, o = np.tanh(z[2 * n:3 * n]), 1 / (1 + np.exp(-z[3 * n:]))
+        c = f * c + i * g
+        h = o * np.tanh(c)
+        q = self.w2 @ np.maximum(self.w1 @ h + self.b1, 0) + self.b2
+        return q, (h, c)
+
+
+    def hidden(self, obs: np.ndarray) -> np.ndarray:
+        """LSTM outputs (T, n) for one sequence of observations (T, S), from the initial state."""
+        hc, out = self.initial_state(), []
+        for o in obs:
+            _, hc = self.step(o, hc)
+            out.append(hc[0])
+        return np.array(out)
+
+    def adapt_head(self, h: np.ndarray, labels: np.ndarray, steps: int, lr: float) -> float:
+        """Fine-tune Dense 32 -> Q on LSTM outputs `h` (N, n) to pick `labels` (cross-entropy, full-batch
+        gradient descent); the LSTM stays as trained. Returns the final accuracy."""
+        n = len(labels)
+        onehot = np.eye(self.w2.shape[0], dtype=np.float32)[labels]
+        for _ in range(steps):
+            z = h @ self.w1.T + self.b1
+            a = np.maximum(z, 0)
+            q = a @ self.w2.T + self.b2
+            p = np.exp(q - q.max(axis=1, keepdims=True))
+            p /= p.sum(axis=1, keepdims=True)
+            dq = (p - onehot) / n
+            dw2, db2 = dq.T @ a, dq.sum(axis=0)
+            dz = (dq @ self.w2) * (z > 0)
+            dw1, db1 = dz.T @ h, dz.sum(axis=0)
+            self.w2, self.b2 = self.w2 - lr * dw2, self.b2 - lr * db2
+            self.w1, self.b1 = self.w1 - lr * dw1, self.b1 - lr * db1
+        q = np.maximum(h @ self.w1.T + self.b1, 0) @ self.w2.T + self.b2
+        return float((q.argmax(axis=1) == labels).mean())
+
+
+def load_weights(path: Path = WEIGHTS) -> dict[str, np.ndarray]:
+    path = Path(path)
+    if not path.exists():
+        raise FileNotFoundError(f"{path}: no tracker weights; train them with `skytrack train-tracker`")
+    with np.load(path) as z:
+        return {k: z[k].astype(np.float32) for k in z.files}
+
+
+class DqnTracker:
+    """init/update tracker; `policy` picks actions from (state, q_state) -> (action, q_state).
+
+    mode "dqn": the Q-network's greedy actions; "peak": no Q-network, the filter's peak at its best
+    scale (the ablation); "policy": actions from a callable (training)."""
+
+    def __init__(self, weights: dict[str, np.ndarray] | None = None, mode: str = "dqn", policy=None,
+                 name: str | None = None, adapt: bool = False) -> None:
+        if mode == "dqn":
+            self.weights = weights if weights is not None else load_weights()
+        self.adapt = adapt
+        self.mode, self.policy = mode, policy
+        self.name = name or ("dqn" if mode == "dqn" else f"dqn-{mode}")
+        self.steps_taken = 0
+
+    def init(self, frame: np.ndarray, box: Box) -> None:
+        self.box = np.array(box, float)
+        self.box[2:] = np.maximum(self.box[2:], 2.0)
+        self.app = Appearance()
+        self.app.learn(frame, self.box, 1.0)
+        self.history: list[int] = [STOP] * HISTORY
+        if self.mode == "dqn":
+            self.net = NumpyQNet(self.weights)  # a fresh copy: online adaptation changes it per sequence
+            if self.adapt:
+                self.adaptation_accuracy = self._adapt(frame, self.box)
+            self.q_state = self.net.initial_state()
+        self.lost_frames = 0
+        self.lost = False
+        self.mean_peak: float | None = None  # the filter's peak value while tracking (running mean)
+        self.mean_colour: float | None = None  # the colour model's score of the box while tracking
+        self.frame_shape = frame.shape[:2]
+
+    def update(self, frame: np.ndarray, on_step=None, on_cues=None) -> tuple[Box, float]:
+        """The next box and a confidence in [0, 1] (0: lost). Training hooks: `on_cues(cues, prev_box, history)`
+        once the frame's cues are computed, `on_step(state, box, action)` at every action."""
+        prev = self.box
+        if self.lost:
+            found = self._redetect(frame)
+            if found is None:
+                return tuple(float(v) for v in self.box), 0.0
+            self.box = found
+        cues = self.app.cues(frame, self.box)
+        if on_cues:
+            on_cues(cues, prev, list(self.history))
+        box = cues.peak.copy()  # the filter's answer; the Q-network refines it (mode "peak": as it stands)
+        if self.mode != "peak":
+            for step in range(MAX_STEPS):
+                obs = state(cues, box, prev, self.history, step)
+                if self.mode == "dqn":
+                    q, self.q_state = self.net.step(obs, self.q_state)
+                    action = int(np.argmax(q))
+                else:
+                    action = self.policy(obs, box)
+                if on_step:
+                    on_step(obs, box, action)
+                self.history.append(action)
+                self.steps_taken += 1
+                if action == STOP:
+                    break
+                box = apply_action(box, action)
+            else:
+                if on_step:
+                    on_step(None, box, STOP)  # the step budget ran out: the box stands
+        h, w = self.frame_shape
+        box[2:] = np.clip(box[2:], 4.0, [w, h])
+        ref_aspect = self.app.ref[0] / self.app.ref[1]
+        aspect = np.clip(box[2] / box[3], ref_aspect / MAX_ASPECT_CHANGE, ref_aspect * MAX_ASPECT_CHANGE)
+        area = box[2] * box[3]
+        cx, cy = box[0] + box[2] / 2, box[1] + box[3] / 2
+        box[2], box[3] = math.sqrt(area * aspect), math.sqrt(area / aspect)
+        box[0], box[1] = cx - box[2] / 2, cy - box[3] / 2
+        box[0] = np.clip(box[0], -box[2] / 2, w - box[2] / 2)
+        box[1] = np.clip(box[1], -box[3] / 2, h - box[3] / 2)
+        peak = cues.norm / self.mean_peak if self.mean_peak else 1.0
+        self.lost = cues.psr < LOST_PSR or peak < LOST_PEAK
+        self.lost_frames = 0
+        if self.lost:  # the box stays where the target was last seen; re-detection searches from there
+            return tuple(float(v) for v in self.box), 0.0
+        colour = colour_score(cues, box)
+        if self.mean_peak is None:
+            self.mean_peak, self.mean_colour = cues.norm, colour
+        else:
+            self.mean_peak = (1 - PEAK_RATE) * self.mean_peak + PEAK_RATE * cues.norm
+            self.mean_colour = (1 - PEAK_RATE) * self.mean_colour + PEAK_RATE * colour
+        self.app.learn(frame, box, FILTER_RATE)
+        self.box = box
+        confidence = min((cues.psr - LOST_PSR) / (2 * FOUND_PSR), (peak - LOST_PEAK) / (1 - LOST_PEAK))
+        return tuple(float(v) for v in box), float(np.clip(confidence, 0.0, 1.0))
+
+    def _adapt(self, frame: np.ndarray, box: np.ndarray) -> float:
+        """ADNet's online adaptation, on the first frame, where the box is known: views of it moved and
+        scaled at random stand in for the next frame; from the filter's peak, moved and scaled at random, the
+        expert's actions towards the known box label the states; the network's head learns them. This
+        fits what the cues look like in this sequence (its colours, its texture), not in the simulator."""
+        rng = np.random.default_rng(ADAPT_SEED)
+        x, y, w, h = box
+        cx, cy = x + w / 2, y + h / 2
+        streams, labels = [], []
+        for _ in range(ADAPT_VIEWS):
+            f = math.exp(rng.normal(0, 0.04))
+            dx, dy = rng.normal(0, 0.12, 2) * (w, h)
+            m = np.array([[f, 0, (1 - f) * cx + dx], [0, f, (1 - f) * cy + dy]], np.float32)
+            view = cv2.warpAffine(frame, m, (frame.shape[1], frame.shape[0]), borderMode=cv2.BORDER_REPLICATE)
+            gt = np.array([cx + dx - w * f / 2, cy + dy - h * f / 2, w * f, h * f])
+            cues = self.app.cues(view, box)
+            for _ in range(ADAPT_STARTS):
+                b = cues.peak.copy()
+                g = math.exp(rng.normal(0, 0.05))
+                b[:2] += rng.normal(0, 0.06, 2) * b[2:] + b[2:] * (1 - g) / 2
+                b[2:] *= g
+                hist, obs = [STOP] * HISTORY, []
+                for step in range(MAX_STEPS):
+                    obs.append(state(cues, b, box, hist, step))
+                    a = expert_action(b, gt)
+                    labels.append(a)
+                    hist.append(a)
+                    if a == STOP:
+                        break
+                    b = apply_action(b, a)
+                streams.append(np.array(obs))
+        hidden = np.concatenate([self.net.hidden(o) for o in streams])
+        return self.net.adapt_head(hidden, np.array(labels), ADAPT_STEPS, ADAPT_LR)
+
+    def _redetect(self, frame: np.ndarray) -> np.ndarray | None:
+        """The target's box if the filter finds it, with a clear peak, in a window on a ring around the
+        last box (radius growing with each lost frame) or at the box itself; else None."""
+        self.lost_frames += 1
+        ring = min(SEARCH_RINGS, self.lost_frames)
+        step = _square_side(self.box) * 0.6 * ring
+        best, best_score = None, -np.inf
+        for k in range(9):
+            dx, dy = (0.0, 0.0) if k == 0 else (math.cos(k * math.pi / 4) * step, math.sin(k * math.pi / 4) * step)
+            probe = self.box + np.array([dx, dy, 0.0, 0.0])
+            c = self.app.cues(frame, probe, sizes=1)
+            if c.psr < FOUND_PSR or (self.mean_peak and c.norm < FOUND_PEAK * self.mean_peak):
+                continue
+            if self.mean_colour and colour_score(c, c.peak) < FOUND_COLOUR * self.mean_colour:
+                continue  # the filter's shape, but not the target's colours
+            if c.norm > best_score:
+                best, best_score = c, c.norm
+        return None if best is None else best.peak
