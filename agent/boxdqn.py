@@ -95,18 +95,21 @@ def _action_table() -> np.ndarray:
 ACTION_TABLE = _action_table()
 
 
+def _moved(box: np.ndarray, dx, dy, f) -> np.ndarray:
+    """The box (x, y, w, h) moved by (dx w, dy h) and scaled by f about its centre; dx, dy, f scalars or arrays."""
+    x, y, w, h = box
+    return np.stack(np.broadcast_arrays(x + dx * w + (1 - f) * w / 2, y + dy * h + (1 - f) * h / 2, w * f, h * f),
+                    axis=-1)
+
+
 def apply_actions(box: np.ndarray) -> np.ndarray:
     """(N_ACTIONS, 4): the box (x, y, w, h) after each action; scaling keeps the centre."""
-    x, y, w, h = box
-    dx, dy, f = ACTION_TABLE.T
-    return np.stack([x + dx * w + (1 - f) * w / 2, y + dy * h + (1 - f) * h / 2, w * f, h * f], axis=1)
+    return _moved(box, *ACTION_TABLE.T)
 
 
 def apply_action(box: np.ndarray, action: int) -> np.ndarray:
     """The box (x, y, w, h) after one action."""
-    dx, dy, f = ACTION_TABLE[action]
-    x, y, w, h = box
-    return np.array([x + dx * w + (1 - f) * w / 2, y + dy * h + (1 - f) * h / 2, w * f, h * f])
+    return _moved(box, *ACTION_TABLE[action])
 
 
 EXPERT_MARGIN = 0.02
@@ -315,13 +318,17 @@ def _box_mean(integral: np.ndarray, x0, y0, x1, y1) -> np.ndarray:
     return total / area
 
 
+def _in_patch(cues: FrameCues, boxes: np.ndarray) -> tuple[np.ndarray, ...]:
+    """Corners x0, y0, x1, y1 of boxes (N, 4) in frame pixels, in the pixels of the cues' colour patch."""
+    psx, psy = PATCH / cues.sides[0], PATCH / cues.sides[1]
+    x0 = (boxes[:, 0] - cues.centre[0]) * psx + PATCH / 2
+    y0 = (boxes[:, 1] - cues.centre[1]) * psy + PATCH / 2
+    return x0, y0, x0 + boxes[:, 2] * psx, y0 + boxes[:, 3] * psy
+
+
 def colour_score(cues: FrameCues, box: np.ndarray) -> float:
     """The colour model's mean target probability inside `box` (frame pixels), within the cues' window."""
-    psx, psy = PATCH / cues.sides[0], PATCH / cues.sides[1]
-    x0 = (box[0] - cues.centre[0]) * psx + PATCH / 2
-    y0 = (box[1] - cues.centre[1]) * psy + PATCH / 2
-    return float(_box_mean(cues.fg_integral, np.array([x0]), np.array([y0]), np.array([x0 + box[2] * psx]),
-                           np.array([y0 + box[3] * psy]))[0])
+    return float(_box_mean(cues.fg_integral, *_in_patch(cues, np.asarray(box)[None]))[0])
 
 
 def _bilinear(maps: np.ndarray, u: np.ndarray, v: np.ndarray) -> np.ndarray:
@@ -362,11 +369,8 @@ def state(cues: FrameCues, box: np.ndarray, prev_box: np.ndarray, history: list[
     pk = cues.peak
     peak = np.array([np.clip((pk[0] + pk[2] / 2 - bx) / w, -2, 2), np.clip((pk[1] + pk[3] / 2 - by) / h, -2, 2),
                      min(cues.psr, 20.0) / 10.0], np.float32)
-    cands = apply_actions(box)
+    x0, y0, x1, y1 = _in_patch(cues, apply_actions(box))
     psx, psy = PATCH / sx, PATCH / sy
-    x0 = (cands[:, 0] - cues.centre[0]) * psx + PATCH / 2
-    y0 = (cands[:, 1] - cues.centre[1]) * psy + PATCH / 2
-    x1, y1 = x0 + cands[:, 2] * psx, y0 + cands[:, 3] * psy
     bw, bh = w * psx, h * psy
     sx0, sy0 = x0[STOP], y0[STOP]
     ring_x0, ring_y0 = np.array([sx0 - bw * 0.25]), np.array([sy0 - bh * 0.25])
@@ -450,7 +454,7 @@ def load_weights(path: Path = WEIGHTS) -> dict[str, np.ndarray]:
 
 
 class DqnTracker:
-    """init/update tracker; `policy` picks actions from (state, q_state) -> (action, q_state).
+    """init/update tracker; in mode "policy", `policy(state, box) -> action` picks the actions.
 
     mode "dqn": the Q-network's greedy actions; "peak": no Q-network, the filter's peak at its best
     scale (the ablation); "policy": actions from a callable (training)."""
