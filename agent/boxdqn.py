@@ -470,6 +470,8 @@ class DqnTracker:
 
     def init(self, frame: np.ndarray, box: Box) -> None:
         self.box = np.array(box, float)
+        if self.box.shape != (4,) or not np.isfinite(self.box).all() or (self.box[2:] <= 0).any():
+            raise ValueError(f"{self.name}: the first box must be 4 finite numbers x, y, w, h with w, h > 0, got {box}")
         self.box[2:] = np.maximum(self.box[2:], 2.0)
         self.app = Appearance()
         self.app.learn(frame, self.box, 1.0)

@@ -197,3 +197,10 @@ def test_rendered_sequences_are_labelled_distinct_and_seeded():
     assert np.array_equal(first.images[3], again.images[3]) and np.array_equal(first.groundtruth, again.groundtruth, equal_nan=True)
     x, y, w, h = first.groundtruth[0]
     assert w >= 8 and h >= 8 and 0 <= x + w / 2 <= 640 and 0 <= y + h / 2 <= 480
+
+
+@pytest.mark.parametrize("box", [(float("nan"), 10, 20, 20), (10, 10, 0, 20), (10, 10, 20, float("inf")), (1, 2, 3)])
+def test_bad_first_box_is_refused_clearly(box):
+    tracker = make_tracker("dqn")
+    with pytest.raises(ValueError, match="first box"):
+        tracker.init(np.zeros((240, 320, 3), np.uint8), box)
