@@ -231,6 +231,8 @@ class Target:
         self.yaw = 0.0
         self._visual_yaw: float | None = None
         self._stop_left = 0.0
+        # a turn under way: (new heading, where along this road, the junction, the heading after that or None)
+        self._turn: tuple[float, float, tuple[float, float], float | None] | None = None
         self._route_i = 1
         self.n, self.e = spec.start
         if spec.behaviour is Behaviour.ROAD:
@@ -263,13 +265,19 @@ class Target:
         else:
             self.n = c - LANE_OFFSET * (1 if math.sin(self.yaw) > 0 else -1)
 
-    def _junction_ahead(self) -> float:
+    def _junction_ahead(self, beyond: float | None = None) -> float:
+        """The next junction along the road (past `beyond`, the one being crossed, if given)."""
         axis, _ = self._road
         s = self.n if axis == "ns" else self.e
         direction = math.cos(self.yaw) if axis == "ns" else math.sin(self.yaw)
-        ahead = [x for x in self.city.lines if (x - s) * direction > 0.5]
-        if not ahead:
-            return float(s)
+        margin = 0.5
+        if beyond is not None:
+            s = beyond
+        else:
+            margin += LANE_OFFSET  # a car placed inside a junction drives on through it
+        ahead = [x for x in self.city.lines if (x - s) * direction > margin]
+        if not ahead:  # a stub to the city's edge: its end is where the car turns round
+            return math.copysign(self.city.half - 10.0, direction)
         return float(min(ahead, key=lambda x: abs(x - s)))
 
     def _snap_to_sidewalk(self) -> None:
@@ -308,45 +316,78 @@ class Target:
         axis, _ = self._road
         s = self.n if axis == "ns" else self.e
         direction = math.cos(self.yaw) if axis == "ns" else math.sin(self.yaw)
-        dist = (self._next_junction - s) * direction
+        # first to the junction's entry, then (turning) on to where the new lane crosses this one
+        goal = self._next_junction - direction * LANE_OFFSET if self._turn is None else self._turn[1]
+        dist = (goal - s) * direction
         cruise = self.spec.speed_mps
-        brake_to = math.sqrt(TURN_SPEED**2 + 2 * CAR_ACCEL * max(0.0, dist - LANE_OFFSET))
+        brake_to = math.sqrt(TURN_SPEED**2 + 2 * CAR_ACCEL * max(0.0, dist))
         target = min(cruise, brake_to)
         self.speed += max(-CAR_ACCEL * dt * 2, min(CAR_ACCEL * dt, target - self.speed))
         step = self.speed * dt
-        if step >= dist - LANE_OFFSET:
-            self._turn_at_junction()
-            return
-        if axis == "ns":
-            self.n += step * direction
+        if step >= dist:
+            s = goal
+            if self._turn is None:
+                self._choose_turn()
+            else:
+                self._take_turn()
         else:
-            self.e += step * direction
+            s += step * direction
+        if axis == "ns":
+            self.n = s
+        else:
+            self.e = s
 
-    def _turn_at_junction(self) -> None:
+    def _choose_turn(self) -> None:
+        """At a junction's entry: pick the way on (no U-turns unless nothing else is possible) and
+        perhaps stop a while, as at a stop line."""
         axis, c = self._road
         j = self._next_junction
-        half = self.city.half - 10.0
         junction = (j, c) if axis == "ns" else (c, j)  # (north, east) of the junction
         options = []
         for yaw in (0.0, math.pi / 2, math.pi, -math.pi / 2):
             if abs(((yaw - self.yaw + math.pi) % (2 * math.pi)) - math.pi) > 3.0:
-                continue  # no U-turns unless nothing else is possible
-            if abs(junction[0] + 20 * math.cos(yaw)) < half and abs(junction[1] + 20 * math.sin(yaw)) < half:
+                continue
+            at, direction = (junction[0], math.cos(yaw)) if abs(math.cos(yaw)) > 0.5 else (junction[1], math.sin(yaw))
+            if ((self.city.lines - at) * direction > 0.5).any():  # a road to another junction, not a stub
                 options.append(yaw)
         if not options:
             options = [self.yaw + math.pi]
         new_yaw = options[int(self.rng.integers(len(options)))]
-        if abs(math.cos(new_yaw)) > 0.5:
-            self._road = ("ns", junction[1])
-            self.n = junction[0] + math.cos(new_yaw) * LANE_OFFSET
+        new_yaw = math.atan2(math.sin(new_yaw), math.cos(new_yaw))
+        turn = (new_yaw - self.yaw + math.pi) % (2 * math.pi) - math.pi
+        if abs(turn) < 1.0:  # straight on: the next junction is the one after
+            self._next_junction = self._junction_ahead(beyond=j)
+        elif abs(turn) > 3.0:  # a U-turn: two left turns in the junction
+            left = math.atan2(math.sin(self.yaw - math.pi / 2), math.cos(self.yaw - math.pi / 2))
+            self._turn = (left, self._lane_line(left, j), junction, new_yaw)
         else:
-            self._road = ("ew", junction[0])
-            self.e = junction[1] + math.sin(new_yaw) * LANE_OFFSET
-        self.yaw = math.atan2(math.sin(new_yaw), math.cos(new_yaw))
-        self._place_on_lane()
-        self._next_junction = self._junction_ahead()
+            self._turn = (new_yaw, self._lane_line(new_yaw, j), junction, None)
         if self.rng.random() < self.spec.stop_probability:
             self._stop_left = float(self.rng.uniform(*self.spec.stop_s))
+
+    def _lane_line(self, new_yaw: float, j: float) -> float:
+        """Where the lane heading `new_yaw` out of the junction at `j` (along this road) crosses this road:
+        right-hand traffic keeps it right of the new heading."""
+        if abs(math.cos(new_yaw)) > 0.5:
+            return j + LANE_OFFSET * (1 if math.cos(new_yaw) > 0 else -1)
+        return j - LANE_OFFSET * (1 if math.sin(new_yaw) > 0 else -1)
+
+    def _take_turn(self) -> None:
+        """On the new lane's line: head along it (the drawn heading follows smoothly)."""
+        new_yaw, _, junction, then = self._turn
+        self._turn = None
+        if abs(math.cos(new_yaw)) > 0.5:
+            self._road = ("ns", junction[1])
+            along = junction[0]
+        else:
+            self._road = ("ew", junction[0])
+            along = junction[1]
+        self.yaw = new_yaw
+        self._place_on_lane()
+        if then is not None:
+            self._turn = (then, self._lane_line(then, along), junction, None)
+        else:
+            self._next_junction = self._junction_ahead(beyond=along)
 
     def _follow_route(self, dt: float) -> None:
         route = self.spec.route

@@ -130,6 +130,38 @@ def test_builtin_scenarios_load_and_move():
             assert t.speed <= limit + 1e-6
 
 
+def test_targets_move_continuously_and_cars_keep_to_their_lanes():
+    """No target jumps between world steps (cars once teleported across a junction when they turned), and a
+    road car's centre is always on a right-hand lane line, or crossing a junction between two (or turning round at
+    the end of a road to the city's edge)."""
+    from sim.scenario import builtin_names
+    from sim.world import LANE_OFFSET
+
+    dt = 0.02
+    for name in builtin_names():
+        for episode in range(3):
+            world = World(load_scenario(name), episode_seed=episode)
+            world.vehicle_took_off()
+            lines = world.city.lines
+            prev = {t.id: (t.north, t.east) for t in world.target_states()}
+            turned = 0
+            for _ in range(3000):  # a minute
+                world.step(dt)
+                for t in world.target_states():
+                    spec = next(s for s in world.scenario.targets if s.id == t.id)
+                    n0, e0 = prev[t.id]
+                    assert math.hypot(t.north - n0, t.east - e0) <= spec.speed_mps * dt + 1e-6, (name, episode, t.id)
+                    prev[t.id] = (t.north, t.east)
+                    if spec.behaviour.value == "road":
+                        on_line = [min(abs(abs(v - line) - LANE_OFFSET) for line in lines) for v in (t.north, t.east)]
+                        in_junction = [min(abs(v - line) for line in lines) <= LANE_OFFSET + 1e-6 for v in (t.north, t.east)]
+                        at_edge = max(abs(t.north), abs(t.east)) > lines.max() + LANE_OFFSET  # a stub's turning place
+                        assert min(on_line) < 1e-6 or all(in_junction) or at_edge, (name, episode, t.id, t.north, t.east)
+                        turned += abs(math.sin(t.yaw * 2)) > 0.5  # mid-way through a turn's drawn heading
+            if name == "car-turns":
+                assert turned > 0, episode
+
+
 @pytest.mark.parametrize(
     "text, field, reason",
     [
