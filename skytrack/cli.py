@@ -554,7 +554,7 @@ def make_sequences(
 @app.command()
 def train(
     run_dir: Path = typer.Option(Path("runs/train"), help="TensorBoard events, episodes.csv, checkpoints, plots, weights."),
-    scenario: list[str] = typer.Option(["car-straight", "car-turns"], help="Scenario the environments cycle through (repeatable)."),
+    scenario: list[str] = typer.Option(["car-straight", "car-turns"], help="Scenario (repeatable); each episode draws one of them."),
     tracker: str = typer.Option("kcf", help="Tracking unit the agent sees through."),
     total_timesteps: int = typer.Option(200_000, help="Environment steps (camera frames) over all environments."),
     num_envs: int = typer.Option(2, help="Environments in parallel (one process each when more than one)."),
@@ -571,17 +571,23 @@ def train(
     double_dqn: bool = typer.Option(False, help="Double DQN targets."),
     checkpoint_every: int = typer.Option(20_000, help="Steps between checkpoints."),
     resume: Optional[Path] = typer.Option(None, help="Checkpoint to resume from."),
+    init: Optional[Path] = typer.Option(None, help="Flight weights to start from (fine-tuning) instead of random ones."),
+    start_e: float = typer.Option(1.0, help="Epsilon at the start."),
+    end_e: float = typer.Option(0.05, help="Epsilon at the end of the schedule."),
 ) -> None:
     """Train the flight policy with deep Q-learning in the lockstep simulator (see agent/training/dqn.py)."""
     from agent.training.dqn import Args, train as run_training
 
     if resume is not None and not resume.is_file():
         _fail(f"checkpoint {resume} does not exist")
+    if init is not None and not init.is_file():
+        _fail(f"weights {init} do not exist")
     args = Args(run_dir=run_dir, scenarios=tuple(scenario), tracker=tracker, total_timesteps=total_timesteps,
                 num_envs=num_envs, episode_s=episode_s, image_scale=image_scale, seed=seed, learning_rate=learning_rate,
                 buffer_size=buffer_size, seq_len=seq_len, batch_size=batch_size, learning_starts=learning_starts,
                 target_network_frequency=target_network_frequency, exploration_fraction=exploration_fraction,
-                double_dqn=double_dqn, checkpoint_every=checkpoint_every, resume=resume)
+                double_dqn=double_dqn, checkpoint_every=checkpoint_every, resume=resume, init=init,
+                start_e=start_e, end_e=end_e)
     result = run_training(args)
     print(f"trained {result['global_step']} steps, {result['episodes']} episodes, {result['sps']:.0f} steps/s; "
           f"weights {result['weights']}")

@@ -71,6 +71,25 @@ def test_training_smoke_checkpoint_and_resume(tmp_path):
     assert "trained 300 steps" in r.output
 
 
+def test_training_can_start_from_given_weights(tmp_path):
+    """--init fine-tunes: the run starts from those weights (with no learning steps, it ends on them)."""
+    import torch
+
+    common = ["train", "--scenario", "car-straight", "--num-envs", "1", "--episode-s", "2", "--buffer-size", "500",
+              "--seq-len", "8", "--batch-size", "4", "--checkpoint-every", "1000", "--total-timesteps", "40"]
+    first = tmp_path / "a"
+    r = CliRunner().invoke(app, common + ["--run-dir", str(first), "--learning-starts", "1000", "--seed", "3"])
+    assert r.exit_code == 0, r.output
+    second = tmp_path / "b"
+    r = CliRunner().invoke(app, common + ["--run-dir", str(second), "--learning-starts", "1000", "--seed", "4",
+                                          "--init", str(first / "flight_dqn.pt"), "--start-e", "0.0"])
+    assert r.exit_code == 0, r.output
+    a, b = torch.load(first / "flight_dqn.pt"), torch.load(second / "flight_dqn.pt")
+    assert all(torch.equal(a[k], b[k]) for k in a)
+    r = CliRunner().invoke(app, common + ["--run-dir", str(tmp_path / "c"), "--init", str(tmp_path / "missing.pt")])
+    assert r.exit_code != 0 and "missing.pt" in r.output
+
+
 def test_dqn_policy_flies_its_weights_in_closed_loop(tmp_path):
     import torch
 

@@ -91,6 +91,21 @@ def test_episode_steps_and_truncates(env):
     assert all(-1.0 <= r <= 1.0 for r in rewards) and len(rewards) >= 80
 
 
+def test_an_environment_over_several_scenarios_draws_one_per_episode():
+    from agent.training.env import EnvConfig, TrackingEnv
+
+    env = TrackingEnv(EnvConfig(scenario=("car-straight", "pedestrian-walk"), tracker="kcf", episode_s=1.0,
+                                image_scale=0.5))
+    try:
+        seen = set()
+        for seed in range(6):
+            env.reset(seed=seed)
+            seen.add(env.sim.scenario.name)
+        assert seen == {"car-straight", "pedestrian-walk"}
+    finally:
+        env.close()
+
+
 def test_closed_loop_command_writes_json_and_plots(tmp_path):
     out = tmp_path / "cl.json"
     r = CliRunner().invoke(app, ["eval", "closed-loop", "--scenario", "car-straight", "--seed", "1", "--policy", "oracle",

@@ -41,7 +41,7 @@ class Args:
     run_dir: Path = Path("runs/train")
     """folder for TensorBoard events, episodes.csv, checkpoints, plots and the final weights"""
     scenarios: tuple[str, ...] = ("car-straight", "car-turns")
-    """built-in scenarios the environments cycle through"""
+    """built-in scenarios; each episode of each environment draws one"""
     tracker: str = "kcf"
     """tracking unit the agent sees through"""
     episode_s: float = 60.0
@@ -82,6 +82,8 @@ class Args:
     """environment steps between checkpoints"""
     resume: Path | None = None
     """checkpoint to resume from (the replay memory starts empty again)"""
+    init: Path | None = None
+    """weights (a flight_dqn.pt) to start from instead of random ones: fine-tuning, with its own step count"""
     held_out: int = 64
     """held-out sequences on which mean and max Q are tracked (the seed's Figure 7)"""
     progress: bool = True
@@ -100,7 +102,7 @@ def linear_schedule(start_e: float, end_e: float, duration: int, t: int) -> floa
     return max(slope * t + start_e, end_e)
 
 
-def make_env(scenario: str, tracker: str, episode_s: float, image_scale: float = 1.0) -> Callable[[], gym.Env]:
+def make_env(scenario: str | tuple[str, ...], tracker: str, episode_s: float, image_scale: float = 1.0) -> Callable[[], gym.Env]:
     def thunk() -> gym.Env:
         from agent.training.env import EnvConfig, TrackingEnv
 
@@ -182,8 +184,8 @@ def train(args: Args) -> dict:
     writer.add_text("hyperparameters", "|param|value|\n|-|-|\n" + "\n".join(f"|{k}|{v}|" for k, v in asdict(args).items()))
     (run_dir / "args.json").write_text(json.dumps({k: str(v) for k, v in asdict(args).items()}, indent=1))
 
-    thunks = [make_env(args.scenarios[i % len(args.scenarios)], args.tracker, args.episode_s, args.image_scale)
-              for i in range(args.num_envs)]
+    # every environment draws its episodes' scenarios from all of them
+    thunks = [make_env(tuple(args.scenarios), args.tracker, args.episode_s, args.image_scale) for _ in range(args.num_envs)]
     if args.num_envs > 1:
         envs = gym.vector.AsyncVectorEnv(thunks, autoreset_mode=gym.vector.AutoresetMode.SAME_STEP)
     else:
@@ -194,6 +196,8 @@ def train(args: Args) -> dict:
     optimizer = torch.optim.Adam(q.parameters(), lr=args.learning_rate)
     start_step = 0
     history = History()
+    if args.init:
+        q.load_state_dict(torch.load(args.init, map_location="cpu", weights_only=True))
     if args.resume:
         ckpt = torch.load(args.resume, weights_only=False)
         q.load_state_dict(ckpt["q"])

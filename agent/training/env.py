@@ -44,7 +44,7 @@ STANDOFF_PITCH_DEG = -60.0
 
 @dataclass(frozen=True)
 class EnvConfig:
-    scenario: str = "car-turns"
+    scenario: str | tuple[str, ...] = "car-turns"  # several: each episode draws one
     tracker: str = "kcf"
     episode_s: float = 60.0
     altitude_m: float = 25.0
@@ -68,14 +68,22 @@ class TrackingEnv(gym.Env):
     def __init__(self, config: EnvConfig = EnvConfig(), render_mode: str | None = None) -> None:
         self.config = config
         self.render_mode = render_mode
-        base = load_scenario(config.scenario)
-        if base.primary_target is None:
-            raise ValueError(f"scenario {base.name} names no primary_target to track")
-        if config.image_scale != 1.0:
-            cam = base.camera
-            base = base.model_copy(update={"camera": cam.model_copy(update={
-                "width": int(round(cam.width * config.image_scale)), "height": int(round(cam.height * config.image_scale))})})
-        self.base_scenario: Scenario = base
+        names = (config.scenario,) if isinstance(config.scenario, str) else tuple(config.scenario)
+        self.scenarios: list[Scenario] = []
+        for name in names:
+            base = load_scenario(name)
+            if base.primary_target is None:
+                raise ValueError(f"scenario {base.name} names no primary_target to track")
+            if config.image_scale != 1.0:
+                cam = base.camera
+                base = base.model_copy(update={"camera": cam.model_copy(update={
+                    "width": int(round(cam.width * config.image_scale)),
+                    "height": int(round(cam.height * config.image_scale))})})
+            self.scenarios.append(base)
+        sizes = {(s.camera.width, s.camera.height) for s in self.scenarios}
+        if len(sizes) > 1:
+            raise ValueError(f"scenarios {', '.join(names)} have different camera sizes {sorted(sizes)}")
+        self.base_scenario: Scenario = self.scenarios[0]
         cam = self.base_scenario.camera
         self.width, self.height = cam.width, cam.height
         self.observation_space = gym.spaces.Box(-OBS_LIMIT, OBS_LIMIT, (ObservationBuilder.SIZE,), np.float32)
@@ -92,6 +100,8 @@ class TrackingEnv(gym.Env):
         # the scenario's seed makes the city (built once per process); the episode's
         # seed varies the targets' choices, gusts and sensor noise
         episode_seed = int(self.np_random.integers(0, 2**31 - 1)) if seed is None else seed
+        if len(self.scenarios) > 1:  # one environment cycles through several scenarios, drawn per episode
+            self.base_scenario = self.scenarios[int(self.np_random.integers(len(self.scenarios)))]
         scenario = self.base_scenario
         if self.sim is not None:
             self.sim.close()
