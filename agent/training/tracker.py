@@ -6,7 +6,13 @@ camera that follows it loosely (it drifts, climbs, sinks and turns, so the
 target moves, shrinks and grows in the image), each degraded the way a real
 camera and link would (resolution, blur, contrast, noise, JPEG: drawn per
 sequence), labelled by the renderer's ground truth (NaN while less than a
-quarter of the target is visible).
+quarter of the target is visible). The renderer's boxes are tight; people
+annotating benchmarks draw them looser, each sequence in its own style, and
+the first frame's box says which: each sequence's boxes are grown by its own
+factor (1 to 1.4, per axis). Trained on tight boxes only, the network learnt
+to shrink any box with background in it (on simulator sequences with boxes
+1.3 times the truth: AUC 0.704 against the filter's own 0.756, its boxes a
+median 0.92 times the annotation's size; on the benchmark sequences, 0.85).
 
 1. Supervised pretraining (ADNet's): the tracker runs over training sequences
    with a mix of the expert's and random actions; every state is labelled with
@@ -47,6 +53,7 @@ from sim.world import World
 
 FPS = 10.0
 VISIBLE = 0.25
+LOOSE = 1.4  # annotation style: a sequence's boxes are the tight truth grown by 1..LOOSE per axis
 
 
 @dataclass
@@ -105,6 +112,7 @@ class SequenceMaker:
         drift = np.zeros(2)
         follow = float(rng.uniform(0.05, 0.5))  # how tightly the camera follows the target, per frame
         degrade = Degradation.random(rng)
+        loose = rng.uniform(1.0, LOOSE, 2)  # this sequence's annotation style, per axis
         images, boxes = [], []
         for i in range(n_frames):
             if i:
@@ -124,7 +132,12 @@ class SequenceMaker:
             if i == 0 and not (ok and truth.visible_fraction >= 0.7 and min(truth.box[2:]) >= 8):
                 return None  # the first frame must show the target well: it initialises the tracker
             images.append(degrade(image, rng))
-            boxes.append(truth.box if ok else (np.nan,) * 4)
+            if ok:
+                x, y, w, h = truth.box
+                cx, cy = x + w / 2, y + h / 2
+                boxes.append((cx - w * loose[0] / 2, cy - h * loose[1] / 2, w * loose[0], h * loose[1]))
+            else:
+                boxes.append((np.nan,) * 4)
         return RenderedSequence(f"sim-{name}-{tid}-{self.made:04d}", images, np.array(boxes, float))
 
 
