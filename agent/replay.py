@@ -48,6 +48,20 @@ class SequenceReplayMemory:
         self.pos[stream] = (i + 1) % self.per
         self.count[stream] = min(self.per, self.count[stream] + 1)
 
+    _ARRAYS = ("obs", "next_obs", "actions", "rewards", "dones", "terminals", "labels", "pos", "count")
+
+    def state_dict(self) -> dict:
+        """Everything needed to continue from here (a checkpoint's replay memory)."""
+        return {**{k: getattr(self, k) for k in self._ARRAYS}, "rng": self.rng.bit_generator.state}
+
+    def load_state_dict(self, state: dict) -> None:
+        for k in self._ARRAYS:
+            have, got = getattr(self, k), np.asarray(state[k])
+            if have.shape != got.shape:
+                raise ValueError(f"replay memory {k}: shape {got.shape} does not fit this memory's {have.shape}")
+            setattr(self, k, got.astype(have.dtype, copy=True))
+        self.rng.bit_generator.state = state["rng"]
+
     def sample(self, batch: int) -> dict[str, np.ndarray]:
         """Windows of seq_len steps; `mask` is 0 for steps after an episode ended within the window."""
         L = self.seq_len

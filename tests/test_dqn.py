@@ -46,6 +46,19 @@ def test_replay_memory_sequences_masks_and_clipping():
             assert mask[after].sum() == 0 and mask[t <= 10].all()
 
 
+def test_replay_memory_state_round_trips():
+    a = SequenceReplayMemory(capacity=40, obs_size=2, seq_len=4, n_streams=2, seed=0)
+    for t in range(25):
+        a.add(t % 2, [t, 0], t % 3, 0.5, [t + 1, 0], done=False, terminal=False)
+    b = SequenceReplayMemory(capacity=40, obs_size=2, seq_len=4, n_streams=2, seed=99)
+    b.load_state_dict(a.state_dict())
+    assert len(b) == len(a)
+    x, y = a.sample(8), b.sample(8)  # same contents, same sampling stream
+    assert all(np.array_equal(x[k], y[k]) for k in x)
+    with pytest.raises(ValueError, match="does not fit"):
+        SequenceReplayMemory(capacity=80, obs_size=2, seq_len=4, n_streams=2).load_state_dict(a.state_dict())
+
+
 def test_epsilon_schedule():
     assert linear_schedule(1.0, 0.05, 100, 0) == 1.0
     assert linear_schedule(1.0, 0.05, 100, 50) == pytest.approx(0.525)
@@ -66,9 +79,14 @@ def test_training_smoke_checkpoint_and_resume(tmp_path):
     assert list((tmp_path / "tensorboard").iterdir())
     ckpts = sorted((tmp_path / "checkpoints").glob("*.pt"))
     assert ckpts
+    assert (tmp_path / "checkpoints" / "replay_memory.pt").exists()  # the latest checkpoint's replay memory
+    before = len(rows)
     r = CliRunner().invoke(app, common + ["--total-timesteps", "300", "--resume", str(ckpts[-1])])
     assert r.exit_code == 0, r.output
-    assert "trained 300 steps" in r.output
+    assert "trained 300 steps" in r.output and "starts empty" not in r.output
+    rows = list(csv.DictReader(open(tmp_path / "episodes.csv")))
+    numbers = [int(row["episode"]) for row in rows]
+    assert numbers == list(range(1, len(numbers) + 1)) and len(numbers) > before  # the count goes on after resume
 
 
 def test_training_can_start_from_given_weights(tmp_path):

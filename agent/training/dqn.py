@@ -81,13 +81,16 @@ class Args:
     checkpoint_every: int = 20_000
     """environment steps between checkpoints"""
     resume: Path | None = None
-    """checkpoint to resume from (the replay memory starts empty again)"""
+    """checkpoint to resume from (with the replay memory, when it is the run's latest checkpoint)"""
     init: Path | None = None
     """weights (a flight_dqn.pt) to start from instead of random ones: fine-tuning, with its own step count"""
     held_out: int = 64
     """held-out sequences on which mean and max Q are tracked (the seed's Figure 7)"""
     progress: bool = True
     """show a rich progress bar"""
+
+
+MEMORY_FILE = "replay_memory.pt"
 
 
 def seed_everything(seed: int) -> None:
@@ -207,6 +210,19 @@ def train(args: Args) -> dict:
     target = copy.deepcopy(q)
     memory = SequenceReplayMemory(args.buffer_size, obs_size, args.seq_len, n_streams=n, seed=args.seed)
     rng = np.random.default_rng(args.seed)
+    episodes = 0
+    if args.resume:
+        if "target" in ckpt:
+            target.load_state_dict(ckpt["target"])
+        episodes = int(ckpt.get("episodes", 0))
+        saved = Path(args.resume).with_name(MEMORY_FILE)
+        if saved.exists():
+            mem = torch.load(saved, weights_only=False)
+            if mem["global_step"] == start_step:
+                memory.load_state_dict(mem["memory"])
+                rng.bit_generator.state = mem["rng"]
+            else:
+                print(f"{saved} is from step {mem['global_step']}, not {start_step}: the replay memory starts empty")
 
     csv_path = run_dir / "episodes.csv"
     new_csv = not csv_path.exists() or not args.resume
@@ -223,7 +239,6 @@ def train(args: Args) -> dict:
     ep_len = np.zeros(n, np.int64)
     ep_random = np.zeros(n, np.int64)
     ep_losses: list[list[float]] = [[] for _ in range(n)]
-    episodes = 0
     held_out: np.ndarray | None = None
     last_loss = float("nan")
     start_time = time.time()
@@ -319,9 +334,13 @@ def train(args: Args) -> dict:
                 if progress:
                     progress.update(task, completed=global_step, description=f"eps {epsilon:.2f} SPS {sps:.0f}")
             if global_step % max(n, (args.checkpoint_every // n) * n) < n or global_step >= args.total_timesteps:
-                torch.save({"q": q.state_dict(), "optimizer": optimizer.state_dict(), "global_step": global_step,
-                            "history": asdict(history), "args": {k: str(v) for k, v in asdict(args).items()}},
+                torch.save({"q": q.state_dict(), "target": target.state_dict(), "optimizer": optimizer.state_dict(),
+                            "global_step": global_step, "episodes": episodes, "history": asdict(history),
+                            "args": {k: str(v) for k, v in asdict(args).items()}},
                            run_dir / "checkpoints" / f"step{global_step:08d}.pt")
+                # the replay memory (tens of MB) is kept for the latest checkpoint only
+                torch.save({"global_step": global_step, "memory": memory.state_dict(), "rng": rng.bit_generator.state},
+                           run_dir / "checkpoints" / MEMORY_FILE)
     finally:
         if progress:
             progress.stop()
