@@ -77,6 +77,21 @@ class VelocityCommand:
                         np.float32)
 
 
+def expert_action(command: VelocityCommand, wanted: VelocityCommand) -> int:
+    """The discrete action that takes `command` most of the way towards a demonstrator's `wanted` one (in
+    steps of each action's size); HOLD when every component is within half a step."""
+    w = VelocityCommand(max(-MAX_XY, min(MAX_XY, wanted.forward)), max(-MAX_XY, min(MAX_XY, wanted.right)),
+                        max(-MAX_Z, min(MAX_Z, wanted.down)), max(-MAX_YAW_RATE, min(MAX_YAW_RATE, wanted.yaw_rate)))
+    steps = ((w.forward - command.forward) / VEL_STEP, (w.right - command.right) / VEL_STEP,
+             (w.down - command.down) / VEL_STEP, (w.yaw_rate - command.yaw_rate) / YAW_RATE_STEP)
+    k = max(range(4), key=lambda i: abs(steps[i]))
+    if abs(steps[k]) < 0.5:
+        return int(FlightAction.HOLD)
+    up, down = ((FlightAction.FORWARD, FlightAction.BACK), (FlightAction.RIGHT, FlightAction.LEFT),
+                (FlightAction.DOWN, FlightAction.UP), (FlightAction.YAW_RIGHT, FlightAction.YAW_LEFT))[k]
+    return int(up if steps[k] > 0 else down)
+
+
 @dataclass(frozen=True)
 class Telemetry:
     """What MAVLink telemetry says about the vehicle (LOCAL_POSITION_NED, ATTITUDE)."""

@@ -572,6 +572,8 @@ def train(
     checkpoint_every: int = typer.Option(20_000, help="Steps between checkpoints."),
     resume: Optional[Path] = typer.Option(None, help="Checkpoint to resume from."),
     init: Optional[Path] = typer.Option(None, help="Flight weights to start from (fine-tuning) instead of random ones."),
+    expert: Optional[str] = typer.Option(None, help="pid: the PID visual servo demonstrates; DQfD's margin loss keeps its action ahead."),
+    expert_margin_weight: float = typer.Option(1.0, help="Weight of the expert's margin loss against the TD loss."),
     start_e: float = typer.Option(1.0, help="Epsilon at the start."),
     end_e: float = typer.Option(0.05, help="Epsilon at the end of the schedule."),
 ) -> None:
@@ -580,6 +582,8 @@ def train(
 
     if resume is not None and not resume.is_file():
         _fail(f"checkpoint {resume} does not exist")
+    if expert not in (None, "pid"):
+        _fail(f"unknown expert {expert!r}; known: pid")
     if init is not None and not init.is_file():
         _fail(f"weights {init} do not exist")
     args = Args(run_dir=run_dir, scenarios=tuple(scenario), tracker=tracker, total_timesteps=total_timesteps,
@@ -587,7 +591,7 @@ def train(
                 buffer_size=buffer_size, seq_len=seq_len, batch_size=batch_size, learning_starts=learning_starts,
                 target_network_frequency=target_network_frequency, exploration_fraction=exploration_fraction,
                 double_dqn=double_dqn, checkpoint_every=checkpoint_every, resume=resume, init=init,
-                start_e=start_e, end_e=end_e)
+                start_e=start_e, end_e=end_e, expert=expert, expert_margin_weight=expert_margin_weight)
     result = run_training(args)
     print(f"trained {result['global_step']} steps, {result['episodes']} episodes, {result['sps']:.0f} steps/s; "
           f"weights {result['weights']}")

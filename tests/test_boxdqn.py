@@ -157,7 +157,7 @@ def test_make_sequences_writes_an_otb_folder_that_evaluates(tmp_path):
 
 
 def test_margin_loss_is_zero_only_when_the_expert_leads_by_the_margin():
-    from agent.training.tracker import MARGIN, _margin_loss
+    from agent.training.dqn import MARGIN, margin_loss
 
     class Fixed(torch.nn.Module):
         def __init__(self, q):
@@ -171,9 +171,9 @@ def test_margin_loss_is_zero_only_when_the_expert_leads_by_the_margin():
     q[0, 0, 3] = MARGIN  # expert 3 leads by exactly the margin: no loss
     q[0, 1, 5] = 0.3  # expert 0 trails action 5 by 0.3: loss 0.3 + margin
     batch = {"obs": np.zeros((1, 2, 1), np.float32), "labels": np.array([[3, 0]]), "mask": np.ones((1, 2), np.float32)}
-    assert float(_margin_loss(Fixed(q), batch)) == pytest.approx((0.0 + 0.3 + MARGIN) / 2)
+    assert float(margin_loss(Fixed(q), batch)) == pytest.approx((0.0 + 0.3 + MARGIN) / 2)
     batch["labels"] = np.array([[3, -1]])  # unknown expert: left out
-    assert float(_margin_loss(Fixed(q), batch)) == pytest.approx(0.0)
+    assert float(margin_loss(Fixed(q), batch)) == pytest.approx(0.0)
 
 
 def test_q_learning_from_pretrained_weights(tmp_path):

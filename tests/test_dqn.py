@@ -108,6 +108,28 @@ def test_training_can_start_from_given_weights(tmp_path):
     assert r.exit_code != 0 and "missing.pt" in r.output
 
 
+def test_training_with_the_pid_demonstrating(tmp_path):
+    """--expert pid: every stored step carries the PID's action, and the margin loss trains on them."""
+    from agent.training.env import EnvConfig, TrackingEnv
+
+    env = TrackingEnv(EnvConfig(scenario="car-straight", tracker="kcf", episode_s=2.0, image_scale=0.5, expert="pid"))
+    try:
+        _, info = env.reset(seed=0)
+        seen = {info["expert_action"]}
+        for _ in range(45):  # following the demonstrator: it asks for more than one kind of change
+            *_, info = env.step(info["expert_action"])
+            seen.add(info["expert_action"])
+        assert seen <= set(range(N_FLIGHT_ACTIONS)) and len(seen) > 1
+    finally:
+        env.close()
+    r = CliRunner().invoke(app, ["train", "--run-dir", str(tmp_path), "--scenario", "car-straight", "--num-envs", "1",
+                                 "--episode-s", "2", "--learning-starts", "40", "--buffer-size", "500", "--seq-len", "8",
+                                 "--batch-size", "4", "--total-timesteps", "120", "--expert", "pid"])
+    assert r.exit_code == 0, r.output
+    r = CliRunner().invoke(app, ["train", "--run-dir", str(tmp_path), "--expert", "human"])
+    assert r.exit_code != 0 and "unknown expert" in r.output
+
+
 def test_dqn_policy_flies_its_weights_in_closed_loop(tmp_path):
     import torch
 

@@ -48,6 +48,22 @@ def test_velocity_actions_change_by_a_quarter_and_clip():
     assert c.apply(FlightAction.HOLD) == c
 
 
+def test_expert_action_steps_towards_the_demonstrators_command():
+    from agent.flight import YAW_RATE_STEP, expert_action
+
+    now = VelocityCommand(1.0, 0.0, 0.0, 0.0)
+    assert expert_action(now, VelocityCommand(1.1, 0.0, 0.0, 0.0)) == FlightAction.HOLD  # within half a step
+    assert expert_action(now, VelocityCommand(3.0, 0.0, 0.0, 0.0)) == FlightAction.FORWARD
+    assert expert_action(now, VelocityCommand(0.0, 0.0, 0.0, 0.0)) == FlightAction.BACK
+    assert expert_action(now, VelocityCommand(1.0, -0.6, 0.0, 0.0)) == FlightAction.LEFT
+    assert expert_action(now, VelocityCommand(1.0, 0.0, -0.5, 0.0)) == FlightAction.UP
+    # the largest change in steps wins: yaw 3 steps against forward 2 steps
+    assert expert_action(now, VelocityCommand(1.5, 0.0, 0.0, 3 * YAW_RATE_STEP)) == FlightAction.YAW_RIGHT
+    # a demonstrator beyond the limits asks only for what the actions can reach
+    top = VelocityCommand(0.0, 0.0, 2.0, 0.0)
+    assert expert_action(top, VelocityCommand(0.0, 0.0, 9.0, 0.0)) == FlightAction.HOLD
+
+
 def test_observation_has_history_telemetry_and_no_truth():
     assert box_features(None, 0.0, W, H).tolist() == [0, 0, 0, 0, 0, 1]
     f = box_features((W / 2 - 10, H / 2 - 10, 20, 20), 0.8, W, H)

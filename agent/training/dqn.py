@@ -78,6 +78,10 @@ class Args:
     """environment steps between gradient steps"""
     double_dqn: bool = False
     """use Double DQN targets"""
+    expert: str | None = None
+    """"pid": the PID visual servo demonstrates (it sees what the agent sees); DQfD's large-margin loss keeps its action ahead"""
+    expert_margin_weight: float = 1.0
+    """weight of that margin loss against the TD loss"""
     checkpoint_every: int = 20_000
     """environment steps between checkpoints"""
     resume: Path | None = None
@@ -105,11 +109,13 @@ def linear_schedule(start_e: float, end_e: float, duration: int, t: int) -> floa
     return max(slope * t + start_e, end_e)
 
 
-def make_env(scenario: str | tuple[str, ...], tracker: str, episode_s: float, image_scale: float = 1.0) -> Callable[[], gym.Env]:
+def make_env(scenario: str | tuple[str, ...], tracker: str, episode_s: float, image_scale: float = 1.0,
+             expert: str | None = None) -> Callable[[], gym.Env]:
     def thunk() -> gym.Env:
         from agent.training.env import EnvConfig, TrackingEnv
 
-        return TrackingEnv(EnvConfig(scenario=scenario, tracker=tracker, episode_s=episode_s, image_scale=image_scale))
+        return TrackingEnv(EnvConfig(scenario=scenario, tracker=tracker, episode_s=episode_s, image_scale=image_scale,
+                                     expert=expert))
 
     return thunk
 
@@ -149,6 +155,21 @@ def td_loss(q: RecurrentQNetwork, target: RecurrentQNetwork, batch: dict, gamma:
     return loss, q_taken.detach()
 
 
+MARGIN = 0.8
+
+
+def margin_loss(net, batch: dict, margin: float = MARGIN):
+    """DQfD's large-margin loss: the expert's action must score `margin` above every other, where it is known
+    (labels >= 0)."""
+    q, _ = net(torch.from_numpy(batch["obs"]))
+    labels = torch.from_numpy(batch["labels"])
+    known = (labels >= 0).float() * torch.from_numpy(batch["mask"])
+    safe = labels.clamp(min=0)
+    margins = torch.full_like(q, margin).scatter(2, safe.unsqueeze(-1), 0.0)
+    loss = (q + margins).max(2).values - q.gather(2, safe.unsqueeze(-1)).squeeze(-1)
+    return (loss * known).sum() / known.sum().clamp(min=1.0)
+
+
 def plot_history(h: History, folder: Path) -> list[Path]:
     import matplotlib
 
@@ -176,6 +197,14 @@ def plot_history(h: History, folder: Path) -> list[Path]:
     return out
 
 
+def _labels(infos: dict, n: int) -> np.ndarray:
+    """The demonstrator's action per environment, -1 where there is none."""
+    if "expert_action" not in infos:
+        return np.full(n, -1, np.int64)
+    have = infos.get("_expert_action", np.ones(n, bool))
+    return np.where(have, infos["expert_action"], -1).astype(np.int64)
+
+
 def train(args: Args) -> dict:
     run_dir = Path(args.run_dir)
     (run_dir / "checkpoints").mkdir(parents=True, exist_ok=True)
@@ -188,7 +217,8 @@ def train(args: Args) -> dict:
     (run_dir / "args.json").write_text(json.dumps({k: str(v) for k, v in asdict(args).items()}, indent=1))
 
     # every environment draws its episodes' scenarios from all of them
-    thunks = [make_env(tuple(args.scenarios), args.tracker, args.episode_s, args.image_scale) for _ in range(args.num_envs)]
+    thunks = [make_env(tuple(args.scenarios), args.tracker, args.episode_s, args.image_scale, args.expert)
+              for _ in range(args.num_envs)]
     if args.num_envs > 1:
         envs = gym.vector.AsyncVectorEnv(thunks, autoreset_mode=gym.vector.AutoresetMode.SAME_STEP)
     else:
@@ -231,7 +261,8 @@ def train(args: Args) -> dict:
     if new_csv:
         table.writerow(["episode", "time_step", "duration_s", "epsilon", "total_reward", "avg_max_q", "avg_loss", "mode"])
 
-    obs, _ = envs.reset(seed=[args.seed + i for i in range(n)])
+    obs, infos = envs.reset(seed=[args.seed + i for i in range(n)])
+    labels = _labels(infos, n)
     state = q.initial_state(n)
     done = np.zeros(n, np.float32)
     ep_reward = np.zeros(n)
@@ -269,7 +300,9 @@ def train(args: Args) -> dict:
                 for i in np.nonzero(ended)[0]:
                     real_next[i] = infos["final_obs"][i]
             for i in range(n):
-                memory.add(i, obs[i], int(actions[i]), float(rewards[i]), real_next[i], bool(ended[i]), bool(terminated[i]))
+                memory.add(i, obs[i], int(actions[i]), float(rewards[i]), real_next[i], bool(ended[i]), bool(terminated[i]),
+                           label=int(labels[i]))
+            labels = _labels(infos, n)  # the demonstrator's actions for next_obs (after a reset: for the new episode's)
             ep_reward += rewards
             ep_maxq += qv.max(1).values.numpy()
             ep_len += 1
@@ -298,6 +331,8 @@ def train(args: Args) -> dict:
                 if (global_step // n) % max(1, args.train_frequency // n) == 0:
                     batch = memory.sample(args.batch_size)
                     loss, q_taken = td_loss(q, target, batch, args.gamma, args.double_dqn)
+                    if args.expert:
+                        loss = loss + args.expert_margin_weight * margin_loss(q, batch)
                     optimizer.zero_grad()
                     loss.backward()
                     torch.nn.utils.clip_grad_norm_(q.parameters(), 10.0)

@@ -23,6 +23,7 @@ import numpy as np
 
 from agent.flight import (
     N_FLIGHT_ACTIONS,
+    expert_action,
     OBS_LIMIT,
     ObservationBuilder,
     RewardConfig,
@@ -52,6 +53,7 @@ class EnvConfig:
     min_visible: float = 0.2  # truth visible fraction that counts as "in view"
     reward: RewardConfig = RewardConfig()
     image_scale: float = 1.0  # render (and track) at this fraction of the scenario's camera size; observations are normalised
+    expert: str | None = None  # "pid": info["expert_action"] is what the PID visual servo would do now (DQfD labels)
 
 
 def telemetry_of(sim: Sitl) -> Telemetry:
@@ -129,11 +131,25 @@ class TrackingEnv(gym.Env):
         self._stream()
         self.sim.world_paused = False
         self._obs.reset()
+        if self.config.expert is not None:
+            from agent.policies import PidVisualServo
+
+            if self.config.expert != "pid":
+                raise ValueError(f"unknown expert {self.config.expert!r}; known: pid")
+            self._expert = PidVisualServo(self.width, self.height, self.config.altitude_m)
         self.t0 = self.sim.time_s
         self.last_in_view = self.sim.time_s
         self.lost_since: float | None = None
         self.frame = frame
-        return self._obs(self.box, self.confidence, telemetry_of(self.sim), self.command), self._info(truth)
+        info = self._info(truth)
+        self._label(info)
+        return self._obs(self.box, self.confidence, telemetry_of(self.sim), self.command), info
+
+    def _label(self, info: dict) -> None:
+        """The demonstrator's action for the observation about to be returned (it sees what the agent sees)."""
+        if self.config.expert is not None:
+            wanted = self._expert.act(self.box, self.confidence, telemetry_of(self.sim))
+            info["expert_action"] = expert_action(self.command, wanted)
 
     def _fly_to_start(self) -> None:
         sim = self.sim
@@ -219,6 +235,7 @@ class TrackingEnv(gym.Env):
         obs = self._obs(self.box, self.confidence, telemetry_of(sim), self.command)
         info = self._info(truth)
         info.update(crashed=crashed, geofence_breach=fenced, lost=lost, in_view=visible)
+        self._label(info)
         return obs, r, terminated, truncated, info
 
     def _info(self, truth) -> dict:

@@ -358,19 +358,6 @@ def pretrain(net, streams, short, args: TrackerArgs, rng: np.random.Generator, p
 MARGIN = 0.8
 
 
-def _margin_loss(net, batch: dict):
-    """DQfD's large-margin loss: the expert's action must score MARGIN above every other (where it is known)."""
-    import torch
-
-    q, _ = net(torch.from_numpy(batch["obs"]))
-    labels = torch.from_numpy(batch["labels"])
-    known = (labels >= 0).float() * torch.from_numpy(batch["mask"])
-    safe = labels.clamp(min=0)
-    margins = torch.full_like(q, MARGIN).scatter(2, safe.unsqueeze(-1), 0.0)
-    loss = (q + margins).max(2).values - q.gather(2, safe.unsqueeze(-1)).squeeze(-1)
-    return (loss * known).sum() / known.sum().clamp(min=1.0)
-
-
 def reinforce(net, maker: SequenceMaker, args: TrackerArgs, rng: np.random.Generator, progress) -> dict:
     """Deep Q-learning over rendered sequences, starting from the pretrained network."""
     import copy
@@ -378,7 +365,7 @@ def reinforce(net, maker: SequenceMaker, args: TrackerArgs, rng: np.random.Gener
     import torch
 
     from agent.replay import SequenceReplayMemory
-    from agent.training.dqn import linear_schedule, td_loss
+    from agent.training.dqn import linear_schedule, margin_loss, td_loss
 
     target = copy.deepcopy(net)
     opt = torch.optim.Adam(net.parameters(), lr=args.rl_lr)
@@ -409,7 +396,7 @@ def reinforce(net, maker: SequenceMaker, args: TrackerArgs, rng: np.random.Gener
                     batch = memory.sample(args.batch)
                     loss, _ = td_loss(net, target, batch, args.gamma, args.double)
                     if args.expert_margin_weight > 0:
-                        loss = loss + args.expert_margin_weight * _margin_loss(net, batch)
+                        loss = loss + args.expert_margin_weight * margin_loss(net, batch, MARGIN)
                     opt.zero_grad()
                     loss.backward()
                     torch.nn.utils.clip_grad_norm_(net.parameters(), 10.0)
