@@ -10,6 +10,13 @@ summary (time step, duration, epsilon, total reward, average max Q, average
 loss, random or greedy mode) to TensorBoard and `episodes.csv`, and at the
 end plots like the seed's Figures 6-8.
 
+With `expert="pid"` (DQfD, Hester et al. 2018) the PID visual servo, which
+sees only what the agent sees, demonstrates as the agent flies: each stored
+step carries the discrete action that moves the commanded velocity towards the
+PID's, and a large-margin loss keeps that action MARGIN ahead of the others
+beside the TD loss, so the Q-learning refines a sound policy instead of
+overwriting it.
+
     skytrack train --total-timesteps 200000 --num-envs 2 --run-dir runs/train
 """
 
