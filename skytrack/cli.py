@@ -574,6 +574,7 @@ def train(
     init: Optional[Path] = typer.Option(None, help="Flight weights to start from (fine-tuning) instead of random ones."),
     expert: Optional[str] = typer.Option(None, help="pid: the PID visual servo demonstrates; DQfD's margin loss keeps its action ahead."),
     expert_margin_weight: float = typer.Option(1.0, help="Weight of the expert's margin loss against the TD loss."),
+    expert_steps: int = typer.Option(0, help="For this many first steps the expert flies (demonstrations)."),
     start_e: float = typer.Option(1.0, help="Epsilon at the start."),
     end_e: float = typer.Option(0.05, help="Epsilon at the end of the schedule."),
 ) -> None:
@@ -591,7 +592,8 @@ def train(
                 buffer_size=buffer_size, seq_len=seq_len, batch_size=batch_size, learning_starts=learning_starts,
                 target_network_frequency=target_network_frequency, exploration_fraction=exploration_fraction,
                 double_dqn=double_dqn, checkpoint_every=checkpoint_every, resume=resume, init=init,
-                start_e=start_e, end_e=end_e, expert=expert, expert_margin_weight=expert_margin_weight)
+                start_e=start_e, end_e=end_e, expert=expert, expert_margin_weight=expert_margin_weight,
+                expert_steps=expert_steps)
     result = run_training(args)
     print(f"trained {result['global_step']} steps, {result['episodes']} episodes, {result['sps']:.0f} steps/s; "
           f"weights {result['weights']}")

@@ -124,8 +124,11 @@ def test_training_with_the_pid_demonstrating(tmp_path):
         env.close()
     r = CliRunner().invoke(app, ["train", "--run-dir", str(tmp_path), "--scenario", "car-straight", "--num-envs", "1",
                                  "--episode-s", "2", "--learning-starts", "40", "--buffer-size", "500", "--seq-len", "8",
-                                 "--batch-size", "4", "--total-timesteps", "120", "--expert", "pid"])
+                                 "--batch-size", "4", "--total-timesteps", "250", "--expert", "pid", "--expert-steps", "100",
+                                 "--start-e", "0.0", "--end-e", "0.0"])
     assert r.exit_code == 0, r.output
+    modes = [row["mode"] for row in csv.DictReader(open(tmp_path / "episodes.csv"))]
+    assert modes[0] == "expert" and modes[-1] == "greedy", modes
     r = CliRunner().invoke(app, ["train", "--run-dir", str(tmp_path), "--expert", "human"])
     assert r.exit_code != 0 and "unknown expert" in r.output
 

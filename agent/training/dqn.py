@@ -15,7 +15,8 @@ sees only what the agent sees, demonstrates as the agent flies: each stored
 step carries the discrete action that moves the commanded velocity towards the
 PID's, and a large-margin loss keeps that action MARGIN ahead of the others
 beside the TD loss, so the Q-learning refines a sound policy instead of
-overwriting it.
+overwriting it; for the first `expert_steps` the PID flies (demonstrations,
+with epsilon's random actions mixed in), then the network does.
 
     skytrack train --total-timesteps 200000 --num-envs 2 --run-dir runs/train
 """
@@ -89,6 +90,8 @@ class Args:
     """"pid": the PID visual servo demonstrates (it sees what the agent sees); DQfD's large-margin loss keeps its action ahead"""
     expert_margin_weight: float = 1.0
     """weight of that margin loss against the TD loss"""
+    expert_steps: int = 0
+    """for this many first steps the expert flies (its actions, with epsilon's random ones): DQfD's demonstrations"""
     checkpoint_every: int = 20_000
     """environment steps between checkpoints"""
     resume: Path | None = None
@@ -276,6 +279,7 @@ def train(args: Args) -> dict:
     ep_maxq = np.zeros(n)
     ep_len = np.zeros(n, np.int64)
     ep_random = np.zeros(n, np.int64)
+    ep_expert = np.zeros(n, np.int64)
     ep_losses: list[list[float]] = [[] for _ in range(n)]
     held_out: np.ndarray | None = None
     last_loss = float("nan")
@@ -299,7 +303,8 @@ def train(args: Args) -> dict:
                 qv, state = q.step(torch.from_numpy(obs), state, torch.from_numpy(done))
             greedy = qv.argmax(1).numpy()
             explore = rng.random(n) < epsilon
-            actions = np.where(explore, rng.integers(0, N_FLIGHT_ACTIONS, n), greedy)
+            demonstrating = global_step < args.expert_steps and (labels >= 0).all()
+            actions = np.where(explore, rng.integers(0, N_FLIGHT_ACTIONS, n), labels if demonstrating else greedy)
             next_obs, rewards, terminated, truncated, infos = envs.step(actions)
             ended = np.logical_or(terminated, truncated)
             real_next = next_obs.copy()
@@ -314,12 +319,13 @@ def train(args: Args) -> dict:
             ep_maxq += qv.max(1).values.numpy()
             ep_len += 1
             ep_random += explore
+            ep_expert += demonstrating & ~explore
             global_step += n
 
             for i in np.nonzero(ended)[0]:
                 episodes += 1
                 avg_loss = float(np.mean(ep_losses[i])) if ep_losses[i] else float("nan")
-                mode = "random" if ep_random[i] > ep_len[i] / 2 else "greedy"
+                mode = "random" if ep_random[i] > ep_len[i] / 2 else ("expert" if ep_expert[i] > ep_len[i] / 2 else "greedy")
                 dur = ep_len[i] / 30.0
                 table.writerow([episodes, global_step, f"{dur:.2f}", f"{epsilon:.4f}", f"{ep_reward[i]:.3f}",
                                 f"{ep_maxq[i] / ep_len[i]:.4f}", f"{avg_loss:.5f}", mode])
@@ -327,7 +333,7 @@ def train(args: Args) -> dict:
                 writer.add_scalar("charts/episodic_return", ep_reward[i], global_step)
                 writer.add_scalar("charts/episodic_length", ep_len[i], global_step)
                 writer.add_scalar("charts/avg_max_q", ep_maxq[i] / ep_len[i], global_step)
-                ep_reward[i] = ep_maxq[i] = ep_len[i] = ep_random[i] = 0
+                ep_reward[i] = ep_maxq[i] = ep_len[i] = ep_random[i] = ep_expert[i] = 0
                 ep_losses[i] = []
             obs = next_obs
             done = ended.astype(np.float32)
