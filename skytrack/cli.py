@@ -510,17 +510,19 @@ def train_tracker(
                              "weights and a .json report beside)."),
     pretrained: Optional[Path] = typer.Option(None, help="Skip pretraining: Q-learning from these weights (e.g. a "
                                               "run's tracker_dqn_pretrained.npz)."),
+    loose: float = typer.Option(1.0, help="Grow each training sequence's boxes by its own factor, 1 to this, per axis "
+                                "(benchmark annotators' looser boxes; 1: the renderer's tight truth)."),
 ) -> None:
     """Train the box-action DQN tracker on simulator sequences: pretraining on expert actions, then Q-learning.
 
-    The shipped agent/weights/tracker_dqn.npz was made by this command with its defaults.
+    See the README for how the shipped agent/weights/tracker_dqn.npz was made.
     """
     from agent.training.tracker import TrackerArgs
     from agent.training.tracker import train as train_trk
 
     report = train_trk(TrackerArgs(pretrain_sequences=pretrain_sequences, rl_sequences=rl_sequences,
                                    test_sequences=test_sequences, frames=frames, epochs=epochs, seed=seed, out=out,
-                                   pretrained=pretrained),
+                                   pretrained=pretrained, loose=loose),
                        progress=lambda line: console.print(line))
     for name, r in report["held_out"].items():
         console.print(f"{name:>15}: held-out AUC {r['auc']:.3f}, P@20 {r['precision20']:.3f}, {r['fps']:.0f} FPS")
@@ -533,6 +535,8 @@ def make_sequences(
     count: int = typer.Option(40, help="How many sequences."),
     frames: int = typer.Option(60, help="Frames per sequence (10 a second)."),
     seed: int = typer.Option(10_000, help="Seed; 10000 gives the held-out set of `train-tracker --seed 0`."),
+    loose: float = typer.Option(1.4, help="Grow each sequence's boxes by its own factor, 1 to this, per axis "
+                                "(benchmark annotators' looser boxes; 1: the renderer's tight truth)."),
 ) -> None:
     """Render labelled tracking sequences from the simulator, for `skytrack eval tracker --data`."""
     import cv2
@@ -540,7 +544,7 @@ def make_sequences(
 
     from agent.training.tracker import SequenceMaker
 
-    maker = SequenceMaker(seed)
+    maker = SequenceMaker(seed, loose)
     for _ in range(count):
         seq = maker.sequence(frames)
         (out / seq.name / "img").mkdir(parents=True, exist_ok=True)

@@ -199,6 +199,18 @@ def test_rendered_sequences_are_labelled_distinct_and_seeded():
     assert w >= 8 and h >= 8 and 0 <= x + w / 2 <= 640 and 0 <= y + h / 2 <= 480
 
 
+def test_loose_annotation_grows_boxes_about_the_same_centre():
+    from agent.training.tracker import SequenceMaker
+
+    tight, loose = SequenceMaker(5, loose=1.0).sequence(4), SequenceMaker(5, loose=1.4).sequence(4)
+    assert np.array_equal(tight.images[2], loose.images[2])  # the same frames, only the boxes differ
+    t, g = tight.groundtruth, loose.groundtruth
+    ok = np.isfinite(t).all(1)
+    assert np.allclose(t[ok, :2] + t[ok, 2:] / 2, g[ok, :2] + g[ok, 2:] / 2)
+    factor = g[ok, 2:] / t[ok, 2:]
+    assert (factor >= 1.0).all() and (factor <= 1.4).all() and np.allclose(factor, factor[0])  # one style a sequence
+
+
 @pytest.mark.parametrize("box", [(float("nan"), 10, 20, 20), (10, 10, 0, 20), (10, 10, 20, float("inf")), (1, 2, 3)])
 def test_bad_first_box_is_refused_clearly(box):
     tracker = make_tracker("dqn")

@@ -7,12 +7,16 @@ target moves, shrinks and grows in the image), each degraded the way a real
 camera and link would (resolution, blur, contrast, noise, JPEG: drawn per
 sequence), labelled by the renderer's ground truth (NaN while less than a
 quarter of the target is visible). The renderer's boxes are tight; people
-annotating benchmarks draw them looser, each sequence in its own style, and
-the first frame's box says which: each sequence's boxes are grown by its own
-factor (1 to 1.4, per axis). Trained on tight boxes only, the network learnt
-to shrink any box with background in it (on simulator sequences with boxes
-1.3 times the truth: AUC 0.704 against the filter's own 0.756, its boxes a
-median 0.92 times the annotation's size; on the benchmark sequences, 0.85).
+annotating benchmarks draw them looser, each sequence in its own style.
+`loose` grows each training sequence's boxes by its own factor (1 to `loose`,
+per axis; `make-sequences` writes its test sets with 1.4). Trained on tight
+boxes, the network shrinks boxes with background in them (test boxes 1.3
+times the truth: AUC 0.704 against the filter's own 0.756, boxes a median 0.92
+times the annotation's size); trained with loose 1.4, it gains a little on the
+benchmark sequences (AUC 0.444 against 0.436) and on the simulator's (0.737
+against 0.717) but keeps the car in view less in closed-loop flight (PID 92.2 %
+against 98.4 %, most of it under trees), so the shipped weights are the tight
+ones and loose defaults to 1.
 
 1. Supervised pretraining (ADNet's): the tracker runs over training sequences
    with a mix of the expert's and random actions; every state is labelled with
@@ -53,7 +57,7 @@ from sim.world import World
 
 FPS = 10.0
 VISIBLE = 0.25
-LOOSE = 1.4  # annotation style: a sequence's boxes are the tight truth grown by 1..LOOSE per axis
+LOOSE = 1.4  # annotation style of `make-sequences`: a sequence's boxes are the tight truth grown by 1..LOOSE per axis
 
 
 @dataclass
@@ -75,9 +79,10 @@ class RenderedSequence:
 class SequenceMaker:
     """Random labelled sequences; the same seed gives the same sequences."""
 
-    def __init__(self, seed: int) -> None:
+    def __init__(self, seed: int, loose: float = LOOSE) -> None:
         from agent.training.detector import SceneMaker
 
+        self.loose = loose
         self.rng = np.random.default_rng(seed)
         self.scenes = SceneMaker(seed)  # its crowded cities
         self.names = builtin_names()
@@ -112,7 +117,7 @@ class SequenceMaker:
         drift = np.zeros(2)
         follow = float(rng.uniform(0.05, 0.5))  # how tightly the camera follows the target, per frame
         degrade = Degradation.random(rng)
-        loose = rng.uniform(1.0, LOOSE, 2)  # this sequence's annotation style, per axis
+        loose = rng.uniform(1.0, self.loose, 2)  # this sequence's annotation style, per axis
         images, boxes = [], []
         for i in range(n_frames):
             if i:
@@ -204,6 +209,7 @@ class TrackerArgs:
     threads: int = 2
     out: Path = boxdqn.WEIGHTS
     pretrained: Path | None = None  # skip pretraining: Q-learning from these weights
+    loose: float = 1.0  # training sequences' boxes grown by 1..loose per axis (1: the renderer's tight truth)
 
 
 def _weights(net) -> dict[str, np.ndarray]:
@@ -451,7 +457,7 @@ def train(args: TrackerArgs, progress=print) -> dict:
     net = RecurrentQNetwork(boxdqn.STATE_SIZE, boxdqn.N_ACTIONS)
     report = {"args": {k: str(v) if isinstance(v, Path) else v for k, v in asdict(args).items()}, "held_out": {}}
     if args.pretrained is None:
-        streams, short = collect(SequenceMaker(args.seed), args.pretrain_sequences, args.frames, args.expert_mix,
+        streams, short = collect(SequenceMaker(args.seed, args.loose), args.pretrain_sequences, args.frames, args.expert_mix,
                                  args.extra_rollouts, rng, progress)
         progress(f"collected {_count(streams, short)} labelled states ({time.monotonic() - t0:.0f} s)")
         report["pretrain"] = pretrain(net, streams, short, args, rng, progress)
@@ -465,7 +471,7 @@ def train(args: TrackerArgs, progress=print) -> dict:
              f"pretrained {report['held_out']['dqn-pretrained']['auc']:.3f} ({time.monotonic() - t0:.0f} s)")
     # Q-learning has its own sequences and random streams: with --pretrained it repeats this phase exactly
     torch.manual_seed(args.seed + 1)
-    report["dqn"] = reinforce(net, SequenceMaker(args.seed + 20_000), args, np.random.default_rng(args.seed + 1),
+    report["dqn"] = reinforce(net, SequenceMaker(args.seed + 20_000, args.loose), args, np.random.default_rng(args.seed + 1),
                               progress)
     final = _weights(net)
     report["held_out"]["dqn"] = evaluate_sim(final, test)
