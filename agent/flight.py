@@ -66,11 +66,13 @@ class VelocityCommand:
 
     def apply(self, action: int) -> "VelocityCommand":
         df, dr, dd, dy = _DELTAS[FlightAction(action)]
+        return VelocityCommand(self.forward + df, self.right + dr, self.down + dd, self.yaw_rate + dy).clipped()
+
+    def clipped(self) -> "VelocityCommand":
+        """This command within the limits the actions can reach."""
         clip = lambda v, m: max(-m, min(m, v))  # noqa: E731
-        return VelocityCommand(
-            clip(self.forward + df, MAX_XY), clip(self.right + dr, MAX_XY),
-            clip(self.down + dd, MAX_Z), clip(self.yaw_rate + dy, MAX_YAW_RATE),
-        )
+        return VelocityCommand(clip(self.forward, MAX_XY), clip(self.right, MAX_XY), clip(self.down, MAX_Z),
+                               clip(self.yaw_rate, MAX_YAW_RATE))
 
     def as_array(self) -> np.ndarray:
         return np.array([self.forward / MAX_XY, self.right / MAX_XY, self.down / MAX_Z, self.yaw_rate / MAX_YAW_RATE],
@@ -80,8 +82,7 @@ class VelocityCommand:
 def expert_action(command: VelocityCommand, wanted: VelocityCommand) -> int:
     """The discrete action that takes `command` most of the way towards a demonstrator's `wanted` one (in
     steps of each action's size); HOLD when every component is within half a step."""
-    w = VelocityCommand(max(-MAX_XY, min(MAX_XY, wanted.forward)), max(-MAX_XY, min(MAX_XY, wanted.right)),
-                        max(-MAX_Z, min(MAX_Z, wanted.down)), max(-MAX_YAW_RATE, min(MAX_YAW_RATE, wanted.yaw_rate)))
+    w = wanted.clipped()
     steps = ((w.forward - command.forward) / VEL_STEP, (w.right - command.right) / VEL_STEP,
              (w.down - command.down) / VEL_STEP, (w.yaw_rate - command.yaw_rate) / YAW_RATE_STEP)
     k = max(range(4), key=lambda i: abs(steps[i]))

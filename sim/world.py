@@ -217,6 +217,14 @@ class TargetState:
     box: Box
 
 
+def _lane(road: float, yaw: float) -> float:
+    """The centre line of the lane heading `yaw` on the road whose centre is at `road` (a north-south road's
+    east, an east-west road's north): right-hand traffic keeps it LANE_OFFSET right of the heading."""
+    if abs(math.cos(yaw)) > 0.5:  # along a north-south road: east of its centre going north
+        return road + LANE_OFFSET * (1 if math.cos(yaw) > 0 else -1)
+    return road - LANE_OFFSET * (1 if math.sin(yaw) > 0 else -1)  # east-west: south of it going east
+
+
 class Target:
     """A car or pedestrian moving by its behaviour; `state` is where it is now."""
 
@@ -259,11 +267,10 @@ class Target:
 
     def _place_on_lane(self) -> None:
         axis, c = self._road
-        # right-hand traffic: the lane centre is offset to the right of travel
         if axis == "ns":
-            self.e = c + LANE_OFFSET * (1 if math.cos(self.yaw) > 0 else -1)
+            self.e = _lane(c, self.yaw)
         else:
-            self.n = c - LANE_OFFSET * (1 if math.sin(self.yaw) > 0 else -1)
+            self.n = _lane(c, self.yaw)
 
     def _junction_ahead(self, beyond: float | None = None) -> float:
         """The next junction along the road (past `beyond`, the one being crossed, if given)."""
@@ -359,18 +366,11 @@ class Target:
             self._next_junction = self._junction_ahead(beyond=j)
         elif abs(turn) > 3.0:  # a U-turn: two left turns in the junction
             left = math.atan2(math.sin(self.yaw - math.pi / 2), math.cos(self.yaw - math.pi / 2))
-            self._turn = (left, self._lane_line(left, j), junction, new_yaw)
+            self._turn = (left, _lane(j, left), junction, new_yaw)
         else:
-            self._turn = (new_yaw, self._lane_line(new_yaw, j), junction, None)
+            self._turn = (new_yaw, _lane(j, new_yaw), junction, None)
         if self.rng.random() < self.spec.stop_probability:
             self._stop_left = float(self.rng.uniform(*self.spec.stop_s))
-
-    def _lane_line(self, new_yaw: float, j: float) -> float:
-        """Where the lane heading `new_yaw` out of the junction at `j` (along this road) crosses this road:
-        right-hand traffic keeps it right of the new heading."""
-        if abs(math.cos(new_yaw)) > 0.5:
-            return j + LANE_OFFSET * (1 if math.cos(new_yaw) > 0 else -1)
-        return j - LANE_OFFSET * (1 if math.sin(new_yaw) > 0 else -1)
 
     def _take_turn(self) -> None:
         """On the new lane's line: head along it (the drawn heading follows smoothly)."""
@@ -385,7 +385,7 @@ class Target:
         self.yaw = new_yaw
         self._place_on_lane()
         if then is not None:
-            self._turn = (then, self._lane_line(then, along), junction, None)
+            self._turn = (then, _lane(along, then), junction, None)
         else:
             self._next_junction = self._junction_ahead(beyond=along)
 

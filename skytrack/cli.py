@@ -510,7 +510,7 @@ def train_tracker(
                              "weights and a .json report beside)."),
     pretrained: Optional[Path] = typer.Option(None, help="Skip pretraining: Q-learning from these weights (e.g. a "
                                               "run's tracker_dqn_pretrained.npz)."),
-    loose: float = typer.Option(1.0, help="Grow each training sequence's boxes by its own factor, 1 to this, per axis "
+    loose: float = typer.Option(1.0, min=1.0, help="Grow each training sequence's boxes by its own factor, 1 to this, per axis "
                                 "(benchmark annotators' looser boxes; 1: the renderer's tight truth)."),
 ) -> None:
     """Train the box-action DQN tracker on simulator sequences: pretraining on expert actions, then Q-learning.
@@ -535,7 +535,7 @@ def make_sequences(
     count: int = typer.Option(40, help="How many sequences."),
     frames: int = typer.Option(60, help="Frames per sequence (10 a second)."),
     seed: int = typer.Option(10_000, help="Seed; 10000 gives the held-out set of `train-tracker --seed 0`."),
-    loose: float = typer.Option(1.4, help="Grow each sequence's boxes by its own factor, 1 to this, per axis "
+    loose: float = typer.Option(1.4, min=1.0, help="Grow each sequence's boxes by its own factor, 1 to this, per axis "
                                 "(benchmark annotators' looser boxes; 1: the renderer's tight truth)."),
 ) -> None:
     """Render labelled tracking sequences from the simulator, for `skytrack eval tracker --data`."""

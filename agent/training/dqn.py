@@ -241,20 +241,18 @@ def train(args: Args) -> dict:
     history = History()
     if args.init:
         q.load_state_dict(torch.load(args.init, map_location="cpu", weights_only=True))
-    if args.resume:
-        ckpt = torch.load(args.resume, weights_only=False)
-        q.load_state_dict(ckpt["q"])
-        optimizer.load_state_dict(ckpt["optimizer"])
-        start_step = int(ckpt["global_step"])
-        history = History(**ckpt["history"])
     target = copy.deepcopy(q)
     memory = SequenceReplayMemory(args.buffer_size, obs_size, args.seq_len, n_streams=n, seed=args.seed)
     rng = np.random.default_rng(args.seed)
     episodes = 0
     if args.resume:
-        if "target" in ckpt:
-            target.load_state_dict(ckpt["target"])
+        ckpt = torch.load(args.resume, weights_only=False)
+        q.load_state_dict(ckpt["q"])
+        target.load_state_dict(ckpt.get("target", ckpt["q"]))  # older checkpoints kept no target network
+        optimizer.load_state_dict(ckpt["optimizer"])
+        start_step = int(ckpt["global_step"])
         episodes = int(ckpt.get("episodes", 0))
+        history = History(**ckpt["history"])
         saved = Path(args.resume).with_name(MEMORY_FILE)
         if saved.exists():
             mem = torch.load(saved, weights_only=False)

@@ -23,12 +23,12 @@ import numpy as np
 
 from agent.flight import (
     N_FLIGHT_ACTIONS,
-    expert_action,
     OBS_LIMIT,
     ObservationBuilder,
     RewardConfig,
     Telemetry,
     VelocityCommand,
+    expert_action,
     reward,
 )
 from agent.trackers import Tracker, make_tracker
@@ -70,6 +70,8 @@ class TrackingEnv(gym.Env):
     def __init__(self, config: EnvConfig = EnvConfig(), render_mode: str | None = None) -> None:
         self.config = config
         self.render_mode = render_mode
+        if config.expert not in (None, "pid"):
+            raise ValueError(f"unknown expert {config.expert!r}; known: pid")
         names = (config.scenario,) if isinstance(config.scenario, str) else tuple(config.scenario)
         self.scenarios: list[Scenario] = []
         for name in names:
@@ -134,9 +136,7 @@ class TrackingEnv(gym.Env):
         if self.config.expert is not None:
             from agent.policies import PidVisualServo
 
-            if self.config.expert != "pid":
-                raise ValueError(f"unknown expert {self.config.expert!r}; known: pid")
-            self._expert = PidVisualServo(self.width, self.height, self.config.altitude_m)
+            self._expert = PidVisualServo(self.width, self.height, self.config.altitude_m)  # fresh for each episode
         self.t0 = self.sim.time_s
         self.last_in_view = self.sim.time_s
         self.lost_since: float | None = None
