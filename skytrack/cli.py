@@ -579,8 +579,8 @@ def train(
     expert: Optional[str] = typer.Option(None, help="pid: the PID visual servo demonstrates; DQfD's margin loss keeps its action ahead."),
     expert_margin_weight: float = typer.Option(1.0, help="Weight of the expert's margin loss against the TD loss."),
     expert_steps: int = typer.Option(0, help="For this many first steps the expert flies (demonstrations)."),
-    start_e: float = typer.Option(1.0, help="Epsilon at the start."),
-    end_e: float = typer.Option(0.05, help="Epsilon at the end of the schedule."),
+    start_e: float = typer.Option(1.0, min=0.0, max=1.0, help="Epsilon at the start."),
+    end_e: float = typer.Option(0.05, min=0.0, max=1.0, help="Epsilon at the end of the schedule."),
 ) -> None:
     """Train the flight policy with deep Q-learning in the lockstep simulator (see agent/training/dqn.py)."""
     from agent.training.dqn import Args, train as run_training

@@ -361,8 +361,6 @@ def pretrain(net, streams, short, args: TrackerArgs, rng: np.random.Generator, p
     return history
 
 
-MARGIN = 0.8
-
 
 def reinforce(net, maker: SequenceMaker, args: TrackerArgs, rng: np.random.Generator, progress) -> dict:
     """Deep Q-learning over rendered sequences, starting from the pretrained network."""
@@ -402,7 +400,7 @@ def reinforce(net, maker: SequenceMaker, args: TrackerArgs, rng: np.random.Gener
                     batch = memory.sample(args.batch)
                     loss, _ = td_loss(net, target, batch, args.gamma, args.double)
                     if args.expert_margin_weight > 0:
-                        loss = loss + args.expert_margin_weight * margin_loss(net, batch, MARGIN)
+                        loss = loss + args.expert_margin_weight * margin_loss(net, batch)
                     opt.zero_grad()
                     loss.backward()
                     torch.nn.utils.clip_grad_norm_(net.parameters(), 10.0)
