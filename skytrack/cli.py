@@ -358,6 +358,7 @@ def eval_closed_loop(
     tracker: str = typer.Option("dqn", help="Tracking unit the policy sees through (any `eval tracker` name)."),
     json_out: Optional[Path] = typer.Option(None, "--json", help="Write the metrics here as JSON."),
     plots: Optional[Path] = typer.Option(None, help="Top-down trajectory and error plots into this folder."),
+    jobs: int = typer.Option(1, min=1, help="Runs flown at once, one process each (the runs are independent)."),
 ) -> None:
     """Fly a policy in closed loop (lockstep, in process) and measure how well it keeps the target in view."""
     from rich.progress import Progress
@@ -381,14 +382,25 @@ def eval_closed_loop(
                 _fail(f"scenario {name!r} names no primary_target")
     except ScenarioError as exc:
         _fail(str(exc))
-    traces = []
+    runs = [(policy, name, s, duration, tracker, weights) for name in names for s in seed]
     with Progress(console=console) as progress:
-        task = progress.add_task("closed loop", total=len(names) * len(seed))
-        for name in names:
-            for s in seed:
-                progress.update(task, description=f"{policy} {name} seed {s}")
-                traces.append(run_episode(policy, name, s, duration, tracker, weights))
+        task = progress.add_task(f"closed loop: {policy}", total=len(runs))
+        if jobs == 1:
+            traces = []
+            for run in runs:
+                progress.update(task, description=f"{policy} {run[1]} seed {run[2]}")
+                traces.append(run_episode(*run))
                 progress.advance(task)
+        else:
+            import multiprocessing
+            from concurrent.futures import ProcessPoolExecutor
+
+            with ProcessPoolExecutor(jobs, mp_context=multiprocessing.get_context("spawn")) as pool:
+                futures = [pool.submit(run_episode, *run) for run in runs]
+                for f in futures:
+                    f.result()  # the first failure stops the evaluation with its error
+                    progress.advance(task)
+                traces = [f.result() for f in futures]
     report = {"policy": policy, "tracker": tracker, "duration_s": duration, **summarise(traces)}
     o = report["overall"]
     print(f"{policy}: in view {o['in_view_fraction']:.1%}, centre error {o['mean_center_error']}, "
@@ -576,7 +588,7 @@ def train(
     checkpoint_every: int = typer.Option(20_000, help="Steps between checkpoints."),
     resume: Optional[Path] = typer.Option(None, help="Checkpoint to resume from."),
     init: Optional[Path] = typer.Option(None, help="Flight weights to start from (fine-tuning) instead of random ones."),
-    expert: Optional[str] = typer.Option(None, help="pid: the PID visual servo demonstrates; DQfD's margin loss keeps its action ahead."),
+    expert: Optional[str] = typer.Option(None, help="pid: the PID visual servo demonstrates (it sees what the agent sees); follow: a privileged teacher that follows the true target (simulation only). DQfD's margin loss keeps the demonstrator's action ahead."),
     expert_margin_weight: float = typer.Option(1.0, help="Weight of the expert's margin loss against the TD loss."),
     expert_steps: int = typer.Option(0, help="For this many first steps the expert flies (demonstrations)."),
     start_e: float = typer.Option(1.0, min=0.0, max=1.0, help="Epsilon at the start."),
@@ -584,11 +596,12 @@ def train(
 ) -> None:
     """Train the flight policy with deep Q-learning in the lockstep simulator (see agent/training/dqn.py)."""
     from agent.training.dqn import Args, train as run_training
+    from agent.training.env import EXPERTS
 
     if resume is not None and not resume.is_file():
         _fail(f"checkpoint {resume} does not exist")
-    if expert not in (None, "pid"):
-        _fail(f"unknown expert {expert!r}; known: pid")
+    if expert is not None and expert not in EXPERTS:
+        _fail(f"unknown expert {expert!r}; known: {', '.join(EXPERTS)}")
     if init is not None and not init.is_file():
         _fail(f"weights {init} do not exist")
     args = Args(run_dir=run_dir, scenarios=tuple(scenario), tracker=tracker, total_timesteps=total_timesteps,
@@ -629,6 +642,31 @@ def bench_lockstep(
         f"lockstep physics+autopilot: {best['realtime_factor']:.1f}x real time "
         f"({best['us_per_step']:.1f} us per 250 Hz physics step, {seconds:.0f} s simulated) [{_machine()}]"
     )
+
+
+@bench_app.command("train")
+def bench_train(
+    steps: int = typer.Option(6_000, help="Environment steps to time, over all environments."),
+    num_envs: list[int] = typer.Option([2], help="Environments in parallel (repeatable: one measurement each)."),
+    tracker: str = typer.Option("kcf", help="Tracking unit the agent sees through."),
+    image_scale: float = typer.Option(0.5, help="Render and track at this fraction of 640x480."),
+    scenario: list[str] = typer.Option(["car-straight", "car-turns"], help="Scenario (repeatable)."),
+) -> None:
+    """Training throughput, environment steps per second: `skytrack train`'s own loop (epsilon-greedy from a
+    fresh network, so episodes are as short as a run's first ones), with learning from the first steps and
+    without any."""
+    import tempfile
+
+    from agent.training.dqn import Args, train as run_training
+
+    for n in num_envs:
+        for learn in (True, False):
+            with tempfile.TemporaryDirectory() as tmp:
+                r = run_training(Args(run_dir=Path(tmp), scenarios=tuple(scenario), tracker=tracker, image_scale=image_scale,
+                                      total_timesteps=steps, num_envs=n, learning_starts=500 if learn else steps + 1,
+                                      checkpoint_every=10 * steps, progress=False))
+            print(f"train: {r['sps']:.0f} environment steps/s, {n} environments, {tracker} at {image_scale:g} scale, "
+                  f"learning {'on' if learn else 'off'}, {r['episodes']} episodes in {steps} steps [{_machine()}]")
 
 
 @bench_app.command("render")

@@ -133,6 +133,33 @@ def test_training_with_the_pid_demonstrating(tmp_path):
     assert r.exit_code != 0 and "unknown expert" in r.output
 
 
+def test_the_privileged_teacher_keeps_the_target_centred_through_its_own_labels():
+    """--expert follow: one discrete action a frame towards the teacher's command follows a car that drives off,
+    keeping it in view and near the frame centre (it knows the true target; the student never sees that)."""
+    import math
+
+    from agent.training.env import EnvConfig, TrackingEnv
+
+    env = TrackingEnv(EnvConfig(scenario="car-straight", tracker="kcf", episode_s=8.0, image_scale=0.5, expert="follow"))
+    try:
+        _, info = env.reset(seed=0)
+        errors, moved = [], 0.0
+        start = info["drone"]
+        while True:
+            _, _, terminated, truncated, info = env.step(info["expert_action"])
+            assert info["in_view"] and not terminated
+            x, y, w, h = info["truth_box"]
+            errors.append(math.hypot((x + w / 2) / (env.width / 2) - 1, (y + h / 2) / (env.height / 2) - 1) / math.sqrt(2))
+            if truncated:
+                break
+        moved = math.dist(start[:2], info["drone"][:2])
+        assert moved > 20.0, moved  # it followed the car, not hovered
+        assert sum(errors) / len(errors) < 0.1, sum(errors) / len(errors)
+        assert abs(info["drone"][2] - env.config.altitude_m) < 2.0
+    finally:
+        env.close()
+
+
 def test_dqn_policy_flies_its_weights_in_closed_loop(tmp_path):
     import torch
 

@@ -136,6 +136,19 @@ def test_closed_loop_command_writes_json_and_plots(tmp_path):
     assert list((tmp_path / "plots").glob("*.png"))
 
 
+def test_closed_loop_runs_in_parallel_processes_measure_the_same(tmp_path):
+    """--jobs 2 flies the same lockstep runs in two processes: the figures are those of one process."""
+    reports = []
+    for jobs in ("1", "2"):
+        out = tmp_path / f"cl{jobs}.json"
+        r = CliRunner().invoke(app, ["eval", "closed-loop", "--scenario", "car-straight", "--seed", "1", "--seed", "2",
+                                     "--policy", "pid", "--tracker", "kcf", "--duration", "3", "--jobs", jobs,
+                                     "--json", str(out)])
+        assert r.exit_code == 0, r.output
+        reports.append(json.loads(out.read_text()))
+    assert reports[0]["runs"] == reports[1]["runs"] and len(reports[0]["runs"]) == 2
+
+
 def test_closed_loop_refuses_unknown_policy():
     r = CliRunner().invoke(app, ["eval", "closed-loop", "--policy", "bogus"])
     assert r.exit_code == 2 and "unknown policy" in r.output

@@ -41,6 +41,14 @@ from sim.scenario import Scenario, load_scenario
 from sim.world import World
 
 STANDOFF_PITCH_DEG = -60.0
+EXPERTS = {
+    "pid": "the PID visual servo, seeing only what the agent sees",
+    "follow": "a privileged teacher (simulation only): flies to the standoff behind the true target with its true "
+              "velocity as feed-forward, so it keeps following through occlusions",
+}
+FOLLOW_KP = 0.4  # 1/s from standoff position error to velocity; higher gains turn too hard for one 0.25 m/s action a frame
+FOLLOW_K_YAW = 1.5  # 1/s from bearing error to yaw rate
+FOLLOW_K_ALT = 0.6  # 1/s from altitude error to climb rate (as the PID's)
 
 
 @dataclass(frozen=True)
@@ -53,7 +61,7 @@ class EnvConfig:
     min_visible: float = 0.2  # truth visible fraction that counts as "in view"
     reward: RewardConfig = RewardConfig()
     image_scale: float = 1.0  # render (and track) at this fraction of the scenario's camera size; observations are normalised
-    expert: str | None = None  # "pid": info["expert_action"] is what the PID visual servo would do now (DQfD labels)
+    expert: str | None = None  # info["expert_action"] (DQfD labels): what EXPERTS' demonstrator would do now
 
 
 def telemetry_of(sim: Sitl) -> Telemetry:
@@ -70,8 +78,8 @@ class TrackingEnv(gym.Env):
     def __init__(self, config: EnvConfig = EnvConfig(), render_mode: str | None = None) -> None:
         self.config = config
         self.render_mode = render_mode
-        if config.expert not in (None, "pid"):
-            raise ValueError(f"unknown expert {config.expert!r}; known: pid")
+        if config.expert is not None and config.expert not in EXPERTS:
+            raise ValueError(f"unknown expert {config.expert!r}; known: {', '.join(EXPERTS)}")
         names = (config.scenario,) if isinstance(config.scenario, str) else tuple(config.scenario)
         self.scenarios: list[Scenario] = []
         for name in names:
@@ -133,7 +141,7 @@ class TrackingEnv(gym.Env):
         self._stream()
         self.sim.world_paused = False
         self._obs.reset()
-        if self.config.expert is not None:
+        if self.config.expert == "pid":
             from agent.policies import PidVisualServo
 
             self._expert = PidVisualServo(self.width, self.height, self.config.altitude_m)  # fresh for each episode
@@ -146,10 +154,32 @@ class TrackingEnv(gym.Env):
         return self._obs(self.box, self.confidence, telemetry_of(self.sim), self.command), info
 
     def _label(self, info: dict) -> None:
-        """The demonstrator's action for the observation about to be returned (it sees what the agent sees)."""
-        if self.config.expert is not None:
+        """The demonstrator's action for the observation about to be returned."""
+        if self.config.expert == "pid":
             wanted = self._expert.act(self.box, self.confidence, telemetry_of(self.sim))
-            info["expert_action"] = expert_action(self.command, wanted)
+        elif self.config.expert == "follow":
+            wanted = self.follow_command()
+        else:
+            return
+        info["expert_action"] = expert_action(self.command, wanted)
+
+    def follow_command(self) -> VelocityCommand:
+        """The privileged teacher's body-frame velocity: the true target's velocity plus FOLLOW_KP times the
+        error to the standoff behind it (on the line from the drone, as the oracle's Follow-Me), yaw towards it,
+        altitude held. It knows where the target is when the camera does not, so its labels teach coasting
+        through an occlusion; the student that learns from them still sees only the box and telemetry."""
+        sim = self.sim
+        t = next(t for t in sim.world.target_states() if t.id == sim.scenario.primary_target)
+        s = sim.vehicle.state()
+        tel = telemetry_of(sim)
+        ahead = self.config.altitude_m / math.tan(math.radians(-STANDOFF_PITCH_DEG))
+        bearing = math.atan2(t.east - s.position[1], t.north - s.position[0])
+        vn = t.speed * math.cos(t.yaw) + FOLLOW_KP * (t.north - ahead * math.cos(bearing) - s.position[0])
+        ve = t.speed * math.sin(t.yaw) + FOLLOW_KP * (t.east - ahead * math.sin(bearing) - s.position[1])
+        c, si = math.cos(tel.yaw), math.sin(tel.yaw)
+        heading_error = (bearing - tel.yaw + math.pi) % (2 * math.pi) - math.pi
+        return VelocityCommand(c * vn + si * ve, -si * vn + c * ve, FOLLOW_K_ALT * (tel.altitude_m - self.config.altitude_m),
+                               FOLLOW_K_YAW * heading_error)
 
     def _fly_to_start(self) -> None:
         sim = self.sim
@@ -157,12 +187,16 @@ class TrackingEnv(gym.Env):
         sim.world_paused = True
         sim.gimbal.set_target(math.radians(STANDOFF_PITCH_DEG), 0.0)
         ap.params.set("MIS_TAKEOFF_ALT", self.config.altitude_m)
+        climb = ap.params["MPC_TKO_SPEED"]
+        # nobody watches the set-up: climb at the ascent limit (MPC_Z_VEL_MAX_UP, 3 m/s), not the 1.5 m/s take-off rate
+        ap.params.set("MPC_TKO_SPEED", min(ap.params["MPC_Z_VEL_MAX_UP"], 5.0))
         ap.arm()
         ap.takeoff()
         for _ in range(int(30 * sim.clock.rate_hz)):
             sim.step()
             if ap.mode is FlightMode.HOLD:
                 break
+        ap.params.set("MPC_TKO_SPEED", climb)
         target = next(t for t in sim.world.target_states() if t.id == sim.scenario.primary_target)
         ahead = self.config.altitude_m / math.tan(math.radians(-STANDOFF_PITCH_DEG))
         goal = (target.north - ahead * math.cos(target.yaw), target.east - ahead * math.sin(target.yaw),
