@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import csv
+import math
 
 import numpy as np
 import pytest
@@ -136,14 +137,12 @@ def test_training_with_the_pid_demonstrating(tmp_path):
 def test_the_privileged_teacher_keeps_the_target_centred_through_its_own_labels():
     """--expert follow: one discrete action a frame towards the teacher's command follows a car that drives off,
     keeping it in view and near the frame centre (it knows the true target; the student never sees that)."""
-    import math
-
     from agent.training.env import EnvConfig, TrackingEnv
 
     env = TrackingEnv(EnvConfig(scenario="car-straight", tracker="kcf", episode_s=8.0, image_scale=0.5, expert="follow"))
     try:
         _, info = env.reset(seed=0)
-        errors, moved = [], 0.0
+        errors = []
         start = info["drone"]
         while True:
             _, _, terminated, truncated, info = env.step(info["expert_action"])
@@ -158,6 +157,19 @@ def test_the_privileged_teacher_keeps_the_target_centred_through_its_own_labels(
         assert abs(info["drone"][2] - env.config.altitude_m) < 2.0
     finally:
         env.close()
+
+
+def test_the_shipped_flight_weights_follow_a_car_through_the_project_tracker():
+    """agent/weights/flight_dqn.pt, greedy, through the dqn tracker at 640x480 as evaluated: a car that drives
+    off from the standoff stays in view and near the frame centre, at the altitude it was trained to hold."""
+    from agent.training.closed_loop import run_episode
+
+    trace = run_episode("dqn", "car-straight", 0, duration_s=12.0, tracker="dqn")
+    m = trace.metrics()
+    assert m["in_view_fraction"] == 1.0 and not m["crashes"], m
+    assert m["mean_center_error"] < 0.1, m
+    assert 20.0 < trace.drone[-1][2] < 30.0, trace.drone[-1]
+    assert math.dist(trace.drone[0][:2], trace.drone[-1][:2]) > 20.0  # it followed, not hovered
 
 
 def test_dqn_policy_flies_its_weights_in_closed_loop(tmp_path):
