@@ -65,6 +65,7 @@ FOUND_PEAK = 0.7  # re-detection accepts a peak this high against that mean
 FOUND_COLOUR = 0.6  # ... whose box is this target-coloured against the running mean while tracking
 PEAK_RATE = 0.1
 SEARCH_RINGS = 3  # re-detection looks ever further around the last box, up to this many windows away
+RING_FRAMES = 10  # ... one window further every this many lost frames (1/3 s at 30 Hz)
 BINS = 9
 COLOUR_BITS = 3  # 8 levels per channel, 512 colours
 
@@ -579,13 +580,15 @@ class DqnTracker:
         return self.net.adapt_head(hidden, np.array(labels), ADAPT_STEPS, ADAPT_LR)
 
     def _redetect(self, frame: np.ndarray) -> np.ndarray | None:
-        """The target's box if the filter finds it, with a clear peak, in a window on a ring around the
-        last box (radius growing with each lost frame) or at the box itself; else None."""
+        """The target's box if the filter finds it, with a clear peak, at the last box or, once it has been
+        lost for RING_FRAMES, in a window on a ring around it (the radius growing every RING_FRAMES lost
+        frames); else None. An occluded target mostly reappears where it was hidden: searching further at
+        once accepted look-alikes nearby while the target was still coming out from under a tree crown."""
         self.lost_frames += 1
-        ring = min(SEARCH_RINGS, self.lost_frames)
+        ring = min(SEARCH_RINGS, self.lost_frames // RING_FRAMES)
         step = _square_side(self.box) * 0.6 * ring
         best, best_score = None, -np.inf
-        for k in range(9):
+        for k in range(1 if ring == 0 else 9):
             dx, dy = (0.0, 0.0) if k == 0 else (math.cos(k * math.pi / 4) * step, math.sin(k * math.pi / 4) * step)
             probe = self.box + np.array([dx, dy, 0.0, 0.0])
             c = self.app.cues(frame, probe, sizes=1)
