@@ -36,6 +36,16 @@ def _fail(message: str) -> None:
     raise typer.Exit(2)
 
 
+def _require_tracker(name: str) -> None:
+    """Refuse an unknown tracking unit before any process or flight starts."""
+    from agent.trackers import TrackerError, make_tracker
+
+    try:
+        make_tracker(name)
+    except TrackerError as exc:
+        _fail(str(exc))
+
+
 @app.command()
 def sitl(
     config: Optional[Path] = typer.Option(None, "--config", "-c", help="TOML file with any SitlConfig fields."),
@@ -368,6 +378,7 @@ def eval_closed_loop(
 
     if policy not in POLICIES:
         _fail(f"unknown policy {policy!r}; known: {', '.join(POLICIES)}")
+    _require_tracker(tracker)
     if policy == "dqn":
         from agent.policies import require_weights
 
@@ -396,11 +407,10 @@ def eval_closed_loop(
             from concurrent.futures import ProcessPoolExecutor
 
             with ProcessPoolExecutor(jobs, mp_context=multiprocessing.get_context("spawn")) as pool:
-                futures = [pool.submit(run_episode, *run) for run in runs]
-                for f in futures:
-                    f.result()  # the first failure stops the evaluation with its error
+                traces = []
+                for f in [pool.submit(run_episode, *run) for run in runs]:
+                    traces.append(f.result())  # in order; the first failure stops the evaluation with its error
                     progress.advance(task)
-                traces = [f.result() for f in futures]
     report = {"policy": policy, "tracker": tracker, "duration_s": duration, **summarise(traces)}
     o = report["overall"]
     print(f"{policy}: in view {o['in_view_fraction']:.1%}, centre error {o['mean_center_error']}, "
@@ -573,7 +583,7 @@ def train(
     scenario: list[str] = typer.Option(["car-straight", "car-turns"], help="Scenario (repeatable); each episode draws one of them."),
     tracker: str = typer.Option("kcf", help="Tracking unit the agent sees through."),
     total_timesteps: int = typer.Option(200_000, help="Environment steps (camera frames) over all environments."),
-    num_envs: int = typer.Option(2, help="Environments in parallel (one process each when more than one)."),
+    num_envs: int = typer.Option(2, min=1, help="Environments in parallel (one process each when more than one)."),
     episode_s: float = typer.Option(60.0, help="Episode time limit, s of sim time."),
     image_scale: float = typer.Option(0.5, help="Render and track at this fraction of 640x480 (observations are normalised)."),
     seed: int = typer.Option(1, help="Seeds Python, NumPy, torch and the worlds."),
@@ -602,6 +612,7 @@ def train(
         _fail(f"checkpoint {resume} does not exist")
     if expert is not None and expert not in EXPERTS:
         _fail(f"unknown expert {expert!r}; known: {', '.join(EXPERTS)}")
+    _require_tracker(tracker)
     if init is not None and not init.is_file():
         _fail(f"weights {init} do not exist")
     args = Args(run_dir=run_dir, scenarios=tuple(scenario), tracker=tracker, total_timesteps=total_timesteps,
@@ -646,8 +657,8 @@ def bench_lockstep(
 
 @bench_app.command("train")
 def bench_train(
-    steps: int = typer.Option(6_000, help="Environment steps to time, over all environments."),
-    num_envs: list[int] = typer.Option([2], help="Environments in parallel (repeatable: one measurement each)."),
+    steps: int = typer.Option(6_000, min=1_000, help="Environment steps to time, over all environments (learning starts at 500)."),
+    num_envs: list[int] = typer.Option([2], min=1, help="Environments in parallel (repeatable: one measurement each)."),
     tracker: str = typer.Option("kcf", help="Tracking unit the agent sees through."),
     image_scale: float = typer.Option(0.5, help="Render and track at this fraction of 640x480."),
     scenario: list[str] = typer.Option(["car-straight", "car-turns"], help="Scenario (repeatable)."),
@@ -659,6 +670,7 @@ def bench_train(
 
     from agent.training.dqn import Args, train as run_training
 
+    _require_tracker(tracker)
     for n in num_envs:
         for learn in (True, False):
             with tempfile.TemporaryDirectory() as tmp:

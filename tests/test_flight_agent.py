@@ -152,3 +152,13 @@ def test_closed_loop_runs_in_parallel_processes_measure_the_same(tmp_path):
 def test_closed_loop_refuses_unknown_policy():
     r = CliRunner().invoke(app, ["eval", "closed-loop", "--policy", "bogus"])
     assert r.exit_code == 2 and "unknown policy" in r.output
+
+
+@pytest.mark.parametrize("args", [["eval", "closed-loop", "--tracker", "bogus"], ["train", "--tracker", "bogus"],
+                                  ["bench", "train", "--tracker", "bogus"], ["train", "--num-envs", "0"],
+                                  ["bench", "train", "--num-envs", "0"], ["eval", "closed-loop", "--jobs", "0"]])
+def test_training_and_evaluation_refuse_bad_options_before_they_start(args, tmp_path):
+    r = CliRunner().invoke(app, args + (["--run-dir", str(tmp_path / "run")] if args[0] == "train" else []))
+    assert r.exit_code == 2, r.output
+    assert "bogus" in r.output or "Invalid value" in r.output, r.output
+    assert not (tmp_path / "run").exists()

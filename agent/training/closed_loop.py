@@ -16,7 +16,7 @@ from pathlib import Path
 import numpy as np
 
 from agent.policies import FLIGHT_WEIGHTS, DqnPolicy, PidVisualServo, RandomPolicy
-from agent.training.env import STANDOFF_PITCH_DEG, EnvConfig, TrackingEnv, telemetry_of
+from agent.training.env import EnvConfig, TrackingEnv, telemetry_of
 from service.autopilot import OffboardFrame, OffboardSetpoint
 
 POLICIES = ("dqn", "pid", "oracle", "random")
@@ -63,16 +63,8 @@ def _errors(box, env: TrackingEnv) -> tuple[float, float]:
 
 def oracle_setpoint(env: TrackingEnv) -> OffboardSetpoint:
     """Follow-Me: hold the standoff behind the true target, facing it (privileged: simulation only)."""
-    sim = env.sim
-    t = next(t for t in sim.world.target_states() if t.id == sim.scenario.primary_target)
-    s = sim.vehicle.state()
-    ahead = env.config.altitude_m / math.tan(math.radians(-STANDOFF_PITCH_DEG))
-    bearing = math.atan2(t.east - s.position[1], t.north - s.position[0])
-    return OffboardSetpoint(
-        OffboardFrame.LOCAL_NED,
-        position=(t.north - ahead * math.cos(bearing), t.east - ahead * math.sin(bearing), -env.config.altitude_m),
-        yaw=bearing,
-    )
+    north, east, bearing = env.standoff()
+    return OffboardSetpoint(OffboardFrame.LOCAL_NED, position=(north, east, -env.config.altitude_m), yaw=bearing)
 
 
 def run_episode(policy: str, scenario: str, seed: int, duration_s: float = 60.0, tracker: str = "dqn",

@@ -38,7 +38,8 @@ from service.modes import FlightMode
 from service.sitl import Sitl
 from sim.config import VehicleConfig
 from sim.scenario import Scenario, load_scenario
-from sim.world import World
+from sim.geometry import wrap_pi
+from sim.world import TargetState, World
 
 STANDOFF_PITCH_DEG = -60.0
 EXPERTS = {
@@ -49,6 +50,11 @@ EXPERTS = {
 FOLLOW_KP = 0.4  # 1/s from standoff position error to velocity; higher gains turn too hard for one 0.25 m/s action a frame
 FOLLOW_K_YAW = 1.5  # 1/s from bearing error to yaw rate
 FOLLOW_K_ALT = 0.6  # 1/s from altitude error to climb rate (as the PID's)
+
+
+def standoff_m(altitude_m: float) -> float:
+    """How far behind the target the drone flies so that the gimbal, STANDOFF_PITCH_DEG down, centres it."""
+    return altitude_m / math.tan(math.radians(-STANDOFF_PITCH_DEG))
 
 
 @dataclass(frozen=True)
@@ -121,7 +127,7 @@ class TrackingEnv(gym.Env):
         # set-up flight is the climb only; the SITL builds the same world from the same seed
         target = next(t for t in World(scenario, episode_seed=episode_seed).target_states()
                       if t.id == scenario.primary_target)
-        ahead = self.config.altitude_m / math.tan(math.radians(-STANDOFF_PITCH_DEG))
+        ahead = standoff_m(self.config.altitude_m)
         vehicle = VehicleConfig(start_north_m=target.north - ahead * math.cos(target.yaw),
                                 start_east_m=target.east - ahead * math.sin(target.yaw),
                                 home_heading_deg=math.degrees(target.yaw))
@@ -168,18 +174,29 @@ class TrackingEnv(gym.Env):
         error to the standoff behind it (on the line from the drone, as the oracle's Follow-Me), yaw towards it,
         altitude held. It knows where the target is when the camera does not, so its labels teach coasting
         through an occlusion; the student that learns from them still sees only the box and telemetry."""
-        sim = self.sim
-        t = next(t for t in sim.world.target_states() if t.id == sim.scenario.primary_target)
-        s = sim.vehicle.state()
-        tel = telemetry_of(sim)
-        ahead = self.config.altitude_m / math.tan(math.radians(-STANDOFF_PITCH_DEG))
-        bearing = math.atan2(t.east - s.position[1], t.north - s.position[0])
-        vn = t.speed * math.cos(t.yaw) + FOLLOW_KP * (t.north - ahead * math.cos(bearing) - s.position[0])
-        ve = t.speed * math.sin(t.yaw) + FOLLOW_KP * (t.east - ahead * math.sin(bearing) - s.position[1])
+        t = self.primary()
+        s = self.sim.vehicle.state()
+        tel = telemetry_of(self.sim)
+        north, east, bearing = self.standoff()
+        vn = t.speed * math.cos(t.yaw) + FOLLOW_KP * (north - s.position[0])
+        ve = t.speed * math.sin(t.yaw) + FOLLOW_KP * (east - s.position[1])
         c, si = math.cos(tel.yaw), math.sin(tel.yaw)
-        heading_error = (bearing - tel.yaw + math.pi) % (2 * math.pi) - math.pi
+        heading_error = wrap_pi(bearing - tel.yaw)
         return VelocityCommand(c * vn + si * ve, -si * vn + c * ve, FOLLOW_K_ALT * (tel.altitude_m - self.config.altitude_m),
                                FOLLOW_K_YAW * heading_error)
+
+    def primary(self) -> TargetState:
+        """The scenario's primary target as it is now: the truth (set-up, the episode's end, privileged teachers)."""
+        return next(t for t in self.sim.world.target_states() if t.id == self.sim.scenario.primary_target)
+
+    def standoff(self) -> tuple[float, float, float]:
+        """Where a follower of the true target wants the drone: north and east of the point standoff_m behind
+        it on the line from the drone, and that line's bearing (the oracle's Follow-Me, the follow teacher)."""
+        t = self.primary()
+        s = self.sim.vehicle.state()
+        ahead = standoff_m(self.config.altitude_m)
+        bearing = math.atan2(t.east - s.position[1], t.north - s.position[0])
+        return t.north - ahead * math.cos(bearing), t.east - ahead * math.sin(bearing), bearing
 
     def _fly_to_start(self) -> None:
         sim = self.sim
@@ -197,8 +214,8 @@ class TrackingEnv(gym.Env):
             if ap.mode is FlightMode.HOLD:
                 break
         ap.params.set("MPC_TKO_SPEED", climb)
-        target = next(t for t in sim.world.target_states() if t.id == sim.scenario.primary_target)
-        ahead = self.config.altitude_m / math.tan(math.radians(-STANDOFF_PITCH_DEG))
+        target = self.primary()
+        ahead = standoff_m(self.config.altitude_m)
         goal = (target.north - ahead * math.cos(target.yaw), target.east - ahead * math.sin(target.yaw),
                 -self.config.altitude_m)
         sp = OffboardSetpoint(OffboardFrame.LOCAL_NED, position=goal, yaw=target.yaw)
@@ -274,7 +291,7 @@ class TrackingEnv(gym.Env):
 
     def _info(self, truth) -> dict:
         s = self.sim.vehicle.state()
-        target = next(t for t in self.sim.world.target_states() if t.id == self.sim.scenario.primary_target)
+        target = self.primary()
         return {
             "time_s": self.sim.time_s - getattr(self, "t0", self.sim.time_s),
             "truth_box": truth.box if truth else None,
