@@ -154,6 +154,7 @@ def _box_corners(box: Box) -> np.ndarray:
 
 
 FACES = ((4, 5, 6, 7), (0, 1, 5, 4), (1, 2, 6, 5), (2, 3, 7, 6), (3, 0, 4, 7))
+_FACE_INDEX = np.array(FACES)  # face, corner -> corner index; face 0 is the roof
 
 
 def _clip_near(poly: np.ndarray) -> np.ndarray:
@@ -183,6 +184,7 @@ class Renderer:
         self.texture = cv2.multiply(city.texture, tuple(float(v) for v in self.tint) + (0.0,), dtype=cv2.CV_8U)
         self.sky = tuple(float(v) for v in np.clip(SKY * self.tint, 0, 255))
         self.haze_colour = np.clip(HAZE * self.tint, 0, 255)
+        self._tint, self._haze = self.tint.tolist(), self.haze_colour.tolist()
         ground_edge = np.clip(np.array([60, 125, 70], np.float32) * self.tint, 0, 255)
         self.border = tuple(float(v) for v in ground_edge)
         half, res = city.half, city.spec.texture_res_m
@@ -212,14 +214,17 @@ class Renderer:
 
     # ------------------------------------------------------------------ helpers
 
-    def _shade(self, colour, normal: np.ndarray, dist: float) -> tuple[float, float, float]:
-        diffuse = max(0.0, float(normal @ self.sun))
-        c = np.asarray(colour, np.float32) * self.tint * (0.5 + 0.6 * diffuse)
+    def _shade(self, colour, normal, dist: float) -> tuple[float, float, float]:
+        # per channel in plain floats: a few NumPy calls on 3-vectors cost more than the drawing
+        sun = self.sun
+        diffuse = max(0.0, float(normal[0] * sun[0] + normal[1] * sun[1] + normal[2] * sun[2]))
+        light = 0.5 + 0.6 * diffuse
+        c = [float(colour[i]) * self._tint[i] * light for i in range(3)]
         vis = self.lighting.haze_visibility_m
         if vis > 0:
             f = 1.0 - math.exp(-dist / vis)
-            c = c * (1.0 - f) + self.haze_colour * f
-        return tuple(float(v) for v in np.clip(c, 0, 255))
+            c = [c[i] * (1.0 - f) + self._haze[i] * f for i in range(3)]
+        return tuple(0.0 if v < 0.0 else 255.0 if v > 255.0 else v for v in c)
 
     def _visible(self, centres_cam: np.ndarray, radius: np.ndarray) -> np.ndarray:
         if len(centres_cam) == 0:
@@ -236,25 +241,25 @@ class Renderer:
     def _box_polys(self, corners_world: np.ndarray, cam_pos: np.ndarray, rot: np.ndarray, centre: np.ndarray):
         """Visible faces of a box as projected polygons (fixed-point int32) with their normals."""
         cam = (corners_world - cam_pos) @ rot
+        face_centres = corners_world[_FACE_INDEX].mean(axis=1)
+        d = face_centres - centre  # the walls' outward normals, horizontal; the roof's is up
+        d[:, 2] = 0.0
+        normals = d / (np.sqrt((d * d).sum(axis=1)) + 1e-9)[:, None]
+        normals[0] = (0.0, 0.0, -1.0)
+        front = ((cam_pos - face_centres) * normals).sum(axis=1) > 0  # back faces are not drawn
+        k = self.k
         out = []
-        for face in FACES:
-            pts_w = corners_world[list(face)]
-            fc = pts_w.mean(axis=0)
-            if face[0] == 4:
-                normal = np.array([0.0, 0.0, -1.0])
-            else:
-                d = fc - centre
-                d[2] = 0.0
-                normal = d / (np.linalg.norm(d) + 1e-9)
-            if normal @ (cam_pos - fc) <= 0:
-                continue  # back face
-            poly = cam[list(face)]
+        for i in np.flatnonzero(front):
+            poly = cam[_FACE_INDEX[i]]
             if (poly[:, 2] < NEAR).any():
                 poly = _clip_near(poly)
                 if len(poly) < 3:
                     continue
-            uv = self._project(poly)
-            out.append(((uv * SCALE).round().astype(np.int32), normal))
+            z = poly[:, 2]
+            uv = np.empty((len(poly), 2))
+            uv[:, 0] = k.fx * poly[:, 0] / z + k.cx
+            uv[:, 1] = k.fy * poly[:, 1] / z + k.cy
+            out.append(((uv * SCALE).round().astype(np.int32), normals[i]))
         return out
 
     # ------------------------------------------------------------------ the frame
