@@ -230,6 +230,17 @@ class Autopilot:
         self.say(Severity.INFO, "Armed by external command")
         return CommandResult.ACCEPTED
 
+    def start_in_air(self) -> None:
+        """Begin armed and flying, holding the current position: for a vehicle the simulation starts in the air
+        (`VehicleConfig.start_altitude_m`). No PX4 command does this; the SITL calls it before its first step."""
+        self.armed = True
+        self.landed = False
+        self._took_off = True
+        self._arm_time_us = self.time_us
+        self.controller.reset()
+        self._enter(FlightMode.HOLD)
+        self.say(Severity.INFO, "Started in the air, holding")
+
     def disarm(self, force: bool = False, reason: str = "external command") -> CommandResult:
         if not self.armed:
             return CommandResult.ACCEPTED

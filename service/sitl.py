@@ -99,6 +99,9 @@ class Sitl:
         self.camera_paused = False  # ... and skip rendering frames nobody looks at
         self._stop = False
         self._autopilot_step()  # telemetry has a state to report from the first packet on
+        if vehicle_cfg.start_altitude_m > 0.0:
+            self.autopilot.start_in_air()
+            self._autopilot_step()
 
     @property
     def time_s(self) -> float:

@@ -64,6 +64,11 @@ class VehicleConfig(_Model):
     home_heading_deg: float = Field(0.0, description="Heading the vehicle starts with, deg.")
     start_north_m: float = Field(0.0, ge=-5000.0, le=5000.0, description="Where it stands at start, m north of home.")
     start_east_m: float = Field(0.0, ge=-5000.0, le=5000.0, description="Where it stands at start, m east of home.")
+    start_altitude_m: float = Field(
+        0.0, ge=0.0, le=500.0,
+        description="Height above the ground it starts at, m. Above zero it starts in the air, motors spinning and the "
+                    "autopilot armed and holding (a simulation set-up, as a training reset's; PX4 always starts landed).",
+    )
     wind: WindConfig = Field(default_factory=WindConfig)
     battery: BatteryConfig = Field(default_factory=BatteryConfig)
     noise: NoiseConfig = Field(default_factory=NoiseConfig)

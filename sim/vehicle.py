@@ -122,6 +122,12 @@ class Multicopter:
         for _ in range(SETTLE_STEPS):
             fdm.run()
         self._rest_agl_m = self._n["agl"].get_double_value() * FT
+        if config.start_altitude_m > 0.0:
+            # the same vehicle lifted to the start height, at rest: its motors spin up within ~0.2 s once
+            # the autopilot commands them, sinking it ~0.15 m (the autopilot starts armed and holding)
+            fdm["ic/h-agl-ft"] = (self._rest_agl_m + config.start_altitude_m) / FT
+            with _Silenced():
+                fdm.reset_to_initial_conditions(0)
 
     @property
     def rest_height_m(self) -> float:

@@ -46,6 +46,17 @@ def _require_tracker(name: str) -> None:
         _fail(str(exc))
 
 
+def _require_training_env(scenarios: list[str], setup: str, expert: str | None = None) -> None:
+    """Refuse unknown scenarios (or ones without a primary target), set-ups and experts before any actor starts."""
+    from agent.training.env import EnvConfig, TrackingEnv
+    from sim.scenario import ScenarioError
+
+    try:
+        TrackingEnv(EnvConfig(scenario=tuple(scenarios), setup=setup, expert=expert)).close()
+    except (ScenarioError, ValueError) as exc:
+        _fail(str(exc))
+
+
 @app.command()
 def sitl(
     config: Optional[Path] = typer.Option(None, "--config", "-c", help="TOML file with any SitlConfig fields."),
@@ -586,6 +597,7 @@ def train(
     num_envs: int = typer.Option(2, min=1, help="Environments in parallel (one process each when more than one)."),
     episode_s: float = typer.Option(60.0, help="Episode time limit, s of sim time."),
     image_scale: float = typer.Option(0.5, help="Render and track at this fraction of 640x480 (observations are normalised)."),
+    setup: str = typer.Option("hot", help="How each reset reaches its set-up point: hot (starts there in the air, armed and holding) or fly (takes off and flies there, as a pilot would)."),
     seed: int = typer.Option(1, help="Seeds Python, NumPy, torch and the worlds."),
     learning_rate: float = typer.Option(5e-4, help="Adam learning rate."),
     buffer_size: int = typer.Option(100_000, help="Replay memory capacity, steps."),
@@ -606,17 +618,16 @@ def train(
 ) -> None:
     """Train the flight policy with deep Q-learning in the lockstep simulator (see agent/training/dqn.py)."""
     from agent.training.dqn import Args, train as run_training
-    from agent.training.env import EXPERTS
 
     if resume is not None and not resume.is_file():
         _fail(f"checkpoint {resume} does not exist")
-    if expert is not None and expert not in EXPERTS:
-        _fail(f"unknown expert {expert!r}; known: {', '.join(EXPERTS)}")
+    _require_training_env(scenario, setup, expert)
     _require_tracker(tracker)
     if init is not None and not init.is_file():
         _fail(f"weights {init} do not exist")
     args = Args(run_dir=run_dir, scenarios=tuple(scenario), tracker=tracker, total_timesteps=total_timesteps,
-                num_envs=num_envs, episode_s=episode_s, image_scale=image_scale, seed=seed, learning_rate=learning_rate,
+                num_envs=num_envs, episode_s=episode_s, image_scale=image_scale, setup=setup, seed=seed,
+                learning_rate=learning_rate,
                 buffer_size=buffer_size, seq_len=seq_len, batch_size=batch_size, learning_starts=learning_starts,
                 target_network_frequency=target_network_frequency, exploration_fraction=exploration_fraction,
                 double_dqn=double_dqn, checkpoint_every=checkpoint_every, resume=resume, init=init,
@@ -662,6 +673,7 @@ def bench_train(
     tracker: str = typer.Option("kcf", help="Tracking unit the agent sees through."),
     image_scale: float = typer.Option(0.5, help="Render and track at this fraction of 640x480."),
     scenario: list[str] = typer.Option(["car-straight", "car-turns"], help="Scenario (repeatable)."),
+    setup: str = typer.Option("hot", help="How each reset reaches its set-up point: hot or fly (as skytrack train)."),
 ) -> None:
     """Training throughput, environment steps per second: `skytrack train`'s own loop (epsilon-greedy from a
     fresh network, so episodes are as short as a run's first ones), with learning from the first steps and
@@ -671,13 +683,15 @@ def bench_train(
     from agent.training.dqn import Args, train as run_training
 
     _require_tracker(tracker)
+    _require_training_env(scenario, setup)
     for n in num_envs:
         for learn in (True, False):
             with tempfile.TemporaryDirectory() as tmp:
                 r = run_training(Args(run_dir=Path(tmp), scenarios=tuple(scenario), tracker=tracker, image_scale=image_scale,
+                                      setup=setup,
                                       total_timesteps=steps, num_envs=n, learning_starts=500 if learn else steps + 1,
                                       checkpoint_every=10 * steps, progress=False))
-            print(f"train: {r['sps']:.0f} environment steps/s, {n} environments, {tracker} at {image_scale:g} scale, "
+            print(f"train: {r['sps']:.0f} environment steps/s, {n} environments, {tracker} at {image_scale:g} scale, {setup} set-up, "
                   f"learning {'on' if learn else 'off'}, {r['episodes']} episodes in {steps} steps [{_machine()}]")
 
 

@@ -94,3 +94,27 @@ def test_offboard_position_and_offset_frames():
     s = sim.vehicle.state()
     assert math.dist(s.position, (5.0, 1.0, -8.0)) < 0.3, s.position
     assert abs(s.euler[2] - math.pi / 2) < 0.05  # body-frame yaw 0 keeps the heading
+
+
+def test_a_vehicle_started_in_the_air_holds_there_armed():
+    """VehicleConfig.start_altitude_m (training resets): armed, flying, holding its start point from the first step."""
+    from sim.config import VehicleConfig
+
+    sim = lockstep_sitl(vehicle=VehicleConfig(start_altitude_m=25.0, start_north_m=12.0, home_heading_deg=40.0))
+    ap = sim.autopilot
+    assert ap.armed and not ap.landed and ap.mode is FlightMode.HOLD
+    worst, heading = 0.0, []
+    for _ in range(4 * 250):
+        sim.step()
+        s = sim.vehicle.state()
+        worst = max(worst, math.dist(s.position, (12.0, 0.0, -25.0)))
+        heading.append(math.degrees(s.euler[2]))
+    print(f"in-air start at 25 m: worst deviation {worst:.3f} m over 4 s (the motors spin up)")
+    assert worst < 0.4 and abs(s.velocity[2]) < 0.1 and not s.on_ground
+    assert max(abs(h - 40.0) for h in heading) < 1.0
+    assert ap.armed and ap.mode is FlightMode.HOLD and ap.land() == 0  # and it lands as any flying vehicle
+    for _ in range(40 * 250):
+        sim.step()
+        if ap.landed:
+            break
+    assert ap.landed

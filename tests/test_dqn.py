@@ -191,3 +191,31 @@ def test_dqn_policy_flies_its_weights_in_closed_loop(tmp_path):
         assert abs(a - b) <= 0.25 + 1e-9  # one discrete change a frame
     trace = run_episode("dqn", "car-straight", 0, duration_s=2.0, weights=weights)
     assert len(trace.times) >= 55 and not trace.crashed
+
+
+def test_training_with_actor_processes_is_the_same_for_a_seed(tmp_path):
+    """Two actors in their own processes fly rounds while the learner learns; weights change at set steps, so two
+    runs of a seed end on the same weights and episodes whatever the timing."""
+    common = ["train", "--scenario", "car-straight", "--num-envs", "2", "--episode-s", "2", "--learning-starts", "40",
+              "--buffer-size", "600", "--seq-len", "8", "--batch-size", "4", "--total-timesteps", "300",
+              "--target-network-frequency", "60", "--checkpoint-every", "1000", "--tracker", "kcf"]
+    runs = []
+    for name in ("a", "b"):
+        r = CliRunner().invoke(app, common + ["--run-dir", str(tmp_path / name)])
+        assert r.exit_code == 0, r.output
+        assert "trained 300 steps" in r.output
+        runs.append(tmp_path / name)
+    a, b = (torch.load(run / "flight_dqn.pt") for run in runs)
+    assert all(torch.equal(a[k], b[k]) for k in a)
+    first = torch.load(runs[0] / "flight_dqn.pt")
+    fresh = RecurrentQNetwork(ObservationBuilder.SIZE, N_FLIGHT_ACTIONS).state_dict()
+    assert not all(torch.equal(first[k], fresh[k]) for k in fresh)  # it learned
+    rows = [list(csv.DictReader(open(run / "episodes.csv"))) for run in runs]
+    assert rows[0] == rows[1] and len(rows[0]) >= 4
+
+
+def test_an_actor_that_fails_stops_the_run_with_its_traceback(tmp_path):
+    from agent.training.dqn import Args, train
+
+    with pytest.raises(RuntimeError, match="actor process failed(.|\n)*no-such-scenario"):
+        train(Args(run_dir=tmp_path, scenarios=("no-such-scenario",), num_envs=2, total_timesteps=100, progress=False))

@@ -156,9 +156,33 @@ def test_closed_loop_refuses_unknown_policy():
 
 @pytest.mark.parametrize("args", [["eval", "closed-loop", "--tracker", "bogus"], ["train", "--tracker", "bogus"],
                                   ["bench", "train", "--tracker", "bogus"], ["train", "--num-envs", "0"],
-                                  ["bench", "train", "--num-envs", "0"], ["eval", "closed-loop", "--jobs", "0"]])
+                                  ["bench", "train", "--num-envs", "0"], ["eval", "closed-loop", "--jobs", "0"],
+                                  ["train", "--setup", "bogus"], ["train", "--scenario", "bogus"],
+                                  ["bench", "train", "--setup", "bogus"]])
 def test_training_and_evaluation_refuse_bad_options_before_they_start(args, tmp_path):
     r = CliRunner().invoke(app, args + (["--run-dir", str(tmp_path / "run")] if args[0] == "train" else []))
     assert r.exit_code == 2, r.output
     assert "bogus" in r.output or "Invalid value" in r.output, r.output
     assert not (tmp_path / "run").exists()
+
+
+def test_a_hot_reset_starts_where_the_flown_set_up_ends():
+    """setup="hot" (training's default): in the air behind the target, still, the target in view; same standoff."""
+    from agent.training.env import EnvConfig, TrackingEnv
+
+    ends = {}
+    for setup in ("fly", "hot"):
+        env = TrackingEnv(EnvConfig(scenario="car-turns", tracker="kcf", episode_s=1.0, image_scale=0.5, setup=setup))
+        try:
+            _, info = env.reset(seed=4)
+            s = env.sim.vehicle.state()
+            assert info["visible_fraction"] > 0.5 and env.sim.autopilot.mode.name == "OFFBOARD"
+            assert math.hypot(*s.velocity) < 0.3
+            ends[setup] = (info["drone"], env.sim.time_s)
+        finally:
+            env.close()
+    (fly, t_fly), (hot, t_hot) = ends["fly"], ends["hot"]
+    assert math.dist(fly, hot) < 0.5, ends
+    assert t_hot < t_fly / 3  # the flown set-up's climb is skipped
+    with pytest.raises(ValueError, match="unknown setup"):
+        TrackingEnv(EnvConfig(scenario="car-turns", setup="teleport"))

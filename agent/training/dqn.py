@@ -18,6 +18,12 @@ beside the TD loss, so the Q-learning refines a sound policy instead of
 overwriting it; for the first `expert_steps` the PID flies (demonstrations,
 with epsilon's random actions mixed in), then the network does.
 
+Acting and learning overlap as in Ape-X (Horgan et al. 2018): each environment
+is an `Actor` in its own process with a copy of the network, flying rounds of
+`actor_steps` steps with the weights of the round's start while the learner
+takes the round's gradient steps; rounds start and weights change at set
+steps, so a run is the same for a seed whatever the machine's timing.
+
     skytrack train --total-timesteps 200000 --num-envs 2 --run-dir runs/train
 """
 
@@ -30,9 +36,7 @@ import random
 import time
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
-from typing import Callable
 
-import gymnasium as gym
 import numpy as np
 import torch
 import torch.nn.functional as F
@@ -56,12 +60,16 @@ class Args:
     """episode time limit, seconds of sim time"""
     image_scale: float = 0.5
     """render and track at this fraction of the camera's 640x480 (observations are normalised, so the policy flies at any size)"""
+    setup: str = "hot"
+    """how each reset reaches its set-up point: "hot" starts there in the air, "fly" takes off and flies there (env.SETUPS)"""
     seed: int = 1
     """seeds Python, NumPy, torch and the worlds"""
     total_timesteps: int = 200_000
     """environment steps (camera frames) over all environments"""
     num_envs: int = 2
-    """environments stepped in parallel (one process each when more than one)"""
+    """environments stepped in parallel (one actor process each when more than one)"""
+    actor_steps: int = 128
+    """steps each actor flies per round with the weights it got at the round's start (the learner learns meanwhile)"""
     learning_rate: float = 5e-4
     """Adam learning rate"""
     buffer_size: int = 100_000
@@ -105,6 +113,7 @@ class Args:
 
 
 MEMORY_FILE = "replay_memory.pt"
+LOG_EVERY = 500  # environment steps between TensorBoard's charts and the plots' samples
 
 
 def seed_everything(seed: int) -> None:
@@ -119,15 +128,137 @@ def linear_schedule(start_e: float, end_e: float, duration: int, t: int) -> floa
     return max(slope * t + start_e, end_e)
 
 
-def make_env(scenario: str | tuple[str, ...], tracker: str, episode_s: float, image_scale: float = 1.0,
-             expert: str | None = None) -> Callable[[], gym.Env]:
-    def thunk() -> gym.Env:
-        from agent.training.env import EnvConfig, TrackingEnv
+def env_config(args: Args):
+    """The environment every actor flies: all of args' scenarios, each episode drawing one."""
+    from agent.training.env import EnvConfig
 
-        return TrackingEnv(EnvConfig(scenario=scenario, tracker=tracker, episode_s=episode_s, image_scale=image_scale,
-                                     expert=expert))
+    return EnvConfig(scenario=tuple(args.scenarios), tracker=args.tracker, episode_s=args.episode_s,
+                     image_scale=args.image_scale, expert=args.expert, setup=args.setup)
 
-    return thunk
+
+class Actor:
+    """One environment and a copy of the Q-network: flies rounds of epsilon-greedy steps with the weights it was
+    given at the round's start (Ape-X's actors), so that environments never wait for each other or the learner
+    within a round. Its exploration draws from its own generator, so a run is the same whatever the timing."""
+
+    def __init__(self, args: Args, index: int, first_step: int) -> None:
+        from agent.training.env import TrackingEnv
+
+        torch.set_num_threads(1)
+        self.args, self.index = args, index
+        self.env = TrackingEnv(env_config(args))
+        self.q = RecurrentQNetwork(ObservationBuilder.SIZE, N_FLIGHT_ACTIONS)
+        self.rng = np.random.default_rng([args.seed, index, first_step])
+        self.obs, info = self.env.reset(seed=args.seed + index + first_step)
+        self.label = int(info.get("expert_action", -1))  # the demonstrator's action for self.obs
+        self.state = self.q.initial_state(1)
+
+    def fly(self, weights: dict[str, np.ndarray], first_step: int, steps: int, n_envs: int) -> dict[str, np.ndarray]:
+        """`steps` steps of this environment; its k-th is global step first_step + k * n_envs (epsilon's clock)."""
+        a = self.args
+        self.q.load_state_dict({k: torch.from_numpy(v) for k, v in weights.items()})
+        size = ObservationBuilder.SIZE
+        out = {"obs": np.empty((steps, size), np.float32), "next_obs": np.empty((steps, size), np.float32),
+               "actions": np.empty(steps, np.int64), "rewards": np.empty(steps), "ended": np.empty(steps, bool),
+               "terminated": np.empty(steps, bool), "labels": np.empty(steps, np.int64),
+               "explore": np.empty(steps, bool), "demonstrating": np.empty(steps, bool), "max_q": np.empty(steps),
+               "epsilon": np.empty(steps)}
+        duration = int(a.exploration_fraction * a.total_timesteps)
+        for k in range(steps):
+            step = first_step + k * n_envs
+            epsilon = linear_schedule(a.start_e, a.end_e, duration, step)
+            with torch.no_grad():
+                qv, self.state = self.q.step(torch.from_numpy(self.obs)[None], self.state, torch.zeros(1))
+            explore = bool(self.rng.random() < epsilon)
+            random_action = int(self.rng.integers(0, N_FLIGHT_ACTIONS))
+            demonstrating = step < a.expert_steps and self.label >= 0
+            action = random_action if explore else (self.label if demonstrating else int(qv[0].argmax()))
+            next_obs, reward, terminated, truncated, info = self.env.step(action)
+            ended = terminated or truncated
+            for key, value in (("obs", self.obs), ("next_obs", next_obs), ("actions", action), ("rewards", reward),
+                               ("ended", ended), ("terminated", terminated), ("labels", self.label),
+                               ("explore", explore), ("demonstrating", demonstrating),
+                               ("max_q", float(qv[0].max())), ("epsilon", epsilon)):
+                out[key][k] = value
+            if ended:
+                next_obs, info = self.env.reset()
+                self.state = self.q.initial_state(1)
+            self.obs, self.label = next_obs, int(info.get("expert_action", -1))
+        return out
+
+    def close(self) -> None:
+        self.env.close()
+
+
+def _actor_process(conn, args: Args, index: int, first_step: int) -> None:
+    """An actor in its own process: answers each (weights, first_step, steps, n_envs) with a round, None ends it."""
+    import traceback
+
+    try:
+        import cv2
+
+        cv2.setNumThreads(1)  # one core per actor: OpenCV's own threads would fight the other actors for it
+        actor = Actor(args, index, first_step)
+        conn.send(("ready", None))
+        while (msg := conn.recv()) is not None:
+            conn.send(("round", actor.fly(*msg)))
+        actor.close()
+    except Exception:  # the learner raises it with the actor's traceback
+        conn.send(("error", traceback.format_exc()))
+
+
+class _InlineActor:
+    """The same interface as _ActorProcess, flown in this process (one environment: nothing to overlap)."""
+
+    def __init__(self, args: Args, index: int, first_step: int) -> None:
+        self.actor = Actor(args, index, first_step)
+
+    def start(self, weights: dict[str, np.ndarray], first_step: int, steps: int, n_envs: int) -> None:
+        self._msg = (weights, first_step, steps, n_envs)
+
+    def result(self) -> dict[str, np.ndarray]:
+        return self.actor.fly(*self._msg)
+
+    def close(self) -> None:
+        self.actor.close()
+
+
+class _ActorProcess:
+    def __init__(self, args: Args, index: int, first_step: int) -> None:
+        import multiprocessing as mp
+
+        ctx = mp.get_context("spawn")  # a fresh interpreter: no forked torch or JSBSim state
+        self.conn, child = ctx.Pipe()
+        self.process = ctx.Process(target=_actor_process, args=(child, args, index, first_step), daemon=True)
+        self.process.start()
+        child.close()
+
+    def _recv(self):
+        try:
+            kind, payload = self.conn.recv()
+        except EOFError:
+            raise RuntimeError(f"actor process {self.process.pid} died (exit code {self.process.exitcode})") from None
+        if kind == "error":
+            raise RuntimeError(f"actor process failed:\n{payload}")
+        return payload
+
+    def wait_ready(self) -> None:
+        self._recv()
+
+    def start(self, weights: dict[str, np.ndarray], first_step: int, steps: int, n_envs: int) -> None:
+        self.conn.send((weights, first_step, steps, n_envs))
+
+    def result(self) -> dict[str, np.ndarray]:
+        return self._recv()
+
+    def close(self) -> None:
+        try:
+            self.conn.send(None)
+        except (BrokenPipeError, OSError):
+            pass
+        self.process.join(timeout=10)
+        if self.process.is_alive():
+            self.process.kill()
 
 
 @dataclass
@@ -144,6 +275,8 @@ class History:
 
 
 def td_loss(q: RecurrentQNetwork, target: RecurrentQNetwork, batch: dict, gamma: float, double: bool):
+    """Masked Huber TD loss over the batch's sequences; returns (loss, Q of the actions taken, all online Q values
+    with their graph, so that margin_loss can reuse them)."""
     obs = torch.from_numpy(batch["obs"])
     next_obs = torch.from_numpy(batch["next_obs"])
     actions = torch.from_numpy(batch["actions"])
@@ -162,16 +295,17 @@ def td_loss(q: RecurrentQNetwork, target: RecurrentQNetwork, batch: dict, gamma:
             next_value = q_next_target.max(2).values
         td_target = rewards + gamma * (1.0 - terminals) * next_value
     loss = (F.smooth_l1_loss(q_taken, td_target, reduction="none") * mask).sum() / mask.sum().clamp(min=1.0)
-    return loss, q_taken.detach()
+    return loss, q_taken.detach(), q_all
 
 
 MARGIN = 0.8
 
 
-def margin_loss(net, batch: dict, margin: float = MARGIN):
+def margin_loss(net, batch: dict, margin: float = MARGIN, q: torch.Tensor | None = None):
     """DQfD's large-margin loss: the expert's action must score `margin` above every other, where it is known
-    (labels >= 0)."""
-    q, _ = net(torch.from_numpy(batch["obs"]))
+    (labels >= 0). `q`: the net's Q values over batch["obs"] when td_loss has computed them already."""
+    if q is None:
+        q, _ = net(torch.from_numpy(batch["obs"]))
     labels = torch.from_numpy(batch["labels"])
     known = (labels >= 0).float() * torch.from_numpy(batch["mask"])
     safe = labels.clamp(min=0)
@@ -207,34 +341,14 @@ def plot_history(h: History, folder: Path) -> list[Path]:
     return out
 
 
-def _labels(infos: dict, n: int) -> np.ndarray:
-    """The demonstrator's action per environment, -1 where there is none."""
-    if "expert_action" not in infos:
-        return np.full(n, -1, np.int64)
-    have = infos.get("_expert_action", np.ones(n, bool))
-    return np.where(have, infos["expert_action"], -1).astype(np.int64)
-
-
 def train(args: Args) -> dict:
     run_dir = Path(args.run_dir)
     (run_dir / "checkpoints").mkdir(parents=True, exist_ok=True)
     seed_everything(args.seed)
-    torch.set_num_threads(1)  # the environments' processes need the other cores more than this small network
+    torch.set_num_threads(1)  # the actors' processes need the other cores more than this small network
     from torch.utils.tensorboard import SummaryWriter
 
-    writer = SummaryWriter(str(run_dir / "tensorboard"))
-    writer.add_text("hyperparameters", "|param|value|\n|-|-|\n" + "\n".join(f"|{k}|{v}|" for k, v in asdict(args).items()))
-    (run_dir / "args.json").write_text(json.dumps({k: str(v) for k, v in asdict(args).items()}, indent=1))
-
-    # every environment draws its episodes' scenarios from all of them
-    thunks = [make_env(tuple(args.scenarios), args.tracker, args.episode_s, args.image_scale, args.expert)
-              for _ in range(args.num_envs)]
-    if args.num_envs > 1:
-        envs = gym.vector.AsyncVectorEnv(thunks, autoreset_mode=gym.vector.AutoresetMode.SAME_STEP)
-    else:
-        envs = gym.vector.SyncVectorEnv(thunks, autoreset_mode=gym.vector.AutoresetMode.SAME_STEP)
     n, obs_size = args.num_envs, ObservationBuilder.SIZE
-
     q = RecurrentQNetwork(obs_size, N_FLIGHT_ACTIONS)
     optimizer = torch.optim.Adam(q.parameters(), lr=args.learning_rate)
     start_step = 0
@@ -243,8 +357,17 @@ def train(args: Args) -> dict:
         q.load_state_dict(torch.load(args.init, map_location="cpu", weights_only=True))
     target = copy.deepcopy(q)
     memory = SequenceReplayMemory(args.buffer_size, obs_size, args.seq_len, n_streams=n, seed=args.seed)
-    rng = np.random.default_rng(args.seed)
     episodes = 0
+
+    def learn(batch: dict) -> tuple[float, torch.Tensor]:
+        loss, q_taken, q_all = td_loss(q, target, batch, args.gamma, args.double_dqn)
+        if args.expert:
+            loss = loss + args.expert_margin_weight * margin_loss(q, batch, q=q_all)
+        optimizer.zero_grad()
+        loss.backward()
+        torch.nn.utils.clip_grad_norm_(q.parameters(), 10.0)
+        optimizer.step()
+        return loss.item(), q_taken
     if args.resume:
         ckpt = torch.load(args.resume, weights_only=False)
         q.load_state_dict(ckpt["q"])
@@ -258,108 +381,113 @@ def train(args: Args) -> dict:
             mem = torch.load(saved, weights_only=False)
             if mem["global_step"] == start_step:
                 memory.load_state_dict(mem["memory"])
-                rng.bit_generator.state = mem["rng"]
             else:
                 print(f"{saved} is from step {mem['global_step']}, not {start_step}: the replay memory starts empty")
 
-    csv_path = run_dir / "episodes.csv"
-    new_csv = not csv_path.exists() or not args.resume
-    csv_file = open(csv_path, "w" if new_csv else "a", newline="")
-    table = csv.writer(csv_file)
-    if new_csv:
-        table.writerow(["episode", "time_step", "duration_s", "epsilon", "total_reward", "avg_max_q", "avg_loss", "mode"])
-
-    obs, infos = envs.reset(seed=[args.seed + i for i in range(n)])
-    labels = _labels(infos, n)
-    state = q.initial_state(n)
-    done = np.zeros(n, np.float32)
-    ep_reward = np.zeros(n)
-    ep_maxq = np.zeros(n)
-    ep_len = np.zeros(n, np.int64)
-    ep_random = np.zeros(n, np.int64)
-    ep_expert = np.zeros(n, np.int64)
-    ep_losses: list[list[float]] = [[] for _ in range(n)]
-    held_out: np.ndarray | None = None
-    last_loss = float("nan")
-    start_time = time.time()
-    duration = int(args.exploration_fraction * args.total_timesteps)
-
-    progress = None
-    if args.progress:
-        from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
-
-        progress = Progress(TextColumn("training"), BarColumn(), MofNCompleteColumn(), TimeRemainingColumn(),
-                            TextColumn("{task.description}"))
-        progress.start()
-        task = progress.add_task("", total=args.total_timesteps, completed=start_step)
-
+    # the actors: one environment each, in its own process when there are several (a resumed run's actors
+    # draw new episodes and exploration, seeded by the step they start at)
+    actors = [(_ActorProcess if n > 1 else _InlineActor)(args, i, start_step) for i in range(n)]
+    writer = csv_file = progress = None
     global_step = start_step
     try:
-        while global_step < args.total_timesteps:
-            epsilon = linear_schedule(args.start_e, args.end_e, duration, global_step)
-            with torch.no_grad():
-                qv, state = q.step(torch.from_numpy(obs), state, torch.from_numpy(done))
-            greedy = qv.argmax(1).numpy()
-            explore = rng.random(n) < epsilon
-            demonstrating = global_step < args.expert_steps and (labels >= 0).all()
-            actions = np.where(explore, rng.integers(0, N_FLIGHT_ACTIONS, n), labels if demonstrating else greedy)
-            next_obs, rewards, terminated, truncated, infos = envs.step(actions)
-            ended = np.logical_or(terminated, truncated)
-            real_next = next_obs.copy()
-            if ended.any() and "final_obs" in infos:
-                for i in np.nonzero(ended)[0]:
-                    real_next[i] = infos["final_obs"][i]
-            for i in range(n):
-                memory.add(i, obs[i], int(actions[i]), float(rewards[i]), real_next[i], bool(ended[i]), bool(terminated[i]),
-                           label=int(labels[i]))
-            labels = _labels(infos, n)  # the demonstrator's actions for next_obs (after a reset: for the new episode's)
-            ep_reward += rewards
-            ep_maxq += qv.max(1).values.numpy()
-            ep_len += 1
-            ep_random += explore
-            ep_expert += demonstrating & ~explore
-            global_step += n
+        for actor in actors:
+            if isinstance(actor, _ActorProcess):
+                actor.wait_ready()
+        writer = SummaryWriter(str(run_dir / "tensorboard"))
+        writer.add_text("hyperparameters",
+                        "|param|value|\n|-|-|\n" + "\n".join(f"|{k}|{v}|" for k, v in asdict(args).items()))
+        (run_dir / "args.json").write_text(json.dumps({k: str(v) for k, v in asdict(args).items()}, indent=1))
+        csv_path = run_dir / "episodes.csv"
+        new_csv = not csv_path.exists() or not args.resume
+        csv_file = open(csv_path, "w" if new_csv else "a", newline="")
+        table = csv.writer(csv_file)
+        if new_csv:
+            table.writerow(["episode", "time_step", "duration_s", "epsilon", "total_reward", "avg_max_q", "avg_loss",
+                            "mode"])
+        ep_reward = np.zeros(n)
+        ep_maxq = np.zeros(n)
+        ep_len = np.zeros(n, np.int64)
+        ep_random = np.zeros(n, np.int64)
+        ep_expert = np.zeros(n, np.int64)
+        ep_losses: list[list[float]] = [[] for _ in range(n)]
+        held_out: np.ndarray | None = None
+        last_loss, q_mean = float("nan"), float("nan")
+        epsilon = linear_schedule(args.start_e, args.end_e, int(args.exploration_fraction * args.total_timesteps),
+                                  start_step)
+        if args.progress:
+            from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
 
-            for i in np.nonzero(ended)[0]:
-                episodes += 1
-                avg_loss = float(np.mean(ep_losses[i])) if ep_losses[i] else float("nan")
-                mode = "random" if ep_random[i] > ep_len[i] / 2 else ("expert" if ep_expert[i] > ep_len[i] / 2 else "greedy")
-                dur = ep_len[i] / 30.0
-                table.writerow([episodes, global_step, f"{dur:.2f}", f"{epsilon:.4f}", f"{ep_reward[i]:.3f}",
-                                f"{ep_maxq[i] / ep_len[i]:.4f}", f"{avg_loss:.5f}", mode])
-                csv_file.flush()
-                writer.add_scalar("charts/episodic_return", ep_reward[i], global_step)
-                writer.add_scalar("charts/episodic_length", ep_len[i], global_step)
-                writer.add_scalar("charts/avg_max_q", ep_maxq[i] / ep_len[i], global_step)
-                ep_reward[i] = ep_maxq[i] = ep_len[i] = ep_random[i] = ep_expert[i] = 0
-                ep_losses[i] = []
-            obs = next_obs
-            done = ended.astype(np.float32)
+            progress = Progress(TextColumn("training"), BarColumn(), MofNCompleteColumn(), TimeRemainingColumn(),
+                                TextColumn("{task.description}"))
+            progress.start()
+            task = progress.add_task("", total=args.total_timesteps, completed=start_step)
 
-            if global_step >= args.learning_starts and len(memory) > args.seq_len * n:
+        def round_steps(step: int) -> int:  # steps per environment in the round that starts at `step`
+            return min(args.actor_steps, -(-(args.total_timesteps - step) // n))
+
+        def launch(step: int) -> int:
+            steps = round_steps(step)
+            # copies as NumPy arrays: a pickled tensor would share the learner's live storage with the actor
+            weights = {k: v.detach().numpy().copy() for k, v in q.state_dict().items()}
+            for actor in actors:
+                actor.start(weights, step, steps, n)
+            return steps
+
+        start_time = time.time()
+        steps = launch(global_step) if global_step < args.total_timesteps else 0
+        while steps:
+            # while the actors fly this round, learn from what the memory held when it started: one gradient
+            # step per train_frequency environment steps, whatever the number of environments
+            end = global_step + steps * n
+            if end >= args.learning_starts and len(memory) > args.seq_len * n:
                 if held_out is None:
                     held_out = memory.sample(args.held_out)["obs"]
-                if (global_step // n) % max(1, args.train_frequency // n) == 0:
-                    batch = memory.sample(args.batch_size)
-                    loss, q_taken = td_loss(q, target, batch, args.gamma, args.double_dqn)
-                    if args.expert:
-                        loss = loss + args.expert_margin_weight * margin_loss(q, batch)
-                    optimizer.zero_grad()
-                    loss.backward()
-                    torch.nn.utils.clip_grad_norm_(q.parameters(), 10.0)
-                    optimizer.step()
-                    last_loss = loss.item()
+                for _ in range(end // args.train_frequency - global_step // args.train_frequency):
+                    last_loss, q_taken = learn(memory.sample(args.batch_size))
+                    q_mean = float(q_taken.mean())
                     for i in range(n):
                         ep_losses[i].append(last_loss)
-                    if (global_step // n) % 50 == 0:
-                        writer.add_scalar("losses/td_loss", last_loss, global_step)
-                        writer.add_scalar("losses/q_values", float(q_taken.mean()), global_step)
-            if global_step % max(n, (args.target_network_frequency // n) * n) < n:
+            rounds = [actor.result() for actor in actors]
+            previous, global_step = global_step, end
+            steps = launch(global_step) if global_step < args.total_timesteps else 0  # the next round flies on
+
+            for k in range(len(rounds[0]["actions"])):
+                for i, r in enumerate(rounds):
+                    memory.add(i, r["obs"][k], int(r["actions"][k]), float(r["rewards"][k]), r["next_obs"][k],
+                               bool(r["ended"][k]), bool(r["terminated"][k]), label=int(r["labels"][k]))
+                    ep_reward[i] += r["rewards"][k]
+                    ep_maxq[i] += r["max_q"][k]
+                    ep_len[i] += 1
+                    ep_random[i] += r["explore"][k]
+                    ep_expert[i] += r["demonstrating"][k] and not r["explore"][k]
+                    epsilon = float(r["epsilon"][k])
+                    if not r["ended"][k]:
+                        continue
+                    episodes += 1
+                    step = previous + (k + 1) * n
+                    avg_loss = float(np.mean(ep_losses[i])) if ep_losses[i] else float("nan")
+                    mode = ("random" if ep_random[i] > ep_len[i] / 2 else
+                            "expert" if ep_expert[i] > ep_len[i] / 2 else "greedy")
+                    table.writerow([episodes, step, f"{ep_len[i] / 30.0:.2f}", f"{epsilon:.4f}", f"{ep_reward[i]:.3f}",
+                                    f"{ep_maxq[i] / ep_len[i]:.4f}", f"{avg_loss:.5f}", mode])
+                    writer.add_scalar("charts/episodic_return", ep_reward[i], step)
+                    writer.add_scalar("charts/episodic_length", ep_len[i], step)
+                    writer.add_scalar("charts/avg_max_q", ep_maxq[i] / ep_len[i], step)
+                    ep_reward[i] = ep_maxq[i] = ep_len[i] = ep_random[i] = ep_expert[i] = 0
+                    ep_losses[i] = []
+            csv_file.flush()
+
+            def crossed(every: int, before: int = previous, now: int = global_step) -> bool:
+                return now // max(1, every) > before // max(1, every)
+
+            if crossed(args.target_network_frequency):
                 target.load_state_dict(q.state_dict())
-            if (global_step // n) % 250 == 0:
+            if crossed(LOG_EVERY) or not steps:
                 sps = (global_step - start_step) / max(1e-9, time.time() - start_time)
                 writer.add_scalar("charts/SPS", sps, global_step)
                 writer.add_scalar("charts/epsilon", epsilon, global_step)
+                writer.add_scalar("losses/td_loss", last_loss, global_step)
+                writer.add_scalar("losses/q_values", q_mean, global_step)
                 mem_mb = memory.nbytes * len(memory) / (memory.per * n) / 1e6
                 writer.add_scalar("charts/replay_memory_mb", mem_mb, global_step)
                 history.steps.append(global_step)
@@ -379,20 +507,23 @@ def train(args: Args) -> dict:
                     history.max_q.append(float("nan"))
                 if progress:
                     progress.update(task, completed=global_step, description=f"eps {epsilon:.2f} SPS {sps:.0f}")
-            if global_step % max(n, (args.checkpoint_every // n) * n) < n or global_step >= args.total_timesteps:
+            if crossed(args.checkpoint_every) or not steps:
                 torch.save({"q": q.state_dict(), "target": target.state_dict(), "optimizer": optimizer.state_dict(),
                             "global_step": global_step, "episodes": episodes, "history": asdict(history),
                             "args": {k: str(v) for k, v in asdict(args).items()}},
                            run_dir / "checkpoints" / f"step{global_step:08d}.pt")
                 # the replay memory (tens of MB) is kept for the latest checkpoint only
-                torch.save({"global_step": global_step, "memory": memory.state_dict(), "rng": rng.bit_generator.state},
+                torch.save({"global_step": global_step, "memory": memory.state_dict()},
                            run_dir / "checkpoints" / MEMORY_FILE)
     finally:
         if progress:
             progress.stop()
-        envs.close()
-        writer.close()
-        csv_file.close()
+        for actor in actors:
+            actor.close()
+        if writer:
+            writer.close()
+        if csv_file:
+            csv_file.close()
     sps = (global_step - start_step) / max(1e-9, time.time() - start_time)
     torch.save(q.state_dict(), run_dir / "flight_dqn.pt")
     plot_history(history, run_dir / "plots")

@@ -10,7 +10,8 @@ episode's end, never in the observation.
 
 Reset flies the setup a pilot would: take off, fly behind the scenario's
 primary target (the targets wait meanwhile) and select it, which initialises
-the tracker on its box.
+the tracker on its box. Training starts "hot" instead (EnvConfig.setup): in
+the air at that point, armed and holding, the state the flown set-up ends in.
 """
 
 from __future__ import annotations
@@ -47,6 +48,11 @@ EXPERTS = {
     "follow": "a privileged teacher (simulation only): flies to the standoff behind the true target with its true "
               "velocity as feed-forward, so it keeps following through occlusions",
 }
+SETUPS = {
+    "fly": "arm on the ground below the set-up point, take off and fly there (what a pilot does; ~10 s of sim time)",
+    "hot": "start in the air at the set-up point, armed and holding, and settle for 2 s (training resets: the state "
+           "the flown set-up ends in, at a sixth of its cost)",
+}
 FOLLOW_KP = 0.4  # 1/s from standoff position error to velocity; higher gains turn too hard for one 0.25 m/s action a frame
 FOLLOW_K_YAW = 1.5  # 1/s from bearing error to yaw rate
 FOLLOW_K_ALT = 0.6  # 1/s from altitude error to climb rate (as the PID's)
@@ -68,6 +74,7 @@ class EnvConfig:
     reward: RewardConfig = RewardConfig()
     image_scale: float = 1.0  # render (and track) at this fraction of the scenario's camera size; observations are normalised
     expert: str | None = None  # info["expert_action"] (DQfD labels): what EXPERTS' demonstrator would do now
+    setup: str = "fly"  # one of SETUPS: how reset gets the drone to its set-up point
 
 
 def telemetry_of(sim: Sitl) -> Telemetry:
@@ -86,6 +93,8 @@ class TrackingEnv(gym.Env):
         self.render_mode = render_mode
         if config.expert is not None and config.expert not in EXPERTS:
             raise ValueError(f"unknown expert {config.expert!r}; known: {', '.join(EXPERTS)}")
+        if config.setup not in SETUPS:
+            raise ValueError(f"unknown setup {config.setup!r}; known: {', '.join(SETUPS)}")
         names = (config.scenario,) if isinstance(config.scenario, str) else tuple(config.scenario)
         self.scenarios: list[Scenario] = []
         for name in names:
@@ -123,14 +132,15 @@ class TrackingEnv(gym.Env):
         scenario = self.base_scenario
         if self.sim is not None:
             self.sim.close()
-        # start on the ground below the set-up position (behind the target, facing its way), so the
-        # set-up flight is the climb only; the SITL builds the same world from the same seed
+        # start below the set-up position (behind the target, facing its way), on the ground so that the
+        # set-up flight is the climb only, or there in the air ("hot"); the SITL builds the same world from the same seed
         target = next(t for t in World(scenario, episode_seed=episode_seed).target_states()
                       if t.id == scenario.primary_target)
         ahead = standoff_m(self.config.altitude_m)
         vehicle = VehicleConfig(start_north_m=target.north - ahead * math.cos(target.yaw),
                                 start_east_m=target.east - ahead * math.sin(target.yaw),
-                                home_heading_deg=math.degrees(target.yaw))
+                                home_heading_deg=math.degrees(target.yaw),
+                                start_altitude_m=self.config.altitude_m if self.config.setup == "hot" else 0.0)
         self.sim = Sitl(SitlConfig(params_file=None, seed=episode_seed, vehicle=vehicle), with_mavlink=False,
                         with_zenoh=False, scenario=scenario)
         self.sim.camera_paused = True  # nothing looks at the set-up flight
@@ -203,17 +213,20 @@ class TrackingEnv(gym.Env):
         ap = sim.autopilot
         sim.world_paused = True
         sim.gimbal.set_target(math.radians(STANDOFF_PITCH_DEG), 0.0)
-        ap.params.set("MIS_TAKEOFF_ALT", self.config.altitude_m)
-        climb = ap.params["MPC_TKO_SPEED"]
-        # nobody watches the set-up: climb at the ascent limit (MPC_Z_VEL_MAX_UP, 3 m/s), not the 1.5 m/s take-off rate
-        ap.params.set("MPC_TKO_SPEED", min(ap.params["MPC_Z_VEL_MAX_UP"], 5.0))
-        ap.arm()
-        ap.takeoff()
-        for _ in range(int(30 * sim.clock.rate_hz)):
-            sim.step()
-            if ap.mode is FlightMode.HOLD:
-                break
-        ap.params.set("MPC_TKO_SPEED", climb)
+        if self.config.setup == "fly":
+            ap.params.set("MIS_TAKEOFF_ALT", self.config.altitude_m)
+            climb = ap.params["MPC_TKO_SPEED"]
+            # nobody watches the set-up: climb at the ascent limit (MPC_Z_VEL_MAX_UP, 3 m/s), not the 1.5 m/s take-off rate
+            ap.params.set("MPC_TKO_SPEED", min(ap.params["MPC_Z_VEL_MAX_UP"], 5.0))
+            ap.arm()
+            ap.takeoff()
+            for _ in range(int(30 * sim.clock.rate_hz)):
+                sim.step()
+                if ap.mode is FlightMode.HOLD:
+                    break
+            ap.params.set("MPC_TKO_SPEED", climb)
+        # a hot start sinks ~0.2 m as its motors spin up and is level and still again after ~2 s
+        settle_steps = int((1.0 if self.config.setup == "fly" else 2.0) * sim.clock.rate_hz)
         target = self.primary()
         ahead = standoff_m(self.config.altitude_m)
         goal = (target.north - ahead * math.cos(target.yaw), target.east - ahead * math.sin(target.yaw),
@@ -226,7 +239,7 @@ class TrackingEnv(gym.Env):
                 ap.set_offboard_setpoint(sp)
             sim.step()
             s = sim.vehicle.state()
-            if math.dist(s.position, goal) < 0.5 and math.hypot(*s.velocity[:2]) < 0.3 and i > 250:
+            if math.dist(s.position, goal) < 0.5 and math.hypot(*s.velocity[:2]) < 0.3 and i > settle_steps:
                 break
 
     # ------------------------------------------------------------------ the loop

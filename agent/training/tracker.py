@@ -398,9 +398,9 @@ def reinforce(net, maker: SequenceMaker, args: TrackerArgs, rng: np.random.Gener
                 steps += 1
                 if steps > max(args.learning_starts, memory.seq_len) and steps % args.train_frequency == 0:
                     batch = memory.sample(args.batch)
-                    loss, _ = td_loss(net, target, batch, args.gamma, args.double)
+                    loss, _, q_all = td_loss(net, target, batch, args.gamma, args.double)
                     if args.expert_margin_weight > 0:
-                        loss = loss + args.expert_margin_weight * margin_loss(net, batch)
+                        loss = loss + args.expert_margin_weight * margin_loss(net, batch, q=q_all)
                     opt.zero_grad()
                     loss.backward()
                     torch.nn.utils.clip_grad_norm_(net.parameters(), 10.0)
