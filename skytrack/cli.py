@@ -152,6 +152,7 @@ def demo(
     flight: str = typer.Option("track", help="track: follow a car for a minute with the agent; square: the offboard square."),
     seconds: float = typer.Option(60.0, help="track: how long the agent follows the car."),
     tracker: str = typer.Option("dqn", help="track: the agent's tracking unit."),
+    policy: str = typer.Option("pid", help="track: the agent's flight policy, pid or dqn (it flies at the 25 m it was trained at)."),
     viewer_port: int = typer.Option(8080, help="track: HTTP port of the live viewer while it flies."),
     run_dir: Path = typer.Option(Path("runs/demo"), help="Folder for the flight log, the video, logs and metrics.json."),
 ) -> None:
@@ -162,10 +163,12 @@ def demo(
     elif flight == "track":
         from skytrack.demo import run as run_demo
 
-        console.print(f"skytrack demo: SITL (car-follow), agent ({tracker}) and viewer (http://127.0.0.1:{viewer_port}/); "
+        if policy not in ("dqn", "pid"):
+            _fail(f"unknown policy {policy!r}: dqn or pid")
+        console.print(f"skytrack demo: SITL (car-follow), agent ({tracker}, {policy}) and viewer (http://127.0.0.1:{viewer_port}/); "
                       f"take off, follow the car for {seconds:.0f} s, land")
         try:
-            figures = run_demo(run_dir, seconds, tracker, viewer_port=viewer_port)
+            figures = run_demo(run_dir, seconds, tracker, policy, viewer_port=viewer_port)
         except (RuntimeError, TimeoutError) as exc:
             _fail(f"demo failed: {exc} (logs in {run_dir})")
     else:
@@ -444,7 +447,8 @@ def agent(
     tracker: str = typer.Option("dqn", envvar="SKYTRACK_AGENT_TRACKER", help="Tracking unit: dqn, csrt-fast, csrt, kcf, mil, nanotrack."),
     policy: str = typer.Option("pid", envvar="SKYTRACK_AGENT_POLICY",
                                help="Flight policy: pid (the tuned visual servo) or dqn (agent/weights/flight_dqn.pt)."),
-    altitude: float = typer.Option(25.0, envvar="SKYTRACK_AGENT_ALTITUDE", help="Altitude the policy holds, m."),
+    altitude: float = typer.Option(25.0, envvar="SKYTRACK_AGENT_ALTITUDE",
+                                   help="Altitude the pid policy holds, m (the dqn holds the 25 m it was trained at)."),
     status_file: Optional[Path] = typer.Option(None, envvar="SKYTRACK_AGENT_STATUS_FILE",
                                                help="Write the agent's status (JSON) here once a second, for healthchecks."),
     detector: str = typer.Option("sim", envvar="SKYTRACK_AGENT_DETECTOR",

@@ -26,7 +26,7 @@ from scripts.track import run as track
 from skytrack.truth import TruthWatch
 from skytrack.zenoh_io import DEFAULT_ENDPOINT
 
-ALTITUDE_M = 20.0
+ALTITUDE_M = {"pid": 20.0, "dqn": 25.0}  # the flight DQN holds the 25 m it was trained at
 
 
 class _Proc:
@@ -75,16 +75,16 @@ def run(run_dir: Path, seconds: float = 60.0, tracker: str = "dqn", policy: str 
         time.sleep(2.0)
         if not sitl.alive():
             raise RuntimeError("the SITL exited at start:\n" + "\n".join(sitl.lines[-10:]))
-        agent = _Proc("agent", ["agent", "--tracker", tracker, "--policy", policy, "--altitude", str(ALTITUDE_M),
+        agent = _Proc("agent", ["agent", "--tracker", tracker, "--policy", policy, "--altitude", str(ALTITUDE_M[policy]),
                                 "--status-file", str(run_dir / "agent-status.json")], run_dir / "agent.log")
         viewer = _Proc("viewer", ["view", "--port", str(viewer_port), "--record", str(video)], run_dir / "viewer.log")
         procs += [agent, viewer]
         truth = TruthWatch(DEFAULT_ENDPOINT)
         try:
-            lift = asyncio.run(takeoff_hover(altitude_m=ALTITUDE_M, hover_s=1.0, land=False))
+            lift = asyncio.run(takeoff_hover(altitude_m=ALTITUDE_M[policy], hover_s=1.0, land=False))
             rect = truth.wait_box(30)
             start = time.monotonic()
-            flown = asyncio.run(track(rect=rect, altitude_m=ALTITUDE_M, seconds=seconds, land=True))
+            flown = asyncio.run(track(rect=rect, altitude_m=ALTITUDE_M[policy], seconds=seconds, land=True))
             until = start + flown["offboard_s"] + flown["tracked_s"]
             seen = truth.metrics(start, until)
         finally:
