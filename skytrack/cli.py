@@ -598,7 +598,8 @@ def train(
     scenario: list[str] = typer.Option(["car-straight", "car-turns"], help="Scenario (repeatable); each episode draws one of them."),
     tracker: str = typer.Option("kcf", help="Tracking unit the agent sees through."),
     total_timesteps: int = typer.Option(200_000, help="Environment steps (camera frames) over all environments."),
-    num_envs: int = typer.Option(2, min=1, help="Environments in parallel (one process each when more than one)."),
+    num_envs: int = typer.Option(2, min=1, help="Environments in parallel (one actor process each when more than one)."),
+    actor_steps: int = typer.Option(128, min=1, help="Steps each actor flies per round with the weights of the round's start."),
     episode_s: float = typer.Option(60.0, help="Episode time limit, s of sim time."),
     image_scale: float = typer.Option(0.5, help="Render and track at this fraction of 640x480 (observations are normalised)."),
     setup: str = typer.Option("hot", help="How each reset reaches its set-up point: hot (starts there in the air, armed and holding) or fly (takes off and flies there, as a pilot would)."),
@@ -630,7 +631,7 @@ def train(
     if init is not None and not init.is_file():
         _fail(f"weights {init} do not exist")
     args = Args(run_dir=run_dir, scenarios=tuple(scenario), tracker=tracker, total_timesteps=total_timesteps,
-                num_envs=num_envs, episode_s=episode_s, image_scale=image_scale, setup=setup, seed=seed,
+                num_envs=num_envs, actor_steps=actor_steps, episode_s=episode_s, image_scale=image_scale, setup=setup, seed=seed,
                 learning_rate=learning_rate,
                 buffer_size=buffer_size, seq_len=seq_len, batch_size=batch_size, learning_starts=learning_starts,
                 target_network_frequency=target_network_frequency, exploration_fraction=exploration_fraction,
