@@ -186,3 +186,26 @@ def test_a_hot_reset_starts_where_the_flown_set_up_ends():
     assert t_hot < t_fly / 3  # the flown set-up's climb is skipped
     with pytest.raises(ValueError, match="unknown setup"):
         TrackingEnv(EnvConfig(scenario="car-turns", setup="teleport"))
+
+
+def test_the_environment_vectorises_with_gymnasium():
+    """Users' own trainers (Stable-Baselines3, CleanRL) step it through Gymnasium's vector API."""
+    import gymnasium as gym
+    import numpy as np
+
+    from agent.training.env import EnvConfig, TrackingEnv
+
+    make = lambda: TrackingEnv(EnvConfig(scenario="car-straight", tracker="kcf", episode_s=0.5, image_scale=0.5,  # noqa: E731
+                                         setup="hot"))
+    envs = gym.vector.SyncVectorEnv([make, make], autoreset_mode=gym.vector.AutoresetMode.SAME_STEP)
+    try:
+        obs, _ = envs.reset(seed=[0, 1])
+        assert obs.shape == (2, ObservationBuilder.SIZE)
+        ended = np.zeros(2, bool)
+        for _ in range(20):  # 0.5 s episodes: both truncate and reset within these steps
+            obs, rewards, terminated, truncated, infos = envs.step(np.array([FlightAction.HOLD] * 2))
+            ended |= truncated
+            assert np.all(np.abs(rewards) <= 1.0)
+        assert ended.all()
+    finally:
+        envs.close()
