@@ -203,6 +203,8 @@ def _actor_process(conn, args: Args, index: int, first_step: int) -> None:
         while (msg := conn.recv()) is not None:
             conn.send(("round", actor.fly(*msg)))
         actor.close()
+    except KeyboardInterrupt:  # Ctrl-C reaches the whole process group: the learner reports it, once
+        pass
     except Exception:  # the learner raises it with the actor's traceback
         conn.send(("error", traceback.format_exc()))
 
