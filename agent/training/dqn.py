@@ -145,7 +145,7 @@ class Actor:
         from agent.training.env import TrackingEnv
 
         torch.set_num_threads(1)
-        self.args, self.index = args, index
+        self.args = args
         self.env = TrackingEnv(env_config(args))
         self.q = RecurrentQNetwork(ObservationBuilder.SIZE, N_FLIGHT_ACTIONS)
         self.rng = np.random.default_rng([args.seed, index, first_step])
@@ -214,6 +214,9 @@ class _InlineActor:
 
     def __init__(self, args: Args, index: int, first_step: int) -> None:
         self.actor = Actor(args, index, first_step)
+
+    def wait_ready(self) -> None:
+        pass  # its environment was reset when it was built
 
     def start(self, weights: dict[str, np.ndarray], first_step: int, steps: int, n_envs: int) -> None:
         self._msg = (weights, first_step, steps, n_envs)
@@ -343,6 +346,11 @@ def plot_history(h: History, folder: Path) -> list[Path]:
     return out
 
 
+def _crossed(before: int, now: int, every: int) -> bool:
+    """Did the steps from `before` to `now` pass a multiple of `every`?"""
+    return now // max(1, every) > before // max(1, every)
+
+
 def train(args: Args) -> dict:
     run_dir = Path(args.run_dir)
     (run_dir / "checkpoints").mkdir(parents=True, exist_ok=True)
@@ -370,6 +378,7 @@ def train(args: Args) -> dict:
         torch.nn.utils.clip_grad_norm_(q.parameters(), 10.0)
         optimizer.step()
         return loss.item(), q_taken
+
     if args.resume:
         ckpt = torch.load(args.resume, weights_only=False)
         q.load_state_dict(ckpt["q"])
@@ -393,8 +402,7 @@ def train(args: Args) -> dict:
     global_step = start_step
     try:
         for actor in actors:
-            if isinstance(actor, _ActorProcess):
-                actor.wait_ready()
+            actor.wait_ready()
         writer = SummaryWriter(str(run_dir / "tensorboard"))
         writer.add_text("hyperparameters",
                         "|param|value|\n|-|-|\n" + "\n".join(f"|{k}|{v}|" for k, v in asdict(args).items()))
@@ -414,8 +422,6 @@ def train(args: Args) -> dict:
         ep_losses: list[list[float]] = [[] for _ in range(n)]
         held_out: np.ndarray | None = None
         last_loss, q_mean = float("nan"), float("nan")
-        epsilon = linear_schedule(args.start_e, args.end_e, int(args.exploration_fraction * args.total_timesteps),
-                                  start_step)
         if args.progress:
             from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
 
@@ -479,12 +485,9 @@ def train(args: Args) -> dict:
                     ep_losses[i] = []
             csv_file.flush()
 
-            def crossed(every: int, before: int = previous, now: int = global_step) -> bool:
-                return now // max(1, every) > before // max(1, every)
-
-            if crossed(args.target_network_frequency):
+            if _crossed(previous, global_step, args.target_network_frequency):
                 target.load_state_dict(q.state_dict())
-            if crossed(LOG_EVERY) or not steps:
+            if _crossed(previous, global_step, LOG_EVERY) or not steps:
                 sps = (global_step - start_step) / max(1e-9, time.time() - start_time)
                 writer.add_scalar("charts/SPS", sps, global_step)
                 writer.add_scalar("charts/epsilon", epsilon, global_step)
@@ -509,7 +512,7 @@ def train(args: Args) -> dict:
                     history.max_q.append(float("nan"))
                 if progress:
                     progress.update(task, completed=global_step, description=f"eps {epsilon:.2f} SPS {sps:.0f}")
-            if crossed(args.checkpoint_every) or not steps:
+            if _crossed(previous, global_step, args.checkpoint_every) or not steps:
                 torch.save({"q": q.state_dict(), "target": target.state_dict(), "optimizer": optimizer.state_dict(),
                             "global_step": global_step, "episodes": episodes, "history": asdict(history),
                             "args": {k: str(v) for k, v in asdict(args).items()}},
