@@ -57,6 +57,7 @@ MAX_ASPECT_CHANGE = 3.0  # the box's aspect ratio stays within this factor of th
 LAMBDA = 1e-2
 FILTER_RATE = 0.02
 COLOUR_RATE = 0.04
+COLOUR_MERGE = 0.3  # the position: this much of the colour model's response, the rest the filter's (Staple's merge)
 SIGMA = 0.1  # label width, fraction of the target's size in cells
 LOST_PSR = 4.0  # below: no adaptation, and re-detection starts on the next frame
 FOUND_PSR = 6.0  # re-detection accepts a peak this clear
@@ -221,11 +222,11 @@ def psr(r: np.ndarray, i: int, j: int) -> float:
 class FrameCues:
     """What the appearance models say about one frame, in frame coordinates."""
 
-    responses: np.ndarray  # (len(SIZES), GRID, GRID), circularly shifted: zero displacement at (GRID/2, GRID/2)
+    responses: np.ndarray  # the filter's (len(SIZES), GRID, GRID), shifted: zero displacement at (GRID/2, GRID/2)
     centre: tuple[float, float]  # window centre, frame pixels
     sides: tuple[float, float]  # window width and height at SIZES[0], frame pixels
-    peak: np.ndarray  # the best peak's box (x, y, w, h) at the best size
-    psr: float
+    peak: np.ndarray  # the box (x, y, w, h) at the best size, where filter and colour model merged peak
+    psr: float  # of the filter's best response
     fg_integral: np.ndarray  # integral image of the colour model's target probability over the SIZES[0] window
     norm: float  # the best response value (states divide by it)
 
@@ -295,14 +296,30 @@ class Appearance:
             i, j = np.unravel_index(int(r.argmax()), r.shape)
             if r[i, j] > best:
                 best, best_k, best_ij = float(r[i, j]), k, (int(i), int(j))
-        i, j = _subpixel(resp[best_k], *best_ij)
         fx, fy = SIZES[best_k]
-        px, py = cx + (j - GRID / 2) * sx * fx / GRID, cy + (i - GRID / 2) * sy * fy / GRID
         w, h = box[2] * fx, box[3] * fy
         prob = self.fg / (self.fg + self.bg + 1e-6)
         integral = cv2.integral(prob[_colour_index(colour_patch)].astype(np.float64))
+        cue_psr = psr(resp[best_k], *best_ij)
+        # the position, as in Staple: the best size's filter response merged with the colour model's
+        fused = (1 - COLOUR_MERGE) * resp[best_k] + COLOUR_MERGE * _colour_response(integral, fx, fy, w / sx, h / sy)
+        i, j = _subpixel(fused, *np.unravel_index(int(fused.argmax()), fused.shape))
+        px, py = cx + (j - GRID / 2) * sx * fx / GRID, cy + (i - GRID / 2) * sy * fy / GRID
         return FrameCues(resp, (cx, cy), (sx, sy), np.array([px - w / 2, py - h / 2, w, h]),
-                         psr(resp[best_k], *best_ij), integral, max(best, 1e-6))
+                         cue_psr, integral, max(best, 1e-6))
+
+
+_CELL_OFFSETS = (np.arange(GRID) - GRID / 2) * (PATCH / GRID) + PATCH / 2
+
+
+def _colour_response(integral: np.ndarray, fx: float, fy: float, bw: float, bh: float) -> np.ndarray:
+    """(GRID, GRID): the colour model's mean target probability in a box bw x bh (fractions of the window)
+    centred on each cell of the filter's response map at size (fx, fy), laid out like that map."""
+    u = (_CELL_OFFSETS - PATCH / 2) * fx + PATCH / 2
+    v = (_CELL_OFFSETS - PATCH / 2) * fy + PATCH / 2
+    hw, hh = bw * PATCH / 2, bh * PATCH / 2
+    uu, vv = np.meshgrid(u, v)
+    return _box_mean(integral, uu - hw, vv - hh, uu + hw, vv + hh).astype(np.float32)
 
 
 def _colour_index(patch: np.ndarray) -> np.ndarray:
