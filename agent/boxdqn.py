@@ -5,12 +5,14 @@ adapts online to the target, so that nothing in them is specific to the
 simulator's look:
 
 - a discriminative correlation filter (multi-channel, DSST's closed form) over
-  gradient-orientation, brightness and colour-opponent cells, evaluated in a
+  gradient-orientation, brightness and colour-opponent cells, learnt from the
+  target's cells only (the window around them masked out) and evaluated in a
   search window around the last box at three scales: a response map per scale;
 - a colour model: the probability that a pixel's colour belongs to the target
   rather than its surroundings (histograms of the box and of a ring around it).
 
-The box starts at the filter's peak, at its best scale; then the Q-network (LSTM 64 -> Dense 32
+The box starts at the filter's best scale, where its response merged with the
+colour model's (Staple's merge) peaks; then the Q-network (LSTM 64 -> Dense 32
 relu -> one Q value per action) moves it with the seed's actions (left, right,
 up, down, the same moves twice as far, scale up, scale down, stop) until it
 stops or has taken MAX_STEPS. Its input is only what those cues say around the
@@ -196,6 +198,15 @@ def _label(tw: float, th: float) -> np.ndarray:
     return np.fft.fft2(g)
 
 
+def _target_mask(tw: float, th: float) -> np.ndarray:
+    """(GRID, GRID): 1 on the target's cells (tw x th, centred), falling to 0 over the two cells around them.
+    The filter learns from the target alone: learnt from the whole window, it matched the background
+    (a kerb, road markings) as well, and with a still camera held the box while the target walked on."""
+    d = np.abs(np.arange(GRID) + 0.5 - GRID / 2)
+    mx, my = np.clip((tw / 2 + 1 - d) / 2, 0, 1), np.clip((th / 2 + 1 - d) / 2, 0, 1)
+    return np.outer(my, mx).astype(np.float32)
+
+
 def _subpixel(r: np.ndarray, i: int, j: int) -> tuple[float, float]:
     def vertex(a, b, c):
         den = a - 2 * b + c
@@ -241,6 +252,7 @@ class Appearance:
         self.fg = np.ones(1 << (3 * COLOUR_BITS), np.float32)
         self.bg = np.ones(1 << (3 * COLOUR_BITS), np.float32)
         self.label: np.ndarray | None = None
+        self.mask: np.ndarray | None = None
         self.ref = np.ones(3)  # first box's width, height and the window side then
 
     def window(self, box: np.ndarray) -> tuple[float, float]:
@@ -251,9 +263,10 @@ class Appearance:
             side = _square_side(box)
             self.ref = np.array([box[2], box[3], side])
             self.label = _label(box[2] * GRID / side, box[3] * GRID / side)
+            self.mask = _target_mask(box[2] * GRID / side, box[3] * GRID / side)
         cx, cy = box[0] + box[2] / 2, box[1] + box[3] / 2
         patch = crop(frame, cx, cy, *self.window(box))
-        f = np.fft.fft2(features(patch), axes=(0, 1))
+        f = np.fft.fft2(features(patch) * self.mask[:, :, None], axes=(0, 1))
         num = np.conj(self.label)[:, :, None] * f
         den = (np.conj(f) * f).real.sum(axis=2)
         if self.num is None or rate >= 1.0:
