@@ -55,6 +55,8 @@ SEARCH = 2.0  # search window side at the first frame, in units of the context-p
 #               sqrt((w+p)(h+p)), p = (w+h)/2); afterwards its width and height follow the box's
 Q = 1.04
 SIZES = ((1.0, 1.0), (Q, Q), (1 / Q, 1 / Q))  # (width, height) factors searched per frame
+SCALE_PENALTY = 0.98  # a new size's peak must beat the present size's by this factor (SiamFC's penalty):
+#                       without it, the box of a car turning at a crossing grew over the road
 MAX_ASPECT_CHANGE = 3.0  # the box's aspect ratio stays within this factor of the first frame's
 LAMBDA = 1e-2
 FILTER_RATE = 0.02
@@ -296,7 +298,7 @@ class Appearance:
         cx, cy = box[0] + box[2] / 2, box[1] + box[3] / 2
         sx, sy = self.window(box)
         resp = np.zeros((len(SIZES), GRID, GRID), np.float32)
-        best, best_k, best_ij = -np.inf, 0, (0, 0)
+        best, best_score, best_k, best_ij = -np.inf, -np.inf, 0, (0, 0)
         colour_patch = None
         for k, (fx, fy) in enumerate(SIZES[:sizes]):
             patch = crop(frame, cx, cy, sx * fx, sy * fy)
@@ -307,8 +309,9 @@ class Appearance:
             r = np.fft.fftshift(r)  # zero displacement at (GRID/2, GRID/2)
             resp[k] = r
             i, j = np.unravel_index(int(r.argmax()), r.shape)
-            if r[i, j] > best:
-                best, best_k, best_ij = float(r[i, j]), k, (int(i), int(j))
+            score = r[i, j] * (1.0 if k == 0 else SCALE_PENALTY)
+            if score > best_score:
+                best, best_score, best_k, best_ij = float(r[i, j]), score, k, (int(i), int(j))
         fx, fy = SIZES[best_k]
         w, h = box[2] * fx, box[3] * fy
         prob = self.fg / (self.fg + self.bg + 1e-6)
