@@ -94,6 +94,23 @@ def boxdqn_iou(a, b):
     return float(rect_iou(np.array([a]), np.array([b]))[0])
 
 
+def test_the_filter_answers_to_the_target_not_to_the_window_around_it():
+    """Learnt from the whole window, the filter also matched the background at its old place (0.40 of the
+    target's response with the target gone), which held the box on a kerb while a person walked on."""
+    rng = np.random.default_rng(0)
+    background = cv2.GaussianBlur(rng.integers(0, 255, (240, 320, 3), dtype=np.uint8), (7, 7), 2)
+    target = rng.integers(0, 255, (40, 30, 3), dtype=np.uint8)
+    frame, moved = background.copy(), background.copy()
+    frame[100:140, 150:180] = target
+    moved[100:140, 140:170] = target
+    box = np.array([150, 100, 30, 40], float)
+    app = boxdqn.Appearance()
+    app.learn(frame, box, 1.0)
+    with_target = app.cues(frame, box).norm
+    assert app.cues(background, box).norm < 0.25 * with_target
+    assert abs(app.cues(moved, box).peak[0] - 140) < 1.0  # the target, 10 px on, against the same background
+
+
 def test_lost_target_is_reported_and_found_again():
     hide = set(range(20, 26))
     frames, boxes = _moving_target_frames(40, hide)
