@@ -43,6 +43,7 @@ PX4_HOLD = (4, 3)  # AUTO.LOITER: main and sub mode
 SEARCH_YAW_RATE = math.radians(10.0)
 LINK_TIMEOUT_S = 1.5
 FRAME_TIMEOUT_S = 1.0
+OFFBOARD_CONFIRM_S = 3.0  # a heartbeat must show OFFBOARD this soon after we asked for it
 LOST_AFTER_S = 1.0
 
 
@@ -96,7 +97,8 @@ class LiveAgent:
         self.confidence = 0.0
         self.engaged = False
         self._sent = 0
-        self._we_set_offboard = False
+        self._offboard_requested: float | None = None  # when we asked for OFFBOARD (None: not yet)
+        self._offboard_seen = False  # a heartbeat has shown OFFBOARD since
         self._lost_since: float | None = None
         self._last_hb_tx = 0.0
         self._last_status_tx = 0.0
@@ -152,8 +154,14 @@ class LiveAgent:
                     self._auto_done = False
                 self._armed = armed
                 new_mode = ((msg.custom_mode >> 16) & 0xFF, (msg.custom_mode >> 24) & 0xFF)
-                if self.engaged and self.mode[0] == PX4_OFFBOARD and new_mode[0] != PX4_OFFBOARD:
+                if new_mode[0] == PX4_OFFBOARD and self.engaged:
+                    self._offboard_seen = True
+                elif self.engaged and self._offboard_seen:
                     log.info("pilot left OFFBOARD: stop commanding until the next track command")
+                    self._disengage()
+                elif (self.engaged and self._offboard_requested is not None
+                      and time.monotonic() - self._offboard_requested > OFFBOARD_CONFIRM_S):
+                    log.warning("the autopilot did not enter OFFBOARD: stop commanding until the next track command")
                     self._disengage()
                 self.mode = new_mode
             elif t == "LOCAL_POSITION_NED":
@@ -206,12 +214,14 @@ class LiveAgent:
         self.state = "pending"
         self.engaged = True
         self._sent = 0
-        self._we_set_offboard = False
+        self._offboard_requested = None
+        self._offboard_seen = False
 
     def _disengage(self) -> None:
         self.engaged = False
         self._sent = 0
-        self._we_set_offboard = False
+        self._offboard_requested = None
+        self._offboard_seen = False
 
     # ------------------------------------------------------------------ the loop
 
@@ -302,12 +312,13 @@ class LiveAgent:
             0, 1, 1, M.MAV_FRAME_BODY_NED, mask, 0, 0, 0, cmd.forward, cmd.right, cmd.down, 0, 0, 0, 0, cmd.yaw_rate
         )
         self._sent += 1
-        if (not self._we_set_offboard and self._sent >= self.config.setpoints_before_offboard
+        if (self._offboard_requested is None and self._sent >= self.config.setpoints_before_offboard
                 and self.mode[0] != PX4_OFFBOARD):
             self.conn.mav.command_long_send(1, 1, M.MAV_CMD_DO_SET_MODE, 0,
                                             M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, PX4_OFFBOARD, 0, 0, 0, 0, 0)
-            self._we_set_offboard = True
-            self.mode = (PX4_OFFBOARD, 0)  # expected; the next heartbeat confirms or a pilot overrides
+            # heartbeats sent before the switch may still arrive: only one showing OFFBOARD confirms it,
+            # and only leaving OFFBOARD after that is the pilot taking over
+            self._offboard_requested = time.monotonic()
 
     def _send_status(self) -> None:
         w, h = self._frame_size

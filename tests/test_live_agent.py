@@ -165,3 +165,41 @@ def test_agent_acquires_the_car_by_itself_once_hovering(sitl_process, client_for
         agent.terminate()
         agent.wait(timeout=20)
     assert any("auto-acquired a car" in line for line in output), output[-5:]
+
+
+def test_a_heartbeat_from_before_the_switch_to_offboard_does_not_make_the_agent_yield():
+    """The agent asks for OFFBOARD after its first setpoints; a heartbeat the autopilot sent just before it
+    switched can still arrive. Taken for the pilot leaving OFFBOARD, it once stopped the setpoints, and the
+    offboard-loss failsafe put the demo's vehicle in Hold a second into the flight."""
+    from agent.live import PX4_OFFBOARD, AgentConfig, LiveAgent
+    from agent.flight import VelocityCommand
+    from skytrack.zenoh_io import ZenohConfig
+    from tests.conftest import free_udp_port
+
+    port = free_udp_port()
+    agent = LiveAgent(AgentConfig(mavlink=f"udpin:127.0.0.1:{port}", zenoh=ZenohConfig(), detector="none"))
+    autopilot = mavutil.mavlink_connection(f"udpout:127.0.0.1:{port}", source_system=1, source_component=1)
+    flags = M.MAV_MODE_FLAG_SAFETY_ARMED | M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
+
+    def heartbeat(custom_mode: int):
+        autopilot.mav.heartbeat_send(M.MAV_TYPE_QUADROTOR, M.MAV_AUTOPILOT_PX4, flags, custom_mode, M.MAV_STATE_ACTIVE)
+        end = time.monotonic() + 2
+        while agent.mode != ((custom_mode >> 16) & 0xFF, (custom_mode >> 24) & 0xFF) and time.monotonic() < end:
+            agent._poll_mavlink()
+            time.sleep(0.01)
+
+    try:
+        heartbeat(HOLD)
+        agent._start((0.4, 0.4, 0.6, 0.6))
+        for _ in range(agent.config.setpoints_before_offboard):
+            agent._send_setpoint(VelocityCommand())
+        request = autopilot.recv_match(type="COMMAND_LONG", blocking=True, timeout=2)
+        assert request is not None and request.command == M.MAV_CMD_DO_SET_MODE and request.param2 == PX4_OFFBOARD
+        heartbeat(HOLD)  # sent before the switch
+        assert agent.engaged
+        heartbeat(PX4_OFFBOARD << 16)
+        heartbeat(HOLD)  # now the pilot (or a failsafe) took over: the agent stops commanding
+        assert not agent.engaged
+    finally:
+        agent.close()
+        autopilot.close()
