@@ -490,8 +490,8 @@ def load_weights(path: Path = WEIGHTS) -> dict[str, np.ndarray]:
 class DqnTracker:
     """init/update tracker; in mode "policy", `policy(state, box) -> action` picks the actions.
 
-    mode "dqn": the Q-network's greedy actions; "peak": no Q-network, the filter's peak at its best
-    scale (the ablation); "policy": actions from a callable (training)."""
+    mode "dqn": the Q-network's greedy actions; "peak": no Q-network, where the merged cues peak at the
+    filter's best scale (the ablation); "policy": actions from a callable (training)."""
 
     def __init__(self, weights: dict[str, np.ndarray] | None = None, mode: str = "dqn", policy=None,
                  name: str | None = None, adapt: bool = False) -> None:
@@ -533,7 +533,7 @@ class DqnTracker:
         cues = self.app.cues(frame, self.box)
         if on_cues:
             on_cues(cues, prev, list(self.history))
-        box = cues.peak.copy()  # the filter's answer; the Q-network refines it (mode "peak": as it stands)
+        box = cues.peak.copy()  # the cues' answer; the Q-network refines it (mode "peak": as it stands)
         if self.mode != "peak":
             for step in range(MAX_STEPS):
                 obs = state(cues, box, prev, self.history, step)
