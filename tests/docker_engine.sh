@@ -30,7 +30,7 @@ fi
 if ! docker image inspect "$BASE" >/dev/null 2>&1; then
     as_root "debootstrap a base image"
     mirror=$(grep -hoE '^(URIs:|deb) *https?://[^ ]+' /etc/apt/sources.list.d/*.sources /etc/apt/sources.list 2>/dev/null \
-             | grep -v security | head -1 | awk '{print $2}')
+             | grep -v security | head -1 | awk '{print $2}') || true  # grep fails on a file this machine lacks
     mirror=${mirror:-http://deb.debian.org/debian}
     rootfs=$(mktemp -d /tmp/skytrack-rootfs.XXXXXX)
     log "building $BASE with debootstrap from $mirror"
