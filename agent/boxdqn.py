@@ -325,14 +325,13 @@ class Appearance:
                          cue_psr, integral, max(best, 1e-6))
 
 
-_CELL_OFFSETS = (np.arange(GRID) - GRID / 2) * (PATCH / GRID) + PATCH / 2
+_CELL_OFFSETS = (np.arange(GRID) - GRID / 2) * (PATCH / GRID)  # each response cell's displacement, patch pixels
 
 
 def _colour_response(integral: np.ndarray, fx: float, fy: float, bw: float, bh: float) -> np.ndarray:
     """(GRID, GRID): the colour model's mean target probability in a box bw x bh (fractions of the window)
     centred on each cell of the filter's response map at size (fx, fy), laid out like that map."""
-    u = (_CELL_OFFSETS - PATCH / 2) * fx + PATCH / 2
-    v = (_CELL_OFFSETS - PATCH / 2) * fy + PATCH / 2
+    u, v = _CELL_OFFSETS * fx + PATCH / 2, _CELL_OFFSETS * fy + PATCH / 2
     hw, hh = bw * PATCH / 2, bh * PATCH / 2
     uu, vv = np.meshgrid(u, v)
     return _box_mean(integral, uu - hw, vv - hh, uu + hw, vv + hh).astype(np.float32)

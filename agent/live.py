@@ -154,15 +154,16 @@ class LiveAgent:
                     self._auto_done = False
                 self._armed = armed
                 new_mode = ((msg.custom_mode >> 16) & 0xFF, (msg.custom_mode >> 24) & 0xFF)
-                if new_mode[0] == PX4_OFFBOARD and self.engaged:
-                    self._offboard_seen = True
-                elif self.engaged and self._offboard_seen:
-                    log.info("pilot left OFFBOARD: stop commanding until the next track command")
-                    self._disengage()
-                elif (self.engaged and self._offboard_requested is not None
-                      and time.monotonic() - self._offboard_requested > OFFBOARD_CONFIRM_S):
-                    log.warning("the autopilot did not enter OFFBOARD: stop commanding until the next track command")
-                    self._disengage()
+                if self.engaged:
+                    if new_mode[0] == PX4_OFFBOARD:
+                        self._offboard_seen = True
+                    elif self._offboard_seen:
+                        log.info("pilot left OFFBOARD: stop commanding until the next track command")
+                        self._disengage()
+                    elif (self._offboard_requested is not None
+                          and time.monotonic() - self._offboard_requested > OFFBOARD_CONFIRM_S):
+                        log.warning("the autopilot did not enter OFFBOARD: stop commanding until the next track command")
+                        self._disengage()
                 self.mode = new_mode
             elif t == "LOCAL_POSITION_NED":
                 tel = self.telemetry
