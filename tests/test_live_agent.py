@@ -203,3 +203,41 @@ def test_a_heartbeat_from_before_the_switch_to_offboard_does_not_make_the_agent_
     finally:
         agent.close()
         autopilot.close()
+
+
+def test_the_agent_stops_commanding_when_the_autopilot_never_enters_offboard(monkeypatch):
+    """An autopilot that ignores the request (a refusal, a lost command): no heartbeat shows OFFBOARD, so after
+    OFFBOARD_CONFIRM_S the agent stops streaming instead of waiting forever; it never asks again on its own."""
+    import agent.live
+    from agent.flight import VelocityCommand
+    from agent.live import AgentConfig, LiveAgent
+    from skytrack.zenoh_io import ZenohConfig
+    from tests.conftest import free_udp_port
+
+    monkeypatch.setattr(agent.live, "OFFBOARD_CONFIRM_S", 0.2)
+    port = free_udp_port()
+    live = LiveAgent(AgentConfig(mavlink=f"udpin:127.0.0.1:{port}", zenoh=ZenohConfig(), detector="none"))
+    autopilot = mavutil.mavlink_connection(f"udpout:127.0.0.1:{port}", source_system=1, source_component=1)
+    flags = M.MAV_MODE_FLAG_SAFETY_ARMED | M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
+    try:
+        autopilot.mav.heartbeat_send(M.MAV_TYPE_QUADROTOR, M.MAV_AUTOPILOT_PX4, flags, HOLD, M.MAV_STATE_ACTIVE)
+        end = time.monotonic() + 2
+        while live.mode[0] != 4 and time.monotonic() < end:
+            live._poll_mavlink()
+            time.sleep(0.01)
+        live._start((0.4, 0.4, 0.6, 0.6))
+        for _ in range(live.config.setpoints_before_offboard):
+            live._send_setpoint(VelocityCommand())
+        end = time.monotonic() + 3
+        while live.engaged and time.monotonic() < end:
+            autopilot.mav.heartbeat_send(M.MAV_TYPE_QUADROTOR, M.MAV_AUTOPILOT_PX4, flags, HOLD, M.MAV_STATE_ACTIVE)
+            time.sleep(0.05)
+            live._poll_mavlink()
+        assert not live.engaged
+        requests = []
+        while (msg := autopilot.recv_match(type="COMMAND_LONG", blocking=True, timeout=0.3)) is not None:
+            requests.append(msg.command)
+        assert requests == [M.MAV_CMD_DO_SET_MODE]
+    finally:
+        live.close()
+        autopilot.close()
