@@ -19,7 +19,10 @@ stops or has taken MAX_STEPS. Its input is only what those cues say around the
 current box (the three response maps sampled on a 5x5 grid of action steps,
 the colour evidence of each action's outcome, where the global peak lies) and
 the recent actions, so the network trained on simulator sequences sees the
-same kind of numbers on real footage. When the filter's peak-to-sidelobe
+same kind of numbers on real footage. Last, a scale filter (DSST's, one per
+axis) sets the width and height of the box where it stands, so that the box
+follows the target's size and aspect (a car turning, a person seen ever more
+obliquely); ADNet's scale actions keep the aspect. When the filter's peak-to-sidelobe
 ratio, or its peak against the peak's running mean, says the target is lost, the box stays where the
 target was last seen, the models stop adapting, and re-detection searches windows on a ring around it (wider
 with every lost frame) until a clear peak of the target's colours reappears.
@@ -72,6 +75,12 @@ PEAK_RATE = 0.1
 SEARCH_RINGS = 3  # re-detection looks ever further around the last box, up to this many windows away
 RING_FRAMES = 10  # ... one window further every this many lost frames (1/3 s at 30 Hz)
 BINS = 9
+SCALE_STEPS = 9  # the scale filter (ScaleModel): samples per axis, SCALE_STEP apart (+-31 %: at 10 frames a
+SCALE_STEP = 1.07  # second sizes change fast; DSST's own 33 samples 1.02 apart covered too little here)
+SCALE_AREA = 400  # each sample resized to a template of about this many pixels
+SCALE_SIGMA = 1.0  # label width, in samples
+SCALE_RATE = 0.025  # DSST's learning rate
+SCALE_LAMBDA = 1e-2
 COLOUR_BITS = 3  # 8 levels per channel, 512 colours
 
 ADAPT_VIEWS, ADAPT_STARTS, ADAPT_STEPS, ADAPT_LR, ADAPT_SEED = 8, 6, 40, 0.2, 0  # online adaptation at init
@@ -137,32 +146,52 @@ def _hann(n: int) -> np.ndarray:
 
 
 HANN = _hann(GRID)
-_PIXEL_BASE = np.arange(PATCH * PATCH) * BINS
 _NEXT_BIN = (np.arange(BINS) + 1) % BINS
-_COLOUR_WEIGHT = np.array([1.0, 2.0, 2.0], np.float32)
 
 
-def features(patch: np.ndarray) -> np.ndarray:
-    """(PATCH, PATCH, 3) BGR uint8 -> (GRID, GRID, BINS + 3) float32 cells: gradient orientation
-    (unsigned, soft-binned, contrast-normalised per cell), brightness and two colour-opponent channels."""
-    gray = cv2.cvtColor(patch, cv2.COLOR_BGR2GRAY).astype(np.float32) * (1 / 255)
+def _cell_index(ph: int, pw: int, cell: int) -> np.ndarray:
+    """Per pixel of a ph x pw image, BINS times the index of its cell (row-major)."""
+    rows, cols = np.arange(ph) // cell, np.arange(pw) // cell
+    return ((rows[:, None] * (pw // cell) + cols[None, :]) * BINS).ravel().astype(np.int64)
+
+
+_CELL_INDEX: dict[tuple[int, int, int], np.ndarray] = {}
+_LAB_SCALE = np.array([1 / 100, 2 / 255, 2 / 255], np.float32)  # float Lab to the units of 8-bit Lab / 255,
+#                                                                 times the opponent channels' weight 2
+
+
+def cell_features(image: np.ndarray, cell: int = CELL) -> np.ndarray:
+    """(H, W, 3) BGR uint8, H and W multiples of `cell` -> (H / cell, W / cell, BINS + 3) float32 cells:
+    gradient orientation (unsigned, soft-binned, contrast-normalised per cell), brightness and two
+    colour-opponent channels (Lab, relative to the image's mean)."""
+    ph, pw = image.shape[:2]
+    gh, gw = ph // cell, pw // cell
+    key = (ph, pw, cell)
+    if key not in _CELL_INDEX:
+        _CELL_INDEX[key] = _cell_index(ph, pw, cell)
+    index = _CELL_INDEX[key]
+    gray = cv2.cvtColor(image, cv2.COLOR_BGR2GRAY).astype(np.float32) * (1 / 255)
     gx = cv2.Sobel(gray, cv2.CV_32F, 1, 0, ksize=1)
     gy = cv2.Sobel(gray, cv2.CV_32F, 0, 1, ksize=1)
     mag, ang = cv2.cartToPolar(gx, gy)
+    mag = mag.ravel() * (1 / (cell * cell))  # cells hold the mean over their pixels
     pos = (ang * np.float32(BINS / math.pi)).ravel()  # 0 .. 2 BINS: unsigned orientation is pos mod BINS
     lo = pos.astype(np.int32)
-    upper = mag.ravel() * (pos - lo)
+    upper = mag * (pos - lo)
     lo %= BINS
-    hist = np.zeros(PATCH * PATCH * BINS, np.float32)
-    hist[_PIXEL_BASE + lo] = mag.ravel() - upper
-    hist[_PIXEL_BASE + _NEXT_BIN[lo]] += upper
-    cells = cv2.resize(hist.reshape(PATCH, PATCH, BINS), (GRID, GRID), interpolation=cv2.INTER_AREA)
+    n = gh * gw * BINS
+    cells = (np.bincount(index + lo, mag - upper, n) + np.bincount(index + _NEXT_BIN[lo], upper, n))
+    cells = cells.astype(np.float32).reshape(gh, gw, BINS)
     cells /= np.sqrt((cells * cells).sum(axis=2, keepdims=True)) + 0.02
-    small = cv2.cvtColor(cv2.resize(patch, (GRID, GRID), interpolation=cv2.INTER_AREA), cv2.COLOR_BGR2Lab)
-    small = small.astype(np.float32) * (1 / 255)
-    small -= small.reshape(-1, 3).mean(axis=0)
-    out = np.concatenate([cells * 0.5, small * _COLOUR_WEIGHT], axis=2)
-    return out * HANN[:, :, None]
+    small = cv2.resize(image, (gw, gh), interpolation=cv2.INTER_AREA).astype(np.float32) * (1 / 255)
+    lab = cv2.cvtColor(small, cv2.COLOR_BGR2Lab)
+    lab -= np.array(cv2.mean(lab)[:3], np.float32)
+    return np.concatenate([cells * 0.5, lab * _LAB_SCALE], axis=2)
+
+
+def features(patch: np.ndarray) -> np.ndarray:
+    """(PATCH, PATCH, 3) BGR uint8 -> (GRID, GRID, BINS + 3) cell features (cell_features), Hann-windowed."""
+    return cell_features(patch) * HANN[:, :, None]
 
 
 def _square_side(box: np.ndarray) -> float:
@@ -171,10 +200,13 @@ def _square_side(box: np.ndarray) -> float:
     return math.sqrt((w + p) * (h + p)) * SEARCH
 
 
-def crop(frame: np.ndarray, cx: float, cy: float, side_x: float, side_y: float, size: int = PATCH) -> np.ndarray:
-    """The window side_x x side_y pixels centred on (cx, cy), resized to size x size; edges replicated.
-    A window more than twice the output is first shrunk by an integer factor (area filter), its region only."""
-    s_x, s_y = size / side_x, size / side_y
+def crop(frame: np.ndarray, cx: float, cy: float, side_x: float, side_y: float,
+         size: int | tuple[int, int] = PATCH) -> np.ndarray:
+    """The window side_x x side_y pixels centred on (cx, cy), resized to size x size (or size = (width,
+    height)); edges replicated. A window more than twice the output is first shrunk by an integer factor
+    (area filter), its region only."""
+    out_w, out_h = (size, size) if isinstance(size, int) else size
+    s_x, s_y = out_w / side_x, out_h / side_y
     k = int(1 / max(s_x, s_y)) if max(s_x, s_y) < 0.5 else 1
     ox = oy = 0.0
     if k > 1:
@@ -189,8 +221,8 @@ def crop(frame: np.ndarray, cx: float, cy: float, side_x: float, side_y: float, 
             ox, oy = x0 + (k - 1) / 2, y0 + (k - 1) / 2  # small pixel i is centred on frame pixel ox + k i
         else:
             k = 1
-    m = np.array([[s_x * k, 0, s_x * (ox - cx) + size / 2], [0, s_y * k, s_y * (oy - cy) + size / 2]], np.float32)
-    return cv2.warpAffine(frame, m, (size, size), flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+    m = np.array([[s_x * k, 0, s_x * (ox - cx) + out_w / 2], [0, s_y * k, s_y * (oy - cy) + out_h / 2]], np.float32)
+    return cv2.warpAffine(frame, m, (out_w, out_h), flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
 
 
 def _label(tw: float, th: float) -> np.ndarray:
@@ -323,6 +355,66 @@ class Appearance:
         px, py = cx + (j - GRID / 2) * sx * fx / GRID, cy + (i - GRID / 2) * sy * fy / GRID
         return FrameCues(resp, (cx, cy), (sx, sy), np.array([px - w / 2, py - h / 2, w, h]),
                          cue_psr, integral, max(best, 1e-6))
+
+
+class ScaleModel:
+    """DSST's scale filter, one per axis, so that the box's aspect can follow the target's (a car turning, a
+    person seen ever more obliquely). Per axis, SCALE_STEPS samples of the box region, its width (or height)
+    scaled by SCALE_STEP ** k, are resized to one template (the first box's aspect, SCALE_AREA pixels); a 1-D
+    correlation filter over the samples' cell features answers which factor matches the target best."""
+
+    def __init__(self, box: np.ndarray) -> None:
+        k = math.sqrt(SCALE_AREA / (box[2] * box[3]))
+        self.size = (max(2, round(box[2] * k / CELL)) * CELL, max(2, round(box[3] * k / CELL)) * CELL)
+        n = SCALE_STEPS
+        self.factors = SCALE_STEP ** (np.arange(n) - n // 2)
+        d = np.arange(n) - n // 2
+        self.label = np.conj(np.fft.fft(np.exp(-0.5 * d * d / SCALE_SIGMA ** 2)))[:, None]
+        self.window = np.hanning(n + 2)[1:-1, None].astype(np.float32)
+        self.num: np.ndarray | None = None
+        self.den: np.ndarray | None = None
+
+    def _samples(self, frame: np.ndarray, box: np.ndarray) -> np.ndarray:
+        """(2, SCALE_STEPS, D) spectra (over the scale axis) of the samples, width axis then height axis."""
+        tw, th = self.size
+        top = self.factors[-1]
+        cx, cy = box[0] + box[2] / 2, box[1] + box[3] / 2
+        base = crop(frame, cx, cy, box[2] * top, box[3] * top, (round(tw * top), round(th * top)))
+        bw, bh = base.shape[1] / top, base.shape[0] / top  # the box, in base pixels
+        tiles = []
+        for axis in (0, 1):
+            for f in self.factors:
+                sx, sy = (f, 1.0) if axis == 0 else (1.0, f)
+                ax, ay = tw / (bw * sx), th / (bh * sy)
+                m = np.array([[ax, 0, tw / 2 - ax * base.shape[1] / 2], [0, ay, th / 2 - ay * base.shape[0] / 2]],
+                             np.float32)
+                tiles.append(cv2.warpAffine(base, m, (tw, th), flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE))
+        x = cell_features(np.vstack(tiles)).reshape(2, SCALE_STEPS, -1) * self.window
+        return np.fft.fft(x, axis=1)
+
+    def learn(self, frame: np.ndarray, box: np.ndarray, rate: float) -> None:
+        """Learn the target's samples around the box (DSST samples again at the box it settled on: learning
+        the detection's samples, shifted by the factors found, lost AUC on the benchmark sequences)."""
+        f = self._samples(frame, box)
+        num, den = self.label * f, (f.real ** 2 + f.imag ** 2).sum(axis=2)
+        if self.num is None or rate >= 1.0:
+            self.num, self.den = num, den
+        else:
+            self.num = (1 - rate) * self.num + rate * num
+            self.den = (1 - rate) * self.den + rate * den
+
+    def factors_at(self, frame: np.ndarray, box: np.ndarray) -> tuple[float, float]:
+        """The factors for the box's width and height that match the target best."""
+        z = self._samples(frame, box)
+        r = np.fft.ifft((np.conj(self.num) * z).sum(axis=2) / (self.den + SCALE_LAMBDA), axis=1).real
+        out = []
+        for resp in r:
+            k = int(resp.argmax())
+            a, b, c = resp[max(k - 1, 0)], resp[k], resp[min(k + 1, SCALE_STEPS - 1)]
+            den = a - 2 * b + c
+            off = 0.0 if abs(den) < 1e-12 or k in (0, SCALE_STEPS - 1) else float(np.clip(0.5 * (a - c) / den, -0.5, 0.5))
+            out.append(SCALE_STEP ** (k + off - SCALE_STEPS // 2))
+        return out[0], out[1]
 
 
 _CELL_OFFSETS = (np.arange(GRID) - GRID / 2) * (PATCH / GRID)  # each response cell's displacement, patch pixels
@@ -508,6 +600,8 @@ class DqnTracker:
         self.box[2:] = np.maximum(self.box[2:], 2.0)
         self.app = Appearance()
         self.app.learn(frame, self.box, 1.0)
+        self.scale = ScaleModel(self.box)
+        self.scale.learn(frame, self.box, 1.0)
         self.history: list[int] = [STOP] * HISTORY
         if self.mode == "dqn":
             self.net = NumpyQNet(self.weights)  # a fresh copy: online adaptation changes it per sequence
@@ -551,6 +645,10 @@ class DqnTracker:
             else:
                 if on_step:
                     on_step(None, box, STOP)  # the step budget ran out: the box stands
+        a, b = self.scale.factors_at(frame, box)  # the width and height, from the scale filter
+        cx, cy = box[0] + box[2] / 2, box[1] + box[3] / 2
+        box[2:] *= (a, b)
+        box[:2] = cx - box[2] / 2, cy - box[3] / 2
         h, w = self.frame_shape
         box[2:] = np.clip(box[2:], 4.0, [w, h])
         ref_aspect = self.app.ref[0] / self.app.ref[1]
@@ -573,6 +671,7 @@ class DqnTracker:
             self.mean_peak = (1 - PEAK_RATE) * self.mean_peak + PEAK_RATE * cues.norm
             self.mean_colour = (1 - PEAK_RATE) * self.mean_colour + PEAK_RATE * colour
         self.app.learn(frame, box, FILTER_RATE)
+        self.scale.learn(frame, box, SCALE_RATE)
         self.box = box
         confidence = min((cues.psr - LOST_PSR) / (2 * FOUND_PSR), (peak - LOST_PEAK) / (1 - LOST_PEAK))
         return tuple(float(v) for v in box), float(np.clip(confidence, 0.0, 1.0))

@@ -111,6 +111,49 @@ def test_the_filter_answers_to_the_target_not_to_the_window_around_it():
     assert abs(app.cues(moved, box).peak[0] - 140) < 1.0  # the target, 10 px on, against the same background
 
 
+def _stretching_target_frames(n=25, grow=1.04):
+    """A car-like target (a body, an outline, a window) whose width grows by `grow` per frame while its
+    height stays (a car turning) on a noisy road."""
+    rng = np.random.default_rng(1)
+    background = cv2.GaussianBlur(rng.integers(90, 140, (240, 320, 3), dtype=np.uint8), (5, 5), 1)
+    texture = np.full((40, 30, 3), (40, 160, 220), np.uint8)
+    cv2.rectangle(texture, (0, 0), (29, 39), (20, 20, 20), 2)
+    cv2.rectangle(texture, (7, 8), (22, 17), (90, 60, 30), -1)
+    frames, boxes = [], []
+    for i in range(n):
+        w = 30 * grow ** i
+        img = background.copy()
+        x0 = int(round(160 - w / 2))
+        img[100:140, x0:x0 + int(round(w))] = cv2.resize(texture, (int(round(w)), 40), interpolation=cv2.INTER_LINEAR)
+        frames.append(img)
+        boxes.append((x0, 100, round(w), 40))
+    return frames, np.array(boxes, float)
+
+
+def test_scale_filter_answers_the_factor_per_axis():
+    frames, boxes = _stretching_target_frames(2, grow=1.12)
+    scale = boxdqn.ScaleModel(boxes[0])
+    scale.learn(frames[0], boxes[0], 1.0)
+    a, b = scale.factors_at(frames[0], boxes[0])
+    assert abs(a - 1) < 0.02 and abs(b - 1) < 0.02  # the learnt frame: no change
+    a, b = scale.factors_at(frames[1], boxes[0])
+    assert 1.03 < a < 1.17 and abs(b - 1) < 0.02, (a, b)  # 12 % wider, as high: wider (DSST's answer
+    #                                                        lags a fast change: about half of it per frame)
+
+
+@pytest.mark.parametrize("name", ["dqn", "dqn-peak"])
+def test_box_follows_a_target_whose_aspect_changes(name):
+    """ADNet's scale actions keep the aspect; the scale filter lets the box widen with the target."""
+    frames, boxes = _stretching_target_frames()
+    tracker = make_tracker(name)
+    tracker.init(frames[0], tuple(boxes[0]))
+    for img in frames[1:]:
+        box, conf = tracker.update(img)
+    assert conf > 0.0
+    assert boxdqn_iou(box, boxes[-1]) > 0.7, (box, boxes[-1])
+    assert box[2] / box[3] > 1.5 * boxes[0][2] / boxes[0][3]  # the first aspect was 0.75; the last is 1.9
+
+
 def test_lost_target_is_reported_and_found_again():
     hide = set(range(20, 26))
     frames, boxes = _moving_target_frames(40, hide)
