@@ -373,23 +373,25 @@ class ScaleModel:
         self.window = np.hanning(n + 2)[1:-1, None].astype(np.float32)
         self.num: np.ndarray | None = None
         self.den: np.ndarray | None = None
+        # every sample is read from one crop of the box grown by the largest factor (base_size pixels), through
+        # one map: the samples stacked, width axis then height axis, each tw x th
+        tw, th = self.size
+        top = self.factors[-1]
+        self.base_size = (round(tw * top), round(th * top))
+        bw, bh = self.base_size[0] / top, self.base_size[1] / top  # the box, in base pixels
+        u, v = np.meshgrid(np.arange(tw) + 0.5 - tw / 2, np.arange(th) + 0.5 - th / 2)
+        fx = np.concatenate([self.factors, np.ones(n)])[:, None, None]
+        fy = np.concatenate([np.ones(n), self.factors])[:, None, None]
+        self.map_x = (self.base_size[0] / 2 - 0.5 + u * bw * fx / tw).astype(np.float32).reshape(-1, tw)
+        self.map_y = (self.base_size[1] / 2 - 0.5 + v * bh * fy / th).astype(np.float32).reshape(-1, tw)
 
     def _samples(self, frame: np.ndarray, box: np.ndarray) -> np.ndarray:
         """(2, SCALE_STEPS, D) spectra (over the scale axis) of the samples, width axis then height axis."""
-        tw, th = self.size
         top = self.factors[-1]
         cx, cy = box[0] + box[2] / 2, box[1] + box[3] / 2
-        base = crop(frame, cx, cy, box[2] * top, box[3] * top, (round(tw * top), round(th * top)))
-        bw, bh = base.shape[1] / top, base.shape[0] / top  # the box, in base pixels
-        tiles = []
-        for axis in (0, 1):
-            for f in self.factors:
-                sx, sy = (f, 1.0) if axis == 0 else (1.0, f)
-                ax, ay = tw / (bw * sx), th / (bh * sy)
-                m = np.array([[ax, 0, tw / 2 - ax * base.shape[1] / 2], [0, ay, th / 2 - ay * base.shape[0] / 2]],
-                             np.float32)
-                tiles.append(cv2.warpAffine(base, m, (tw, th), flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE))
-        x = cell_features(np.vstack(tiles)).reshape(2, SCALE_STEPS, -1) * self.window
+        base = crop(frame, cx, cy, box[2] * top, box[3] * top, self.base_size)
+        tiles = cv2.remap(base, self.map_x, self.map_y, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+        x = cell_features(tiles).reshape(2, SCALE_STEPS, -1) * self.window
         return np.fft.fft(x, axis=1)
 
     def learn(self, frame: np.ndarray, box: np.ndarray, rate: float) -> None:
