@@ -277,8 +277,11 @@ class FrameCues:
 
 
 class Appearance:
-    """The online correlation filter and colour model. The search window keeps the target on the same
-    cells as in the first frame: its width and height scale with the box's."""
+    """The online correlation filter and colour model. The search window scales with the box's area,
+    keeping the first frame's shape: when the scale filter changes the box's aspect, the filter sees the
+    target's new shape in its cells and learns it slowly. (A window stretched with the box showed the
+    filter a squashed target; in closed loop, with a look-alike passing, the box then grew frame after
+    frame at full confidence.)"""
 
     def __init__(self) -> None:
         self.num: np.ndarray | None = None
@@ -290,7 +293,8 @@ class Appearance:
         self.ref = np.ones(3)  # first box's width, height and the window side then
 
     def window(self, box: np.ndarray) -> tuple[float, float]:
-        return self.ref[2] * box[2] / self.ref[0], self.ref[2] * box[3] / self.ref[1]
+        side = self.ref[2] * math.sqrt(box[2] * box[3] / (self.ref[0] * self.ref[1]))
+        return side, side
 
     def learn(self, frame: np.ndarray, box: np.ndarray, rate: float) -> None:
         if self.label is None or rate >= 1.0:
@@ -308,11 +312,11 @@ class Appearance:
         else:
             self.num = (1 - rate) * self.num + rate * num
             self.den = (1 - rate) * self.den + rate * den
-        self._learn_colour(patch, 1.0 if rate >= 1.0 else COLOUR_RATE)
+        self._learn_colour(patch, box[2:] * PATCH / self.window(box)[0], 1.0 if rate >= 1.0 else COLOUR_RATE)
 
-    def _learn_colour(self, patch: np.ndarray, rate: float) -> None:
+    def _learn_colour(self, patch: np.ndarray, size: np.ndarray, rate: float) -> None:
         idx = _colour_index(patch)
-        w, h = self.ref[0] * PATCH / self.ref[2], self.ref[1] * PATCH / self.ref[2]  # the box, in the patch
+        w, h = size  # the box, in the patch
         x0, y0 = int(round(PATCH / 2 - w / 2)), int(round(PATCH / 2 - h / 2))
         x1, y1 = int(round(PATCH / 2 + w / 2)), int(round(PATCH / 2 + h / 2))
         inside = np.zeros((PATCH, PATCH), bool)
