@@ -19,10 +19,12 @@ stops or has taken MAX_STEPS. Its input is only what those cues say around the
 current box (the three response maps sampled on a 5x5 grid of action steps,
 the colour evidence of each action's outcome, where the global peak lies) and
 the recent actions, so the network trained on simulator sequences sees the
-same kind of numbers on real footage. Last, a scale filter (DSST's, one per
-axis) sets the width and height of the box where it stands, so that the box
-follows the target's size and aspect (a car turning, a person seen ever more
-obliquely); ADNet's scale actions keep the aspect. When the filter's peak-to-sidelobe
+same kind of numbers on real footage. With `scale` (tracker `dqn-scale`), a
+scale filter (DSST's, one per axis) then sets the width and height of the box
+where it stands, so that the box follows the target's size and aspect (a car
+turning, a person seen ever more obliquely; ADNet's scale actions keep the
+aspect): it scores higher on the benchmarks but loses the car more often in
+closed-loop flight, so it is not the default. When the filter's peak-to-sidelobe
 ratio, or its peak against the peak's running mean, says the target is lost, the box stays where the
 target was last seen, the models stop adapting, and re-detection searches windows on a ring around it (wider
 with every lost frame) until a clear peak of the target's colours reappears.
@@ -149,44 +151,34 @@ HANN = _hann(GRID)
 _NEXT_BIN = (np.arange(BINS) + 1) % BINS
 
 
-def _cell_index(ph: int, pw: int, cell: int) -> np.ndarray:
-    """Per pixel of a ph x pw image, BINS times the index of its cell (row-major)."""
-    rows, cols = np.arange(ph) // cell, np.arange(pw) // cell
-    return ((rows[:, None] * (pw // cell) + cols[None, :]) * BINS).ravel().astype(np.int64)
-
-
-_CELL_INDEX: dict[tuple[int, int, int], np.ndarray] = {}
-_LAB_SCALE = np.array([1 / 100, 2 / 255, 2 / 255], np.float32)  # float Lab to the units of 8-bit Lab / 255,
-#                                                                 times the opponent channels' weight 2
+_PIXEL_BASE = np.arange(PATCH * PATCH) * BINS
+_COLOUR_WEIGHT = np.array([1.0, 2.0, 2.0], np.float32)
 
 
 def cell_features(image: np.ndarray, cell: int = CELL) -> np.ndarray:
     """(H, W, 3) BGR uint8, H and W multiples of `cell` -> (H / cell, W / cell, BINS + 3) float32 cells:
     gradient orientation (unsigned, soft-binned, contrast-normalised per cell), brightness and two
-    colour-opponent channels (Lab, relative to the image's mean)."""
+    colour-opponent channels (relative to the image's mean)."""
     ph, pw = image.shape[:2]
     gh, gw = ph // cell, pw // cell
-    key = (ph, pw, cell)
-    if key not in _CELL_INDEX:
-        _CELL_INDEX[key] = _cell_index(ph, pw, cell)
-    index = _CELL_INDEX[key]
     gray = cv2.cvtColor(image, cv2.COLOR_BGR2GRAY).astype(np.float32) * (1 / 255)
     gx = cv2.Sobel(gray, cv2.CV_32F, 1, 0, ksize=1)
     gy = cv2.Sobel(gray, cv2.CV_32F, 0, 1, ksize=1)
     mag, ang = cv2.cartToPolar(gx, gy)
-    mag = mag.ravel() * (1 / (cell * cell))  # cells hold the mean over their pixels
     pos = (ang * np.float32(BINS / math.pi)).ravel()  # 0 .. 2 BINS: unsigned orientation is pos mod BINS
     lo = pos.astype(np.int32)
-    upper = mag * (pos - lo)
+    upper = mag.ravel() * (pos - lo)
     lo %= BINS
-    n = gh * gw * BINS
-    cells = (np.bincount(index + lo, mag - upper, n) + np.bincount(index + _NEXT_BIN[lo], upper, n))
-    cells = cells.astype(np.float32).reshape(gh, gw, BINS)
+    base = _PIXEL_BASE if ph * pw == PATCH * PATCH else np.arange(ph * pw) * BINS
+    hist = np.zeros(ph * pw * BINS, np.float32)
+    hist[base + lo] = mag.ravel() - upper
+    hist[base + _NEXT_BIN[lo]] += upper
+    cells = cv2.resize(hist.reshape(ph, pw, BINS), (gw, gh), interpolation=cv2.INTER_AREA)
     cells /= np.sqrt((cells * cells).sum(axis=2, keepdims=True)) + 0.02
-    small = cv2.resize(image, (gw, gh), interpolation=cv2.INTER_AREA).astype(np.float32) * (1 / 255)
-    lab = cv2.cvtColor(small, cv2.COLOR_BGR2Lab)
-    lab -= np.array(cv2.mean(lab)[:3], np.float32)
-    return np.concatenate([cells * 0.5, lab * _LAB_SCALE], axis=2)
+    small = cv2.cvtColor(cv2.resize(image, (gw, gh), interpolation=cv2.INTER_AREA), cv2.COLOR_BGR2Lab)
+    small = small.astype(np.float32) * (1 / 255)
+    small -= small.reshape(-1, 3).mean(axis=0)
+    return np.concatenate([cells * 0.5, small * _COLOUR_WEIGHT], axis=2)
 
 
 def features(patch: np.ndarray) -> np.ndarray:
@@ -277,13 +269,15 @@ class FrameCues:
 
 
 class Appearance:
-    """The online correlation filter and colour model. The search window scales with the box's area,
-    keeping the first frame's shape: when the scale filter changes the box's aspect, the filter sees the
-    target's new shape in its cells and learns it slowly. (A window stretched with the box showed the
-    filter a squashed target; in closed loop, with a look-alike passing, the box then grew frame after
-    frame at full confidence.)"""
+    """The online correlation filter and colour model. The search window's width and height scale with the
+    box's, which keeps the target on the same cells as in the first frame while the box keeps its aspect.
+    keep_shape (for the scale filter, which changes the aspect): the window scales with the box's area and
+    keeps the first frame's shape, so the filter sees the target's new shape and learns it slowly (a window
+    stretched with the box showed it a squashed target; in closed loop, when a look-alike passed, the box
+    then grew frame after frame at full confidence)."""
 
-    def __init__(self) -> None:
+    def __init__(self, keep_shape: bool = False) -> None:
+        self.keep_shape = keep_shape
         self.num: np.ndarray | None = None
         self.den: np.ndarray | None = None
         self.fg = np.ones(1 << (3 * COLOUR_BITS), np.float32)
@@ -293,8 +287,10 @@ class Appearance:
         self.ref = np.ones(3)  # first box's width, height and the window side then
 
     def window(self, box: np.ndarray) -> tuple[float, float]:
-        side = self.ref[2] * math.sqrt(box[2] * box[3] / (self.ref[0] * self.ref[1]))
-        return side, side
+        if self.keep_shape:
+            side = self.ref[2] * math.sqrt(box[2] * box[3] / (self.ref[0] * self.ref[1]))
+            return side, side
+        return self.ref[2] * box[2] / self.ref[0], self.ref[2] * box[3] / self.ref[1]
 
     def learn(self, frame: np.ndarray, box: np.ndarray, rate: float) -> None:
         if self.label is None or rate >= 1.0:
@@ -312,7 +308,8 @@ class Appearance:
         else:
             self.num = (1 - rate) * self.num + rate * num
             self.den = (1 - rate) * self.den + rate * den
-        self._learn_colour(patch, box[2:] * PATCH / self.window(box)[0], 1.0 if rate >= 1.0 else COLOUR_RATE)
+        size = box[2:] * PATCH / self.window(box)[0] if self.keep_shape else self.ref[:2] * PATCH / self.ref[2]
+        self._learn_colour(patch, size, 1.0 if rate >= 1.0 else COLOUR_RATE)
 
     def _learn_colour(self, patch: np.ndarray, size: np.ndarray, rate: float) -> None:
         idx = _colour_index(patch)
@@ -591,10 +588,10 @@ class DqnTracker:
     filter's best scale (the ablation); "policy": actions from a callable (training)."""
 
     def __init__(self, weights: dict[str, np.ndarray] | None = None, mode: str = "dqn", policy=None,
-                 name: str | None = None, adapt: bool = False) -> None:
+                 name: str | None = None, adapt: bool = False, scale: bool = False) -> None:
         if mode == "dqn":
             self.weights = weights if weights is not None else load_weights()
-        self.adapt = adapt
+        self.adapt, self.scale_filter = adapt, scale
         self.mode, self.policy = mode, policy
         self.name = name or ("dqn" if mode == "dqn" else f"dqn-{mode}")
         self.steps_taken = 0
@@ -604,10 +601,11 @@ class DqnTracker:
         if self.box.shape != (4,) or not np.isfinite(self.box).all() or (self.box[2:] <= 0).any():
             raise ValueError(f"{self.name}: the first box must be 4 finite numbers x, y, w, h with w, h > 0, got {box}")
         self.box[2:] = np.maximum(self.box[2:], 2.0)
-        self.app = Appearance()
+        self.app = Appearance(keep_shape=self.scale_filter)
         self.app.learn(frame, self.box, 1.0)
-        self.scale = ScaleModel(self.box)
-        self.scale.learn(frame, self.box, 1.0)
+        self.scale = ScaleModel(self.box) if self.scale_filter else None
+        if self.scale:
+            self.scale.learn(frame, self.box, 1.0)
         self.history: list[int] = [STOP] * HISTORY
         if self.mode == "dqn":
             self.net = NumpyQNet(self.weights)  # a fresh copy: online adaptation changes it per sequence
@@ -651,10 +649,11 @@ class DqnTracker:
             else:
                 if on_step:
                     on_step(None, box, STOP)  # the step budget ran out: the box stands
-        a, b = self.scale.factors_at(frame, box)  # the width and height, from the scale filter
-        cx, cy = box[0] + box[2] / 2, box[1] + box[3] / 2
-        box[2:] *= (a, b)
-        box[:2] = cx - box[2] / 2, cy - box[3] / 2
+        if self.scale:
+            a, b = self.scale.factors_at(frame, box)  # the width and height, from the scale filter
+            cx, cy = box[0] + box[2] / 2, box[1] + box[3] / 2
+            box[2:] *= (a, b)
+            box[:2] = cx - box[2] / 2, cy - box[3] / 2
         h, w = self.frame_shape
         box[2:] = np.clip(box[2:], 4.0, [w, h])
         ref_aspect = self.app.ref[0] / self.app.ref[1]
@@ -677,7 +676,8 @@ class DqnTracker:
             self.mean_peak = (1 - PEAK_RATE) * self.mean_peak + PEAK_RATE * cues.norm
             self.mean_colour = (1 - PEAK_RATE) * self.mean_colour + PEAK_RATE * colour
         self.app.learn(frame, box, FILTER_RATE)
-        self.scale.learn(frame, box, SCALE_RATE)
+        if self.scale:
+            self.scale.learn(frame, box, SCALE_RATE)
         self.box = box
         confidence = min((cues.psr - LOST_PSR) / (2 * FOUND_PSR), (peak - LOST_PEAK) / (1 - LOST_PEAK))
         return tuple(float(v) for v in box), float(np.clip(confidence, 0.0, 1.0))

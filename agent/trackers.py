@@ -92,7 +92,8 @@ def _csrt_fast() -> "cv2.Tracker":
 
 
 PEERS = ("csrt", "csrt-fast", "kcf", "mil", "nanotrack")
-OWN = ("dqn", "dqn-adapt", "dqn-pretrained", "dqn-peak")  # the project's tracker; its ablations (agent.boxdqn)
+OWN = ("dqn", "dqn-adapt", "dqn-pretrained", "dqn-peak", "dqn-scale", "dqn-peak-scale")  # the project's
+#     tracker (agent.boxdqn); its ablations; with the scale filter (opt-in: it loses the car more in closed loop)
 NAMES = OWN + PEERS
 
 
@@ -101,13 +102,14 @@ def make_tracker(name: str, nanotrack_dir: Path | None = None) -> Tracker:
     if name in OWN:
         from agent import boxdqn
 
-        if name == "dqn-peak":
-            return boxdqn.DqnTracker(mode="peak")
+        scale = name.endswith("-scale")
+        if name.startswith("dqn-peak"):
+            return boxdqn.DqnTracker(mode="peak", name=name, scale=scale)
         try:
             weights = boxdqn.load_weights(boxdqn.PRETRAINED if name == "dqn-pretrained" else boxdqn.WEIGHTS)
         except FileNotFoundError as e:
             raise TrackerError(str(e)) from None
-        return boxdqn.DqnTracker(weights, name=name, adapt=name == "dqn-adapt")
+        return boxdqn.DqnTracker(weights, name=name, adapt=name == "dqn-adapt", scale=scale)
     factories: dict[str, Callable[[], Callable[[], "cv2.Tracker"]]] = {
         "csrt": lambda: cv2.TrackerCSRT_create,
         "csrt-fast": lambda: _csrt_fast,

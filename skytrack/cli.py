@@ -294,7 +294,8 @@ def eval_tracker(
     data: Path = typer.Option(..., help="Benchmark folder in OTB, UAV123 or VisDrone-SOT layout."),
     tracker: list[str] = typer.Option(["dqn"], help="Tracker to run (repeatable): dqn (the project's own), its ablations "
                                       "dqn-adapt (with online adaptation), dqn-pretrained (no Q-learning), dqn-peak (no "
-                                      "Q-network), and csrt, csrt-fast, kcf, mil, nanotrack."),
+                                      "Q-network), dqn-scale and dqn-peak-scale (with the scale filter), and csrt, csrt-fast, kcf, mil, "
+                                      "nanotrack."),
     sequence: Optional[list[str]] = typer.Option(None, help="Only these sequences (repeatable)."),
     json_out: Optional[Path] = typer.Option(None, "--json", help="Write the results here as JSON."),
     plots: Optional[Path] = typer.Option(None, help="Write success and precision plots (PNG) into this folder."),

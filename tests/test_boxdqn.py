@@ -141,7 +141,7 @@ def test_scale_filter_answers_the_factor_per_axis():
     #                                                        lags a fast change: about half of it per frame)
 
 
-@pytest.mark.parametrize("name", ["dqn", "dqn-peak"])
+@pytest.mark.parametrize("name", ["dqn-scale", "dqn-peak-scale"])
 def test_box_follows_a_target_whose_aspect_changes(name):
     """ADNet's scale actions keep the aspect; the scale filter lets the box widen with the target (here
     by 60 % in 12 frames; stretched further, past 1.5 times in width, the box falls behind: the filter's
