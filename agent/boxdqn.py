@@ -148,10 +148,8 @@ def _hann(n: int) -> np.ndarray:
 
 
 HANN = _hann(GRID)
-_NEXT_BIN = (np.arange(BINS) + 1) % BINS
-
-
 _PIXEL_BASE = np.arange(PATCH * PATCH) * BINS
+_NEXT_BIN = (np.arange(BINS) + 1) % BINS
 _COLOUR_WEIGHT = np.array([1.0, 2.0, 2.0], np.float32)
 
 
@@ -233,14 +231,16 @@ def _target_mask(tw: float, th: float) -> np.ndarray:
     return np.outer(my, mx).astype(np.float32)
 
 
-def _subpixel(r: np.ndarray, i: int, j: int) -> tuple[float, float]:
-    def vertex(a, b, c):
-        den = a - 2 * b + c
-        return 0.0 if abs(den) < 1e-9 else float(np.clip(0.5 * (a - c) / den, -0.5, 0.5))
+def _vertex(a: float, b: float, c: float) -> float:
+    """Where the parabola through (-1, a), (0, b), (1, c) peaks, within +-0.5."""
+    den = a - 2 * b + c
+    return 0.0 if abs(den) < 1e-9 else float(np.clip(0.5 * (a - c) / den, -0.5, 0.5))
 
+
+def _subpixel(r: np.ndarray, i: int, j: int) -> tuple[float, float]:
     n = r.shape[0]
-    dy = vertex(r[(i - 1) % n, j], r[i, j], r[(i + 1) % n, j])
-    dx = vertex(r[i, (j - 1) % n], r[i, j], r[i, (j + 1) % n])
+    dy = _vertex(r[(i - 1) % n, j], r[i, j], r[(i + 1) % n, j])
+    dx = _vertex(r[i, (j - 1) % n], r[i, j], r[i, (j + 1) % n])
     return i + dy, j + dx
 
 
@@ -308,8 +308,7 @@ class Appearance:
         else:
             self.num = (1 - rate) * self.num + rate * num
             self.den = (1 - rate) * self.den + rate * den
-        size = box[2:] * PATCH / self.window(box)[0] if self.keep_shape else self.ref[:2] * PATCH / self.ref[2]
-        self._learn_colour(patch, size, 1.0 if rate >= 1.0 else COLOUR_RATE)
+        self._learn_colour(patch, box[2:] * PATCH / np.array(self.window(box)), 1.0 if rate >= 1.0 else COLOUR_RATE)
 
     def _learn_colour(self, patch: np.ndarray, size: np.ndarray, rate: float) -> None:
         idx = _colour_index(patch)
@@ -368,8 +367,8 @@ class ScaleModel:
         k = math.sqrt(SCALE_AREA / (box[2] * box[3]))
         self.size = (max(2, round(box[2] * k / CELL)) * CELL, max(2, round(box[3] * k / CELL)) * CELL)
         n = SCALE_STEPS
-        self.factors = SCALE_STEP ** (np.arange(n) - n // 2)
         d = np.arange(n) - n // 2
+        self.factors = SCALE_STEP ** d
         self.label = np.conj(np.fft.fft(np.exp(-0.5 * d * d / SCALE_SIGMA ** 2)))[:, None]
         self.window = np.hanning(n + 2)[1:-1, None].astype(np.float32)
         self.num: np.ndarray | None = None
@@ -377,7 +376,7 @@ class ScaleModel:
         # every sample is read from one crop of the box grown by the largest factor (base_size pixels), through
         # one map: the samples stacked, width axis then height axis, each tw x th
         tw, th = self.size
-        top = self.factors[-1]
+        self.top = top = self.factors[-1]
         self.base_size = (round(tw * top), round(th * top))
         bw, bh = self.base_size[0] / top, self.base_size[1] / top  # the box, in base pixels
         u, v = np.meshgrid(np.arange(tw) + 0.5 - tw / 2, np.arange(th) + 0.5 - th / 2)
@@ -388,9 +387,8 @@ class ScaleModel:
 
     def _samples(self, frame: np.ndarray, box: np.ndarray) -> np.ndarray:
         """(2, SCALE_STEPS, D) spectra (over the scale axis) of the samples, width axis then height axis."""
-        top = self.factors[-1]
         cx, cy = box[0] + box[2] / 2, box[1] + box[3] / 2
-        base = crop(frame, cx, cy, box[2] * top, box[3] * top, self.base_size)
+        base = crop(frame, cx, cy, box[2] * self.top, box[3] * self.top, self.base_size)
         tiles = cv2.remap(base, self.map_x, self.map_y, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
         x = cell_features(tiles).reshape(2, SCALE_STEPS, -1) * self.window
         return np.fft.fft(x, axis=1)
@@ -413,9 +411,7 @@ class ScaleModel:
         out = []
         for resp in r:
             k = int(resp.argmax())
-            a, b, c = resp[max(k - 1, 0)], resp[k], resp[min(k + 1, SCALE_STEPS - 1)]
-            den = a - 2 * b + c
-            off = 0.0 if abs(den) < 1e-12 or k in (0, SCALE_STEPS - 1) else float(np.clip(0.5 * (a - c) / den, -0.5, 0.5))
+            off = 0.0 if k in (0, SCALE_STEPS - 1) else _vertex(resp[k - 1], resp[k], resp[k + 1])
             out.append(SCALE_STEP ** (k + off - SCALE_STEPS // 2))
         return out[0], out[1]
 
