@@ -86,6 +86,8 @@ class Viewer:
         self._record_path = record
         self._record_fps = record_fps
         self._writer: cv2.VideoWriter | None = None
+        self._writer_lock = threading.Lock()  # Zenoh's callback threads write; close() releases
+        self._closed = False
         self.frames_recorded = 0
         self.session = open_session(zenoh)
         self._subs = [
@@ -136,6 +138,11 @@ class Viewer:
             self._cond.notify_all()
 
     def _record(self, frame: np.ndarray) -> None:
+        with self._writer_lock:
+            if not self._closed:
+                self._record_locked(frame)
+
+    def _record_locked(self, frame: np.ndarray) -> None:
         if self._writer is None:
             self._record_path.parent.mkdir(parents=True, exist_ok=True)
             h, w = frame.shape[:2]
@@ -160,9 +167,11 @@ class Viewer:
         for s in self._subs:
             s.undeclare()
         self.session.close()
-        if self._writer is not None:
-            self._writer.release()
-            self._writer = None
+        with self._writer_lock:  # a frame still in a callback must neither write into a released writer nor
+            self._closed = True  # open a new one over the finished video
+            if self._writer is not None:
+                self._writer.release()
+                self._writer = None
 
 
 def make_handler(viewer: Viewer):
