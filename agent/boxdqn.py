@@ -148,35 +148,47 @@ def _hann(n: int) -> np.ndarray:
 
 
 HANN = _hann(GRID)
-_PIXEL_BASE = np.arange(PATCH * PATCH) * BINS
 _NEXT_BIN = (np.arange(BINS) + 1) % BINS
-_COLOUR_WEIGHT = np.array([1.0, 2.0, 2.0], np.float32)
+
+
+def _cell_index(ph: int, pw: int, cell: int) -> np.ndarray:
+    """Per pixel of a ph x pw image, BINS times the index of its cell (row-major)."""
+    rows, cols = np.arange(ph) // cell, np.arange(pw) // cell
+    return ((rows[:, None] * (pw // cell) + cols[None, :]) * BINS).ravel().astype(np.int64)
+
+
+_CELL_INDEX: dict[tuple[int, int, int], np.ndarray] = {}
+_LAB_SCALE = np.array([1 / 100, 2 / 255, 2 / 255], np.float32)  # float Lab to the units of 8-bit Lab / 255,
+#                                                                 times the opponent channels' weight 2
 
 
 def cell_features(image: np.ndarray, cell: int = CELL) -> np.ndarray:
     """(H, W, 3) BGR uint8, H and W multiples of `cell` -> (H / cell, W / cell, BINS + 3) float32 cells:
     gradient orientation (unsigned, soft-binned, contrast-normalised per cell), brightness and two
-    colour-opponent channels (relative to the image's mean)."""
+    colour-opponent channels (Lab, relative to the image's mean)."""
     ph, pw = image.shape[:2]
     gh, gw = ph // cell, pw // cell
+    key = (ph, pw, cell)
+    if key not in _CELL_INDEX:
+        _CELL_INDEX[key] = _cell_index(ph, pw, cell)
+    index = _CELL_INDEX[key]
     gray = cv2.cvtColor(image, cv2.COLOR_BGR2GRAY).astype(np.float32) * (1 / 255)
     gx = cv2.Sobel(gray, cv2.CV_32F, 1, 0, ksize=1)
     gy = cv2.Sobel(gray, cv2.CV_32F, 0, 1, ksize=1)
     mag, ang = cv2.cartToPolar(gx, gy)
+    mag = mag.ravel() * (1 / (cell * cell))  # cells hold the mean over their pixels
     pos = (ang * np.float32(BINS / math.pi)).ravel()  # 0 .. 2 BINS: unsigned orientation is pos mod BINS
     lo = pos.astype(np.int32)
-    upper = mag.ravel() * (pos - lo)
+    upper = mag * (pos - lo)
     lo %= BINS
-    base = _PIXEL_BASE if ph * pw == PATCH * PATCH else np.arange(ph * pw) * BINS
-    hist = np.zeros(ph * pw * BINS, np.float32)
-    hist[base + lo] = mag.ravel() - upper
-    hist[base + _NEXT_BIN[lo]] += upper
-    cells = cv2.resize(hist.reshape(ph, pw, BINS), (gw, gh), interpolation=cv2.INTER_AREA)
+    n = gh * gw * BINS
+    cells = (np.bincount(index + lo, mag - upper, n) + np.bincount(index + _NEXT_BIN[lo], upper, n))
+    cells = cells.astype(np.float32).reshape(gh, gw, BINS)
     cells /= np.sqrt((cells * cells).sum(axis=2, keepdims=True)) + 0.02
-    small = cv2.cvtColor(cv2.resize(image, (gw, gh), interpolation=cv2.INTER_AREA), cv2.COLOR_BGR2Lab)
-    small = small.astype(np.float32) * (1 / 255)
-    small -= small.reshape(-1, 3).mean(axis=0)
-    return np.concatenate([cells * 0.5, small * _COLOUR_WEIGHT], axis=2)
+    small = cv2.resize(image, (gw, gh), interpolation=cv2.INTER_AREA).astype(np.float32) * (1 / 255)
+    lab = cv2.cvtColor(small, cv2.COLOR_BGR2Lab)
+    lab -= np.array(cv2.mean(lab)[:3], np.float32)
+    return np.concatenate([cells * 0.5, lab * _LAB_SCALE], axis=2)
 
 
 def features(patch: np.ndarray) -> np.ndarray:
@@ -584,10 +596,16 @@ class DqnTracker:
     filter's best scale (the ablation); "policy": actions from a callable (training)."""
 
     def __init__(self, weights: dict[str, np.ndarray] | None = None, mode: str = "dqn", policy=None,
-                 name: str | None = None, adapt: bool = False, scale: bool = False) -> None:
+                 name: str | None = None, adapt: bool = False, scale: bool = False, refine: bool = False,
+                 refiner_weights: Path | None = None) -> None:
         if mode == "dqn":
             self.weights = weights if weights is not None else load_weights()
         self.adapt, self.scale_filter = adapt, scale
+        self.refiner = None
+        if refine:
+            from agent import refiner
+
+            self.refiner = refiner.load(refiner_weights or refiner.WEIGHTS)
         self.mode, self.policy = mode, policy
         self.name = name or ("dqn" if mode == "dqn" else f"dqn-{mode}")
         self.steps_taken = 0
@@ -597,7 +615,13 @@ class DqnTracker:
         if self.box.shape != (4,) or not np.isfinite(self.box).all() or (self.box[2:] <= 0).any():
             raise ValueError(f"{self.name}: the first box must be 4 finite numbers x, y, w, h with w, h > 0, got {box}")
         self.box[2:] = np.maximum(self.box[2:], 2.0)
-        self.app = Appearance(keep_shape=self.scale_filter)
+        self.refining = False  # whether the refiner sets the box in this sequence (its check on the first frame)
+        if self.refiner is not None:
+            from agent.refiner import check
+
+            self.refiner_check, self.code0 = check(self.refiner, frame, self.box)
+            self.refining = self.refiner_check >= self.refiner.check_iou
+        self.app = Appearance(keep_shape=self.scale_filter or self.refining)
         self.app.learn(frame, self.box, 1.0)
         self.scale = ScaleModel(self.box) if self.scale_filter else None
         if self.scale:
@@ -650,6 +674,10 @@ class DqnTracker:
             cx, cy = box[0] + box[2] / 2, box[1] + box[3] / 2
             box[2:] *= (a, b)
             box[:2] = cx - box[2] / 2, cy - box[3] / 2
+        if self.refining:
+            from agent.refiner import refine
+
+            box = refine(self.refiner, frame, box, self.code0)
         h, w = self.frame_shape
         box[2:] = np.clip(box[2:], 4.0, [w, h])
         ref_aspect = self.app.ref[0] / self.app.ref[1]
@@ -721,9 +749,15 @@ class DqnTracker:
         ring = min(SEARCH_RINGS, self.lost_frames // RING_FRAMES)
         step = _square_side(self.box) * 0.6 * ring
         best, best_score = None, -np.inf
+        import os
+        scales = [float(v) for v in os.environ.get('REDET_SCALES', '1').split(',')]
         for k in range(1 if ring == 0 else 9):
+          for f in scales:
             dx, dy = (0.0, 0.0) if k == 0 else (math.cos(k * math.pi / 4) * step, math.sin(k * math.pi / 4) * step)
             probe = self.box + np.array([dx, dy, 0.0, 0.0])
+            cx, cy = probe[0] + probe[2] / 2, probe[1] + probe[3] / 2
+            probe[2:] *= f
+            probe[:2] = cx - probe[2] / 2, cy - probe[3] / 2
             c = self.app.cues(frame, probe, sizes=1)
             if c.psr < FOUND_PSR or (self.mean_peak and c.norm < FOUND_PEAK * self.mean_peak):
                 continue

@@ -92,8 +92,9 @@ def _csrt_fast() -> "cv2.Tracker":
 
 
 PEERS = ("csrt", "csrt-fast", "kcf", "mil", "nanotrack")
-OWN = ("dqn", "dqn-adapt", "dqn-pretrained", "dqn-peak", "dqn-scale", "dqn-peak-scale")  # the project's
-#     tracker (agent.boxdqn); its ablations; with the scale filter (opt-in: it loses the car more in closed loop)
+OWN = ("dqn", "dqn-adapt", "dqn-pretrained", "dqn-peak", "dqn-norefine", "dqn-peak-norefine", "dqn-scale",
+       "dqn-peak-scale")  # the project's tracker (agent.boxdqn) with the box refiner (agent.refiner); its
+#     ablations: without the Q-network (peak), without the refiner (norefine); with the scale filter instead
 NAMES = OWN + PEERS
 
 
@@ -103,13 +104,14 @@ def make_tracker(name: str, nanotrack_dir: Path | None = None) -> Tracker:
         from agent import boxdqn
 
         scale = name.endswith("-scale")
-        if name.startswith("dqn-peak"):
-            return boxdqn.DqnTracker(mode="peak", name=name, scale=scale)
+        refine = not (scale or name.endswith("-norefine"))
         try:
+            if name.startswith("dqn-peak"):
+                return boxdqn.DqnTracker(mode="peak", name=name, scale=scale, refine=refine)
             weights = boxdqn.load_weights(boxdqn.PRETRAINED if name == "dqn-pretrained" else boxdqn.WEIGHTS)
+            return boxdqn.DqnTracker(weights, name=name, adapt=name == "dqn-adapt", scale=scale, refine=refine)
         except FileNotFoundError as e:
             raise TrackerError(str(e)) from None
-        return boxdqn.DqnTracker(weights, name=name, adapt=name == "dqn-adapt", scale=scale)
     factories: dict[str, Callable[[], Callable[[], "cv2.Tracker"]]] = {
         "csrt": lambda: cv2.TrackerCSRT_create,
         "csrt-fast": lambda: _csrt_fast,

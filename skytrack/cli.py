@@ -294,8 +294,9 @@ def eval_tracker(
     data: Path = typer.Option(..., help="Benchmark folder in OTB, UAV123 or VisDrone-SOT layout."),
     tracker: list[str] = typer.Option(["dqn"], help="Tracker to run (repeatable): dqn (the project's own), its ablations "
                                       "dqn-adapt (with online adaptation), dqn-pretrained (no Q-learning), dqn-peak (no "
-                                      "Q-network), dqn-scale and dqn-peak-scale (with the scale filter), and csrt, csrt-fast, kcf, mil, "
-                                      "nanotrack."),
+                                      "Q-network), dqn-norefine and dqn-peak-norefine (no box refiner), dqn-scale and "
+                                      "dqn-peak-scale (the scale filter instead of the refiner), and csrt, csrt-fast, kcf, "
+                                      "mil, nanotrack."),
     sequence: Optional[list[str]] = typer.Option(None, help="Only these sequences (repeatable)."),
     json_out: Optional[Path] = typer.Option(None, "--json", help="Write the results here as JSON."),
     plots: Optional[Path] = typer.Option(None, help="Write success and precision plots (PNG) into this folder."),
@@ -565,6 +566,28 @@ def train_tracker(
     for name, r in report["held_out"].items():
         console.print(f"{name:>15}: held-out AUC {r['auc']:.3f}, P@20 {r['precision20']:.3f}, {r['fps']:.0f} FPS")
     console.print(f"weights: {out} ({report['parameters']} parameters, {report['seconds']:.0f} s)")
+
+
+@app.command("train-refiner")
+def train_refiner(
+    sequences: int = typer.Option(360, help="Rendered sequences for the training crops."),
+    test_sequences: int = typer.Option(40, help="Held-out sequences (other seeds) for the IoU figures."),
+    frames: int = typer.Option(60, help="Frames per sequence (10 a second)."),
+    epochs: int = typer.Option(12, help="Passes over the training crops."),
+    seed: int = typer.Option(0, help="Seed of the sequences, the boxes and the network's initialisation."),
+    out: Path = typer.Option(WEIGHTS_DIR / "refiner.npz", help="Where the weights go (a .json report beside)."),
+) -> None:
+    """Train the box refiner the DQN tracker reads its box's edges with, on simulator crops.
+
+    See the README for how the shipped agent/weights/refiner.npz was made.
+    """
+    from agent.training.refiner import train as train_ref
+
+    report = train_ref(sequences=sequences, test_sequences=test_sequences, frames=frames, epochs=epochs, seed=seed,
+                       out=out, progress=lambda line: console.print(line))
+    r = report["held_out"]
+    console.print(f"held-out IoU of perturbed boxes {r['iou_before']:.3f} -> {r['iou_after']:.3f}; weights: {out} "
+                  f"({report['parameters']} parameters, {report['seconds']:.0f} s)")
 
 
 @app.command("make-sequences")
