@@ -19,7 +19,11 @@ stops or has taken MAX_STEPS. Its input is only what those cues say around the
 current box (the three response maps sampled on a 5x5 grid of action steps,
 the colour evidence of each action's outcome, where the global peak lies) and
 the recent actions, so the network trained on simulator sequences sees the
-same kind of numbers on real footage. With `scale` (tracker `dqn-scale`), a
+same kind of numbers on real footage. With `refine` (tracker `dqn`), the box
+reported is the box refiner's reading of the target's edges around the box the
+tracker goes on from (agent.refiner: a small network trained on simulator
+crops, used in a sequence only when its check on the first frame passes). With
+`scale` (tracker `dqn-scale`, instead of the refiner), a
 scale filter (DSST's, one per axis) then sets the width and height of the box
 where it stands, so that the box follows the target's size and aspect (a car
 turning, a person seen ever more obliquely; ADNet's scale actions keep the
@@ -84,6 +88,9 @@ SCALE_SIGMA = 1.0  # label width, in samples
 SCALE_RATE = 0.025  # DSST's learning rate
 SCALE_LAMBDA = 1e-2
 COLOUR_BITS = 3  # 8 levels per channel, 512 colours
+
+REFINE_SHIFT = 0.1  # the refiner may move the reported box's centre by this much of its width or height
+REFINE_SIZE = 0.5  # ... and its width and height by this factor's log at most (its training range: 3 sigma)
 
 ADAPT_VIEWS, ADAPT_STARTS, ADAPT_STEPS, ADAPT_LR, ADAPT_SEED = 8, 6, 40, 0.2, 0  # online adaptation at init
 
@@ -621,7 +628,7 @@ class DqnTracker:
 
             self.refiner_check, self.code0 = check(self.refiner, frame, self.box)
             self.refining = self.refiner_check >= self.refiner.check_iou
-        self.app = Appearance(keep_shape=self.scale_filter or self.refining)
+        self.app = Appearance(keep_shape=self.scale_filter)
         self.app.learn(frame, self.box, 1.0)
         self.scale = ScaleModel(self.box) if self.scale_filter else None
         if self.scale:
@@ -634,6 +641,7 @@ class DqnTracker:
             self.q_state = self.net.initial_state()
         self.lost_frames = 0
         self.lost = False
+        self.out = self.box.copy()  # the last box returned
         self.mean_peak: float | None = None  # the filter's peak value while tracking (running mean)
         self.mean_colour: float | None = None  # the colour model's score of the box while tracking
         self.frame_shape = frame.shape[:2]
@@ -645,12 +653,12 @@ class DqnTracker:
         if self.lost:
             found = self._redetect(frame)
             if found is None:
-                return tuple(float(v) for v in self.box), 0.0
-            self.box = found
+                return tuple(float(v) for v in self.out), 0.0
+            self.box = self.out = found
         cues = self.app.cues(frame, self.box)
         if on_cues:
             on_cues(cues, prev, list(self.history))
-        box = cues.peak.copy()  # the cues' answer; the Q-network refines it (mode "peak": as it stands)
+        box = cues.peak.copy()  # the cues' answer; the Q-network moves it (mode "peak": as it stands)
         if self.mode != "peak":
             for step in range(MAX_STEPS):
                 obs = state(cues, box, prev, self.history, step)
@@ -674,10 +682,36 @@ class DqnTracker:
             cx, cy = box[0] + box[2] / 2, box[1] + box[3] / 2
             box[2:] *= (a, b)
             box[:2] = cx - box[2] / 2, cy - box[3] / 2
+        box = out = self._bounded(box)
         if self.refining:
+            # the box reported: the refiner's reading of the target's edges around the tracker's own box, from
+            # which the tracker goes on (fed back, the refiner shrank the box onto a car's visible part under a
+            # tree crown, and re-detection then searched for a car that small)
             from agent.refiner import refine
 
-            box = refine(self.refiner, frame, box, self.code0)
+            out = self._bounded(refine(self.refiner, frame, box, self.code0, REFINE_SHIFT, REFINE_SIZE))
+        peak = cues.norm / self.mean_peak if self.mean_peak else 1.0
+        self.lost = cues.psr < LOST_PSR or peak < LOST_PEAK
+        self.lost_frames = 0
+        if self.lost:  # the box stays where the target was last seen; re-detection searches from there
+            return tuple(float(v) for v in self.out), 0.0
+        colour = colour_score(cues, box)
+        if self.mean_peak is None:
+            self.mean_peak, self.mean_colour = cues.norm, colour
+        else:
+            self.mean_peak = (1 - PEAK_RATE) * self.mean_peak + PEAK_RATE * cues.norm
+            self.mean_colour = (1 - PEAK_RATE) * self.mean_colour + PEAK_RATE * colour
+        self.app.learn(frame, box, FILTER_RATE)
+        if self.scale:
+            self.scale.learn(frame, box, SCALE_RATE)
+        self.box, self.out = box, out
+        confidence = min((cues.psr - LOST_PSR) / (2 * FOUND_PSR), (peak - LOST_PEAK) / (1 - LOST_PEAK))
+        return tuple(float(v) for v in out), float(np.clip(confidence, 0.0, 1.0))
+
+    def _bounded(self, box: np.ndarray) -> np.ndarray:
+        """The box at least 4 pixels and at most the frame in size, its aspect within MAX_ASPECT_CHANGE of the
+        first box's, its centre in the frame."""
+        box = box.copy()
         h, w = self.frame_shape
         box[2:] = np.clip(box[2:], 4.0, [w, h])
         ref_aspect = self.app.ref[0] / self.app.ref[1]
@@ -688,23 +722,7 @@ class DqnTracker:
         box[0], box[1] = cx - box[2] / 2, cy - box[3] / 2
         box[0] = np.clip(box[0], -box[2] / 2, w - box[2] / 2)
         box[1] = np.clip(box[1], -box[3] / 2, h - box[3] / 2)
-        peak = cues.norm / self.mean_peak if self.mean_peak else 1.0
-        self.lost = cues.psr < LOST_PSR or peak < LOST_PEAK
-        self.lost_frames = 0
-        if self.lost:  # the box stays where the target was last seen; re-detection searches from there
-            return tuple(float(v) for v in self.box), 0.0
-        colour = colour_score(cues, box)
-        if self.mean_peak is None:
-            self.mean_peak, self.mean_colour = cues.norm, colour
-        else:
-            self.mean_peak = (1 - PEAK_RATE) * self.mean_peak + PEAK_RATE * cues.norm
-            self.mean_colour = (1 - PEAK_RATE) * self.mean_colour + PEAK_RATE * colour
-        self.app.learn(frame, box, FILTER_RATE)
-        if self.scale:
-            self.scale.learn(frame, box, SCALE_RATE)
-        self.box = box
-        confidence = min((cues.psr - LOST_PSR) / (2 * FOUND_PSR), (peak - LOST_PEAK) / (1 - LOST_PEAK))
-        return tuple(float(v) for v in box), float(np.clip(confidence, 0.0, 1.0))
+        return box
 
     def _adapt(self, frame: np.ndarray, box: np.ndarray) -> float:
         """ADNet's online adaptation, on the first frame, where the box is known: views of it moved and

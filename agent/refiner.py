@@ -16,7 +16,9 @@ sequence on the first frame, where the box is known (`check`): the refiner
 must bring moved and resized copies of that box back to it as well as it does
 on 95 % of the simulator's first frames (the weights carry that figure, from
 training); on footage unlike the simulator's it often cannot, and the tracker
-then does without it.
+then does without it. The tracker reports the refiner's reading and goes on
+from its own box; the reading may move the box's centre by a tenth of its size
+and scale its sides within the training range (REFINE_SHIFT, REFINE_SIZE).
 
 Inference is NumPy only (the weights are an .npz, batch norm folded in).
 """
@@ -79,10 +81,13 @@ def perturb(box: np.ndarray, rng: np.random.Generator) -> np.ndarray:
     return np.array([cx - bw / 2, cy - bh / 2, bw, bh])
 
 
-def refine(net: "NumpyRefiner", frame: np.ndarray, box: np.ndarray, code0: np.ndarray) -> np.ndarray:
+def refine(net: "NumpyRefiner", frame: np.ndarray, box: np.ndarray, code0: np.ndarray, shift: float = math.inf,
+           size: float = math.inf) -> np.ndarray:
     """The box as the refiner reads it, in the sequence's annotation style: its answer less `code0`, its
-    answer on the first frame's box."""
-    return decode(box, net(crop_for(frame, box)) - code0)
+    answer on the first frame's box; the centre moved by at most `shift` of the box's width and height, each
+    of them scaled by at most exp(`size`)."""
+    code = net(crop_for(frame, box)) - code0
+    return decode(box, np.concatenate([np.clip(code[:2], -shift, shift), np.clip(code[2:], -size, size)]))
 
 
 def check(net: "NumpyRefiner", frame: np.ndarray, box: np.ndarray) -> tuple[float, np.ndarray]:

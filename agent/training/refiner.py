@@ -45,7 +45,8 @@ def _sequences_data(seed: int, count: int, frames: int) -> tuple[np.ndarray, np.
 
 
 def make_data(sequences: int, frames: int, seed: int, jobs: int = 2) -> tuple[np.ndarray, np.ndarray]:
-    """(N, S, S, 3) uint8 crops and (N, 4) labels from `sequences` rendered sequences, in `jobs` processes."""
+    """(N, S, S, 3) uint8 crops and (N, 4) labels from `sequences` rendered sequences, in `jobs` processes
+    (process k renders its share from seed + 1000 k: the data depends on `jobs`; the shipped weights used 2)."""
     per = [sequences // jobs + (1 if k < sequences % jobs else 0) for k in range(jobs)]
     with ProcessPoolExecutor(jobs) as pool:
         parts = list(pool.map(_sequences_data, [seed + 1000 * k for k in range(jobs)], per, [frames] * jobs))
@@ -84,14 +85,15 @@ def calibrate(weights: dict[str, np.ndarray], sequences: int, seed: int, percent
 
 
 def train(sequences: int = 360, test_sequences: int = 40, frames: int = 60, epochs: int = 12, seed: int = 0,
-          out: Path = refiner.WEIGHTS, threads: int = 2, progress=print) -> dict:
+          out: Path = refiner.WEIGHTS, threads: int = 2, jobs: int = 2, calibration_frames: int = 80,
+          progress=print) -> dict:
     import torch
 
     torch.manual_seed(seed)
     torch.set_num_threads(threads)
     start = time.time()
-    crops, labels = make_data(sequences, frames, DATA_SEED + 10 * seed)
-    test_crops, test_labels = make_data(test_sequences, frames, DATA_SEED + 10 * seed + 5_000)
+    crops, labels = make_data(sequences, frames, DATA_SEED + 10 * seed, jobs)
+    test_crops, test_labels = make_data(test_sequences, frames, DATA_SEED + 10 * seed + 5_000, jobs)
     progress(f"data: {len(crops)} training crops, {len(test_crops)} held-out, {time.time() - start:.0f} s")
     net = refiner.build_network()
     opt = torch.optim.AdamW(net.parameters(), lr=2e-3, weight_decay=1e-4)
@@ -123,7 +125,7 @@ def train(sequences: int = 360, test_sequences: int = 40, frames: int = 60, epoc
         report = held_out_iou(weights, test_crops, test_labels)
         progress(f"epoch {epoch + 1}/{epochs}: loss {total / len(crops):.4f}, held-out IoU "
                  f"{report['iou_before']:.3f} -> {report['iou_after']:.3f}")
-    calibration = calibrate(weights, 80, DATA_SEED + 10 * seed + 5_000)
+    calibration = calibrate(weights, calibration_frames, DATA_SEED + 10 * seed + 5_000)
     progress(f"check: {calibration['percentile']:.0f} % of {calibration['first_frames']} simulator first frames "
              f"reach IoU {calibration['check_iou']:.3f} (median {calibration['median']:.3f})")
     weights["check_iou"] = np.array(calibration["check_iou"], np.float32)
