@@ -68,6 +68,15 @@ class PidVisualServo:
 
 
 FLIGHT_WEIGHTS = WEIGHTS_DIR / "flight_dqn.pt"
+FLIGHT_TRACKER = "dqn-norefine"  # the tracking unit the shipped flight weights were trained through: its boxes
+#     keep their aspect, and through `dqn`, whose refiner's boxes follow a turning car's, the policy kept the car in
+#     view less (all built-ins x 10 seeds: 95.8 % against 98.0 %; car-turns 89.0 %)
+
+
+def default_tracker(policy: str) -> str:
+    """The tracking unit a flight policy flies through unless told otherwise: `dqn`, the project's tracker; for
+    the DQN policy, the one its shipped weights were trained through."""
+    return FLIGHT_TRACKER if policy == "dqn" else "dqn"
 
 
 def require_weights(path: Path) -> Path:

@@ -151,7 +151,7 @@ def sitl(
 def demo(
     flight: str = typer.Option("track", help="track: follow a car for a minute with the agent; square: the offboard square."),
     seconds: float = typer.Option(60.0, help="track: how long the agent follows the car."),
-    tracker: str = typer.Option("dqn", help="track: the agent's tracking unit."),
+    tracker: Optional[str] = typer.Option(None, help="track: the agent's tracking unit (default: dqn; with --policy dqn, dqn-norefine, which its weights were trained through)."),
     policy: str = typer.Option("pid", help="track: the agent's flight policy, pid or dqn (it flies at the 25 m it was trained at)."),
     viewer_port: int = typer.Option(8080, help="track: HTTP port of the live viewer while it flies."),
     run_dir: Path = typer.Option(Path("runs/demo"), help="Folder for the flight log, the video, logs and metrics.json."),
@@ -165,6 +165,9 @@ def demo(
 
         if policy not in ("dqn", "pid"):
             _fail(f"unknown policy {policy!r}: dqn or pid")
+        from agent.policies import default_tracker
+
+        tracker = tracker or default_tracker(policy)
         console.print(f"skytrack demo: SITL (car-follow), agent ({tracker}, {policy}) and viewer (http://127.0.0.1:{viewer_port}/); "
                       f"take off, follow the car for {seconds:.0f} s, land")
         try:
@@ -381,7 +384,8 @@ def eval_closed_loop(
     policy: str = typer.Option("pid", help="Policy: dqn, pid, oracle or random."),
     weights: Path = typer.Option(WEIGHTS_DIR / "flight_dqn.pt", help="dqn: the flight weights (from skytrack train)."),
     duration: float = typer.Option(60.0, help="Seconds of sim time per run."),
-    tracker: str = typer.Option("dqn", help="Tracking unit the policy sees through (any `eval tracker` name)."),
+    tracker: Optional[str] = typer.Option(None, help="Tracking unit the policy sees through (any `eval tracker` name; "
+                                          "default: dqn; with --policy dqn, dqn-norefine, which its weights were trained through)."),
     json_out: Optional[Path] = typer.Option(None, "--json", help="Write the metrics here as JSON."),
     plots: Optional[Path] = typer.Option(None, help="Top-down trajectory and error plots into this folder."),
     jobs: int = typer.Option(1, min=1, help="Runs flown at once, one process each (the runs are independent)."),
@@ -394,6 +398,9 @@ def eval_closed_loop(
 
     if policy not in POLICIES:
         _fail(f"unknown policy {policy!r}; known: {', '.join(POLICIES)}")
+    from agent.policies import default_tracker
+
+    tracker = tracker or default_tracker(policy)
     _require_tracker(tracker)
     if policy == "dqn":
         from agent.policies import require_weights
@@ -446,7 +453,9 @@ def agent(
                                 help="Autopilot link: udpin:HOST:PORT, udpout:HOST:PORT, tcp:HOST:PORT or a serial device,baud "
                                      "(default: PX4 SITL's onboard-payload link)."),
     vehicle: str = typer.Option("vehicle1", envvar="SKYTRACK_AGENT_VEHICLE", help="<vehicle> in the Zenoh keys."),
-    tracker: str = typer.Option("dqn", envvar="SKYTRACK_AGENT_TRACKER", help="Tracking unit: dqn, csrt-fast, csrt, kcf, mil, nanotrack."),
+    tracker: Optional[str] = typer.Option(None, envvar="SKYTRACK_AGENT_TRACKER",
+                                          help="Tracking unit: dqn, csrt-fast, csrt, kcf, mil, nanotrack, or any `eval "
+                                               "tracker` name (default: dqn; with --policy dqn, dqn-norefine, which its weights were trained through)."),
     policy: str = typer.Option("pid", envvar="SKYTRACK_AGENT_POLICY",
                                help="Flight policy: pid (the tuned visual servo) or dqn (agent/weights/flight_dqn.pt)."),
     altitude: float = typer.Option(25.0, envvar="SKYTRACK_AGENT_ALTITUDE",
@@ -467,7 +476,9 @@ def agent(
 ) -> None:
     """The companion computer: track what a ground station selects and fly to keep it in view."""
     from agent.live import AgentConfig, LiveAgent
+    from agent.policies import default_tracker
 
+    tracker = tracker or default_tracker(policy)
     logging.basicConfig(level=logging.INFO, format="%(name)s: %(message)s")
 
     zc = _zenoh(zenoh_mode, zenoh_connect, zenoh_listen, multicast_scouting)
