@@ -603,8 +603,7 @@ class DqnTracker:
     filter's best scale (the ablation); "policy": actions from a callable (training)."""
 
     def __init__(self, weights: dict[str, np.ndarray] | None = None, mode: str = "dqn", policy=None,
-                 name: str | None = None, adapt: bool = False, scale: bool = False, refine: bool = False,
-                 refiner_weights: Path | None = None) -> None:
+                 name: str | None = None, adapt: bool = False, scale: bool = False, refine: bool = False) -> None:
         if mode == "dqn":
             self.weights = weights if weights is not None else load_weights()
         self.adapt, self.scale_filter = adapt, scale
@@ -612,7 +611,7 @@ class DqnTracker:
         if refine:
             from agent import refiner
 
-            self.refiner = refiner.load(refiner_weights or refiner.WEIGHTS)
+            self.refiner = refiner.load()
         self.mode, self.policy = mode, policy
         self.name = name or ("dqn" if mode == "dqn" else f"dqn-{mode}")
         self.steps_taken = 0
@@ -622,7 +621,7 @@ class DqnTracker:
         if self.box.shape != (4,) or not np.isfinite(self.box).all() or (self.box[2:] <= 0).any():
             raise ValueError(f"{self.name}: the first box must be 4 finite numbers x, y, w, h with w, h > 0, got {box}")
         self.box[2:] = np.maximum(self.box[2:], 2.0)
-        self.refining = False  # whether the refiner sets the box in this sequence (its check on the first frame)
+        self.refining = False  # whether the refiner reads the box reported in this sequence (its first-frame check)
         if self.refiner is not None:
             from agent.refiner import check
 
@@ -767,15 +766,9 @@ class DqnTracker:
         ring = min(SEARCH_RINGS, self.lost_frames // RING_FRAMES)
         step = _square_side(self.box) * 0.6 * ring
         best, best_score = None, -np.inf
-        import os
-        scales = [float(v) for v in os.environ.get('REDET_SCALES', '1').split(',')]
         for k in range(1 if ring == 0 else 9):
-          for f in scales:
             dx, dy = (0.0, 0.0) if k == 0 else (math.cos(k * math.pi / 4) * step, math.sin(k * math.pi / 4) * step)
             probe = self.box + np.array([dx, dy, 0.0, 0.0])
-            cx, cy = probe[0] + probe[2] / 2, probe[1] + probe[3] / 2
-            probe[2:] *= f
-            probe[:2] = cx - probe[2] / 2, cy - probe[3] / 2
             c = self.app.cues(frame, probe, sizes=1)
             if c.psr < FOUND_PSR or (self.mean_peak and c.norm < FOUND_PEAK * self.mean_peak):
                 continue

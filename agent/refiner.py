@@ -28,7 +28,6 @@ from __future__ import annotations
 import math
 from pathlib import Path
 
-import cv2
 import numpy as np
 
 from agent import WEIGHTS_DIR

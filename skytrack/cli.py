@@ -581,10 +581,10 @@ def train_tracker(
 
 @app.command("train-refiner")
 def train_refiner(
-    sequences: int = typer.Option(360, help="Rendered sequences for the training crops."),
-    test_sequences: int = typer.Option(40, help="Held-out sequences (other seeds) for the IoU figures."),
-    frames: int = typer.Option(60, help="Frames per sequence (10 a second)."),
-    epochs: int = typer.Option(12, help="Passes over the training crops."),
+    sequences: int = typer.Option(360, min=1, help="Rendered sequences for the training crops."),
+    test_sequences: int = typer.Option(40, min=1, help="Held-out sequences (other seeds) for the IoU figures."),
+    frames: int = typer.Option(60, min=1, help="Frames per sequence (10 a second)."),
+    epochs: int = typer.Option(12, min=1, help="Passes over the training crops."),
     seed: int = typer.Option(0, help="Seed of the sequences, the boxes and the network's initialisation."),
     out: Path = typer.Option(WEIGHTS_DIR / "refiner.npz", help="Where the weights go (a .json report beside)."),
 ) -> None:
