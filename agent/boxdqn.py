@@ -155,13 +155,13 @@ def _hann(n: int) -> np.ndarray:
 
 
 HANN = _hann(GRID)
-_NEXT_BIN = (np.arange(BINS) + 1) % BINS
+_SLOTS = 2 * BINS + 2  # per cell: orientations 0 .. 2 pi in BINS / pi steps, and the upper neighbour of the last
 
 
 def _cell_index(ph: int, pw: int, cell: int) -> np.ndarray:
-    """Per pixel of a ph x pw image, BINS times the index of its cell (row-major)."""
+    """Per pixel of a ph x pw image, _SLOTS times the index of its cell (row-major)."""
     rows, cols = np.arange(ph) // cell, np.arange(pw) // cell
-    return ((rows[:, None] * (pw // cell) + cols[None, :]) * BINS).ravel().astype(np.int64)
+    return ((rows[:, None] * (pw // cell) + cols[None, :]) * _SLOTS).ravel().astype(np.intp)
 
 
 _CELL_INDEX: dict[tuple[int, int, int], np.ndarray] = {}
@@ -178,24 +178,29 @@ def cell_features(image: np.ndarray, cell: int = CELL) -> np.ndarray:
     key = (ph, pw, cell)
     if key not in _CELL_INDEX:
         _CELL_INDEX[key] = _cell_index(ph, pw, cell)
-    index = _CELL_INDEX[key]
-    gray = cv2.cvtColor(image, cv2.COLOR_BGR2GRAY).astype(np.float32) * (1 / 255)
-    gx = cv2.Sobel(gray, cv2.CV_32F, 1, 0, ksize=1)
-    gy = cv2.Sobel(gray, cv2.CV_32F, 0, 1, ksize=1)
+    gray = cv2.cvtColor(image, cv2.COLOR_BGR2GRAY)
+    unit = 1 / (255 * cell * cell)  # grey levels in 0 .. 1; cells hold the mean over their pixels
+    gx = cv2.Sobel(gray, cv2.CV_32F, 1, 0, ksize=1, scale=unit)
+    gy = cv2.Sobel(gray, cv2.CV_32F, 0, 1, ksize=1, scale=unit)
     mag, ang = cv2.cartToPolar(gx, gy)
-    mag = mag.ravel() * (1 / (cell * cell))  # cells hold the mean over their pixels
-    pos = (ang * np.float32(BINS / math.pi)).ravel()  # 0 .. 2 BINS: unsigned orientation is pos mod BINS
-    lo = pos.astype(np.int32)
-    upper = mag * (pos - lo)
-    lo %= BINS
-    n = gh * gw * BINS
-    cells = (np.bincount(index + lo, mag - upper, n) + np.bincount(index + _NEXT_BIN[lo], upper, n))
-    cells = cells.astype(np.float32).reshape(gh, gw, BINS)
+    mag, pos = mag.ravel(), ang.ravel()
+    pos *= np.float32(BINS / math.pi)  # 0 .. 2 BINS: the bins' slots; unsigned orientation folds them below
+    frac, whole = np.modf(pos)
+    slot = _CELL_INDEX[key] + whole.astype(np.intp)
+    upper = mag * frac  # soft binning: this much to the next slot up, the rest to the slot
+    n = gh * gw * _SLOTS
+    slots = np.bincount(slot, mag - upper, n)
+    slots[1:] += np.bincount(slot, upper, n)[:-1]
+    slots = slots.reshape(gh, gw, _SLOTS)
+    cells = (slots[:, :, :BINS] + slots[:, :, BINS:2 * BINS]).astype(np.float32)
+    cells[:, :, :2] += slots[:, :, 2 * BINS:]  # orientation 2 pi (and its upper neighbour) is 0
     cells /= np.sqrt((cells * cells).sum(axis=2, keepdims=True)) + 0.02
+    cells *= 0.5
     small = cv2.resize(image, (gw, gh), interpolation=cv2.INTER_AREA).astype(np.float32) * (1 / 255)
     lab = cv2.cvtColor(small, cv2.COLOR_BGR2Lab)
     lab -= np.array(cv2.mean(lab)[:3], np.float32)
-    return np.concatenate([cells * 0.5, lab * _LAB_SCALE], axis=2)
+    lab *= _LAB_SCALE
+    return np.concatenate([cells, lab], axis=2)
 
 
 def features(patch: np.ndarray) -> np.ndarray:
@@ -235,10 +240,15 @@ def crop(frame: np.ndarray, cx: float, cy: float, side_x: float, side_y: float,
 
 
 def _label(tw: float, th: float) -> np.ndarray:
+    """The filter's desired response, a Gaussian peaked at zero displacement, as a half spectrum (rfft2)."""
     sigma = SIGMA * math.sqrt(tw * th)
     d = np.fft.fftfreq(GRID, 1 / GRID)
     g = np.exp(-(d[:, None] ** 2 + d[None, :] ** 2) / (2 * max(sigma, 0.5) ** 2))
-    return np.fft.fft2(g)
+    return np.fft.rfft2(g)
+
+
+# in the half spectrum, (-1) ** (u + v) shifts by GRID/2 cells each way: the response comes out fftshift-ed
+_SHIFT = np.where((np.arange(GRID)[:, None] + np.arange(GRID // 2 + 1)) % 2, -1, 1).astype(np.float32)
 
 
 def _target_mask(tw: float, th: float) -> np.ndarray:
@@ -250,10 +260,20 @@ def _target_mask(tw: float, th: float) -> np.ndarray:
     return np.outer(my, mx).astype(np.float32)
 
 
+def _clamp(x, lo, hi):
+    """x within [lo, hi] (np.clip of one number, without its overhead; NaN stays NaN)."""
+    return lo if x < lo else hi if x > hi else x
+
+
+def _corner(a: np.ndarray, n: int) -> np.ndarray:
+    """Coordinates rounded to integral-image indices 0 .. n."""
+    return np.minimum(np.maximum(np.rint(a), 0), n).astype(np.intp)
+
+
 def _vertex(a: float, b: float, c: float) -> float:
     """Where the parabola through (-1, a), (0, b), (1, c) peaks, within +-0.5."""
     den = a - 2 * b + c
-    return 0.0 if abs(den) < 1e-9 else float(np.clip(0.5 * (a - c) / den, -0.5, 0.5))
+    return 0.0 if abs(den) < 1e-9 else _clamp(float(0.5 * (a - c) / den), -0.5, 0.5)
 
 
 def _subpixel(r: np.ndarray, i: int, j: int) -> tuple[float, float]:
@@ -265,13 +285,13 @@ def _subpixel(r: np.ndarray, i: int, j: int) -> tuple[float, float]:
 
 def psr(r: np.ndarray, i: int, j: int) -> float:
     """Peak-to-sidelobe ratio of a response map, excluding 5x5 cells around the peak."""
-    mask = np.ones_like(r, bool)
     n = r.shape[0]
-    rows = np.arange(i - 2, i + 3) % n
-    cols = np.arange(j - 2, j + 3) % n
-    mask[np.ix_(rows, cols)] = False
-    side = r[mask]
-    return float((r[i, j] - side.mean()) / (side.std() + 1e-6))
+    r = r.astype(np.float64)
+    peak = r[(np.arange(i - 2, i + 3) % n)[:, None], np.arange(j - 2, j + 3) % n]
+    m = r.size - peak.size  # the sidelobe's sums: the whole map's, less the peak's
+    mean = (r.sum() - peak.sum()) / m
+    var = ((r * r).sum() - (peak * peak).sum()) / m - mean * mean
+    return float((r[i, j] - mean) / (math.sqrt(max(var, 0.0)) + 1e-6))
 
 
 @dataclass
@@ -297,8 +317,9 @@ class Appearance:
 
     def __init__(self, keep_shape: bool = False) -> None:
         self.keep_shape = keep_shape
-        self.num: np.ndarray | None = None
+        self.num: np.ndarray | None = None  # the filter's numerator and denominator (MOSSE), half spectra
         self.den: np.ndarray | None = None
+        self.filter: np.ndarray | None = None  # conj(num) / (den + LAMBDA), shifted: what a window is correlated with
         self.fg = np.ones(1 << (3 * COLOUR_BITS), np.float32)
         self.bg = np.ones(1 << (3 * COLOUR_BITS), np.float32)
         self.label: np.ndarray | None = None
@@ -319,14 +340,16 @@ class Appearance:
             self.mask = _target_mask(box[2] * GRID / side, box[3] * GRID / side)
         cx, cy = box[0] + box[2] / 2, box[1] + box[3] / 2
         patch = crop(frame, cx, cy, *self.window(box))
-        f = np.fft.fft2(features(patch) * self.mask[:, :, None], axes=(0, 1))
+        # the features are real: their spectra are Hermitian, and the half spectra (rfft2) carry them whole
+        f = np.fft.rfft2(features(patch) * self.mask[:, :, None], axes=(0, 1))
         num = np.conj(self.label)[:, :, None] * f
-        den = (np.conj(f) * f).real.sum(axis=2)
+        den = (f.real * f.real + f.imag * f.imag).sum(axis=2)
         if self.num is None or rate >= 1.0:
             self.num, self.den = num, den
         else:
             self.num = (1 - rate) * self.num + rate * num
             self.den = (1 - rate) * self.den + rate * den
+        self.filter = np.conj(self.num) * (_SHIFT / (self.den + LAMBDA))[:, :, None]
         self._learn_colour(patch, box[2:] * PATCH / np.array(self.window(box)), 1.0 if rate >= 1.0 else COLOUR_RATE)
 
     def _learn_colour(self, patch: np.ndarray, size: np.ndarray, rate: float) -> None:
@@ -355,10 +378,9 @@ class Appearance:
             patch = crop(frame, cx, cy, sx * fx, sy * fy)
             if k == 0:
                 colour_patch = patch
-            z = np.fft.fft2(features(patch), axes=(0, 1))
-            r = np.fft.ifft2((np.conj(self.num) * z).sum(axis=2) / (self.den + LAMBDA)).real
-            r = np.fft.fftshift(r)  # zero displacement at (GRID/2, GRID/2)
-            resp[k] = r
+            z = np.fft.rfft2(features(patch), axes=(0, 1))
+            resp[k] = r = np.fft.irfft2((self.filter * z).sum(axis=2), (GRID, GRID))  # zero displacement at
+            #                                                                          (GRID/2, GRID/2)
             i, j = np.unravel_index(int(r.argmax()), r.shape)
             score = r[i, j] * (1.0 if k == 0 else SCALE_PENALTY)
             if score > best_score:
@@ -443,8 +465,12 @@ def _colour_response(integral: np.ndarray, fx: float, fy: float, bw: float, bh: 
     centred on each cell of the filter's response map at size (fx, fy), laid out like that map."""
     u, v = _CELL_OFFSETS * fx + PATCH / 2, _CELL_OFFSETS * fy + PATCH / 2
     hw, hh = bw * PATCH / 2, bh * PATCH / 2
-    uu, vv = np.meshgrid(u, v)
-    return _box_mean(integral, uu - hw, vv - hh, uu + hw, vv + hh).astype(np.float32)
+    # the boxes' columns depend on the cell's column only, their rows on its row: _box_mean, separably
+    n = integral.shape[0] - 1
+    x0, x1 = _corner(u - hw, n), _corner(u + hw, n)
+    y0, y1 = _corner(v - hh, n)[:, None], _corner(v + hh, n)[:, None]
+    total = integral[y1, x1] - integral[y0, x1] - integral[y1, x0] + integral[y0, x0]
+    return (total / np.maximum((x1 - x0) * (y1 - y0), 1)).astype(np.float32)
 
 
 def _colour_index(patch: np.ndarray) -> np.ndarray:
@@ -454,8 +480,7 @@ def _colour_index(patch: np.ndarray) -> np.ndarray:
 
 def _box_mean(integral: np.ndarray, x0, y0, x1, y1) -> np.ndarray:
     n = integral.shape[0] - 1
-    x0, x1 = np.clip(np.round(x0), 0, n).astype(int), np.clip(np.round(x1), 0, n).astype(int)
-    y0, y1 = np.clip(np.round(y0), 0, n).astype(int), np.clip(np.round(y1), 0, n).astype(int)
+    x0, x1, y0, y1 = _corner(x0, n), _corner(x1, n), _corner(y0, n), _corner(y1, n)
     total = integral[y1, x1] - integral[y0, x1] - integral[y1, x0] + integral[y0, x0]
     area = np.maximum((x1 - x0) * (y1 - y0), 1)
     return total / area
@@ -485,7 +510,7 @@ def _bilinear(maps: np.ndarray, u: np.ndarray, v: np.ndarray) -> np.ndarray:
     for du, dv, wgt in ((0, 0, (1 - fu) * (1 - fv)), (1, 0, fu * (1 - fv)), (0, 1, (1 - fu) * fv), (1, 1, fu * fv)):
         uu, vv = u0 + du, v0 + dv
         ok = (uu >= 0) & (uu < g) & (vv >= 0) & (vv < g)
-        vals = flat[rows, np.clip(vv, 0, g - 1) * g + np.clip(uu, 0, g - 1)]
+        vals = flat[rows, np.minimum(np.maximum(vv, 0), g - 1) * g + np.minimum(np.maximum(uu, 0), g - 1)]
         out += np.where(ok, vals, 0.0) * wgt
     return out
 
@@ -510,7 +535,7 @@ def state(cues: FrameCues, box: np.ndarray, prev_box: np.ndarray, history: list[
     maps = np.concatenate([cues.responses, cues.responses[:1]])
     local = _bilinear(maps, u, v).ravel() / cues.norm
     pk = cues.peak
-    peak = np.array([np.clip((pk[0] + pk[2] / 2 - bx) / w, -2, 2), np.clip((pk[1] + pk[3] / 2 - by) / h, -2, 2),
+    peak = np.array([_clamp((pk[0] + pk[2] / 2 - bx) / w, -2, 2), _clamp((pk[1] + pk[3] / 2 - by) / h, -2, 2),
                      min(cues.psr, 20.0) / 10.0], np.float32)
     x0, y0, x1, y1 = _in_patch(cues, apply_actions(box))
     psx, psy = PATCH / sx, PATCH / sy
@@ -705,22 +730,22 @@ class DqnTracker:
             self.scale.learn(frame, box, SCALE_RATE)
         self.box, self.out = box, out
         confidence = min((cues.psr - LOST_PSR) / (2 * FOUND_PSR), (peak - LOST_PEAK) / (1 - LOST_PEAK))
-        return tuple(float(v) for v in out), float(np.clip(confidence, 0.0, 1.0))
+        return tuple(float(v) for v in out), _clamp(float(confidence), 0.0, 1.0)
 
     def _bounded(self, box: np.ndarray) -> np.ndarray:
         """The box at least 4 pixels and at most the frame in size, its aspect within MAX_ASPECT_CHANGE of the
         first box's, its centre in the frame."""
         box = box.copy()
         h, w = self.frame_shape
-        box[2:] = np.clip(box[2:], 4.0, [w, h])
+        box[2], box[3] = _clamp(box[2], 4.0, w), _clamp(box[3], 4.0, h)
         ref_aspect = self.app.ref[0] / self.app.ref[1]
-        aspect = np.clip(box[2] / box[3], ref_aspect / MAX_ASPECT_CHANGE, ref_aspect * MAX_ASPECT_CHANGE)
+        aspect = _clamp(box[2] / box[3], ref_aspect / MAX_ASPECT_CHANGE, ref_aspect * MAX_ASPECT_CHANGE)
         area = box[2] * box[3]
         cx, cy = box[0] + box[2] / 2, box[1] + box[3] / 2
         box[2], box[3] = math.sqrt(area * aspect), math.sqrt(area / aspect)
         box[0], box[1] = cx - box[2] / 2, cy - box[3] / 2
-        box[0] = np.clip(box[0], -box[2] / 2, w - box[2] / 2)
-        box[1] = np.clip(box[1], -box[3] / 2, h - box[3] / 2)
+        box[0] = _clamp(box[0], -box[2] / 2, w - box[2] / 2)
+        box[1] = _clamp(box[1], -box[3] / 2, h - box[3] / 2)
         return box
 
     def _adapt(self, frame: np.ndarray, box: np.ndarray) -> float:
