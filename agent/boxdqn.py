@@ -379,8 +379,8 @@ class Appearance:
             if k == 0:
                 colour_patch = patch
             z = np.fft.rfft2(features(patch), axes=(0, 1))
-            resp[k] = r = np.fft.irfft2((self.filter * z).sum(axis=2), (GRID, GRID))  # zero displacement at
-            #                                                                          (GRID/2, GRID/2)
+            # the filter is shifted: zero displacement comes out at (GRID/2, GRID/2)
+            resp[k] = r = np.fft.irfft2((self.filter * z).sum(axis=2), (GRID, GRID))
             i, j = np.unravel_index(int(r.argmax()), r.shape)
             score = r[i, j] * (1.0 if k == 0 else SCALE_PENALTY)
             if score > best_score:
@@ -465,12 +465,9 @@ def _colour_response(integral: np.ndarray, fx: float, fy: float, bw: float, bh: 
     centred on each cell of the filter's response map at size (fx, fy), laid out like that map."""
     u, v = _CELL_OFFSETS * fx + PATCH / 2, _CELL_OFFSETS * fy + PATCH / 2
     hw, hh = bw * PATCH / 2, bh * PATCH / 2
-    # the boxes' columns depend on the cell's column only, their rows on its row: _box_mean, separably
-    n = integral.shape[0] - 1
-    x0, x1 = _corner(u - hw, n), _corner(u + hw, n)
-    y0, y1 = _corner(v - hh, n)[:, None], _corner(v + hh, n)[:, None]
-    total = integral[y1, x1] - integral[y0, x1] - integral[y1, x0] + integral[y0, x0]
-    return (total / np.maximum((x1 - x0) * (y1 - y0), 1)).astype(np.float32)
+    # the boxes' columns depend on the cell's column only, their rows on its row: rows and columns broadcast
+    u, v = u[None, :], v[:, None]
+    return _box_mean(integral, u - hw, v - hh, u + hw, v + hh).astype(np.float32)
 
 
 def _colour_index(patch: np.ndarray) -> np.ndarray:
