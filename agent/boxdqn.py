@@ -45,7 +45,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from agent import WEIGHTS_DIR
+from skytrack.agent import WEIGHTS_DIR
 
 Box = tuple[float, float, float, float]
 
@@ -142,7 +142,7 @@ EXPERT_MARGIN = 0.02
 def expert_action(box: np.ndarray, gt: np.ndarray) -> int:
     """The action whose box overlaps `gt` most; stop unless one raises the overlap by EXPERT_MARGIN
     (smaller gains are within the ground truth's own noise, and would teach restlessness)."""
-    from agent.metrics import rect_iou
+    from skytrack.agent.metrics import rect_iou
 
     ious = rect_iou(apply_actions(box), np.tile(gt, (N_ACTIONS, 1)))
     ious[STOP] += EXPERT_MARGIN
@@ -631,7 +631,7 @@ class DqnTracker:
         self.adapt, self.scale_filter = adapt, scale
         self.refiner = None
         if refine:
-            from agent import refiner
+            from skytrack.agent import refiner
 
             self.refiner = refiner.load()
         self.mode, self.policy = mode, policy
@@ -645,7 +645,7 @@ class DqnTracker:
         self.box[2:] = np.maximum(self.box[2:], 2.0)
         self.refining = False  # whether the refiner reads the box reported in this sequence (its first-frame check)
         if self.refiner is not None:
-            from agent.refiner import check
+            from skytrack.agent.refiner import check
 
             self.refiner_check, self.code0 = check(self.refiner, frame, self.box)
             self.refining = self.refiner_check >= self.refiner.check_iou
@@ -708,7 +708,7 @@ class DqnTracker:
             # the box reported: the refiner's reading of the target's edges around the tracker's own box, from
             # which the tracker goes on (fed back, the refiner shrank the box onto a car's visible part under a
             # tree crown, and re-detection then searched for a car that small)
-            from agent.refiner import refine
+            from skytrack.agent.refiner import refine
 
             out = self._bounded(refine(self.refiner, frame, box, self.code0, REFINE_SHIFT, REFINE_SIZE))
         peak = cues.norm / self.mean_peak if self.mean_peak else 1.0

@@ -24,7 +24,7 @@ from typing import Protocol
 import cv2
 import numpy as np
 
-from agent import WEIGHTS_DIR
+from skytrack.agent import WEIGHTS_DIR
 
 CLASSES = ("car", "pedestrian")
 INPUT_W, INPUT_H = 320, 240

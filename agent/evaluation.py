@@ -16,9 +16,9 @@ from typing import Callable
 
 import numpy as np
 
-from agent import metrics
-from agent.datasets import Sequence
-from agent.trackers import Tracker
+from skytrack.agent import metrics
+from skytrack.agent.datasets import Sequence
+from skytrack.agent.trackers import Tracker
 
 
 @dataclass

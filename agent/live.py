@@ -31,11 +31,11 @@ os.environ.setdefault("MAVLINK20", "1")
 from pymavlink import mavutil  # noqa: E402
 from pymavlink.dialects.v20 import common as M  # noqa: E402
 
-from agent.flight import Telemetry, VelocityCommand  # noqa: E402
-from agent.policies import FLIGHT_WEIGHTS, DqnPolicy, PidVisualServo, require_weights  # noqa: E402
-from agent.trackers import make_tracker  # noqa: E402
-from skytrack import wire  # noqa: E402
-from skytrack.zenoh_io import ZenohConfig, open_session  # noqa: E402
+from skytrack.agent.flight import Telemetry, VelocityCommand  # noqa: E402
+from skytrack.agent.policies import FLIGHT_WEIGHTS, DqnPolicy, PidVisualServo, require_weights  # noqa: E402
+from skytrack.agent.trackers import make_tracker  # noqa: E402
+from skytrack.ground import wire  # noqa: E402
+from skytrack.ground.zenoh_io import ZenohConfig, open_session  # noqa: E402
 
 log = logging.getLogger("skytrack.agent")
 PX4_OFFBOARD = 6
@@ -80,7 +80,7 @@ class LiveAgent:
         self.conn = self._connect()
         self.detector = None
         if config.detector != "none":
-            from agent.detector import make_detector
+            from skytrack.agent.detector import make_detector
 
             self.detector = make_detector(None if config.detector == "sim" else Path(config.detector))
         if config.auto_acquire is not None and self.detector is None:
@@ -254,7 +254,7 @@ class LiveAgent:
             box = (x0 * w, y0 * h, (x1 - x0) * w, (y1 - y0) * h)
             if self._point is not None and self.detector is not None:
                 # a point: the detection under it gives the box (else the point's square)
-                from agent.detector import nearest
+                from skytrack.agent.detector import nearest
 
                 px, py, r = self._point
                 found = nearest(self.detector.detect(image), (px * w, py * h), max_distance=max(2 * r * w, 40.0))
@@ -292,7 +292,7 @@ class LiveAgent:
 
     def _maybe_auto_acquire(self, image) -> None:
         """Hovering (armed, Hold, airborne) and asked to acquire by itself: the nearest target of the class."""
-        from agent.detector import nearest
+        from skytrack.agent.detector import nearest
 
         now = time.monotonic()
         hovering = self._armed and self.mode == PX4_HOLD and self.telemetry.altitude_m > 3.0

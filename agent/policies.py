@@ -9,8 +9,8 @@ from pathlib import Path
 
 import numpy as np
 
-from agent import WEIGHTS_DIR
-from agent.flight import MAX_XY, MAX_YAW_RATE, Box, FlightAction, ObservationBuilder, Telemetry, VelocityCommand
+from skytrack.agent import WEIGHTS_DIR
+from skytrack.agent.flight import MAX_XY, MAX_YAW_RATE, Box, FlightAction, ObservationBuilder, Telemetry, VelocityCommand
 
 
 class PidVisualServo:
@@ -96,7 +96,7 @@ class DqnPolicy:
     def __init__(self, width: int, height: int, weights: Path = FLIGHT_WEIGHTS) -> None:
         import torch
 
-        from agent.qnet import RecurrentQNetwork
+        from skytrack.agent.qnet import RecurrentQNetwork
 
         require_weights(weights)
         self.net = RecurrentQNetwork(ObservationBuilder.SIZE, len(FlightAction))

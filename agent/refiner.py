@@ -30,7 +30,7 @@ from pathlib import Path
 
 import numpy as np
 
-from agent import WEIGHTS_DIR
+from skytrack.agent import WEIGHTS_DIR
 
 INPUT = 48
 CONTEXT = 2.5
@@ -47,7 +47,7 @@ WEIGHTS = WEIGHTS_DIR / "refiner.npz"
 
 def crop_for(frame: np.ndarray, box: np.ndarray) -> np.ndarray:
     """The refiner's input for a box (x, y, w, h): CONTEXT times the box per axis, INPUT x INPUT BGR uint8."""
-    from agent.boxdqn import crop
+    from skytrack.agent.boxdqn import crop
 
     x, y, w, h = box
     return crop(frame, x + w / 2, y + h / 2, w * CONTEXT, h * CONTEXT, INPUT)
@@ -92,7 +92,7 @@ def refine(net: "NumpyRefiner", frame: np.ndarray, box: np.ndarray, code0: np.nd
 def check(net: "NumpyRefiner", frame: np.ndarray, box: np.ndarray) -> tuple[float, np.ndarray]:
     """How well the refiner reads this target: the mean IoU with `box` of CHECK_STARTS boxes around it (the
     same ones on every call) after one refinement; and its answer on `box` itself (refine's `code0`)."""
-    from agent.metrics import rect_iou
+    from skytrack.agent.metrics import rect_iou
 
     code0 = net(crop_for(frame, box))
     rng = np.random.default_rng(0)

@@ -101,7 +101,7 @@ NAMES = OWN + PEERS
 def make_tracker(name: str, nanotrack_dir: Path | None = None) -> Tracker:
     """A tracker by its command-line name."""
     if name in OWN:
-        from agent import boxdqn
+        from skytrack.agent import boxdqn
 
         scale = name.endswith("-scale")
         refine = not (scale or name.endswith("-norefine"))

@@ -6,7 +6,7 @@ script prints the progress the autopilot reports (MISSION_CURRENT /
 MISSION_ITEM_REACHED through MAVSDK's mission plugin), then commands RTL and
 waits for the landing and the automatic disarm.
 
-    python -m scripts.mission --altitude 15 --side 30
+    python -m skytrack.scripts.mission --altitude 15 --side 30
 """
 
 from __future__ import annotations
@@ -20,7 +20,7 @@ from mavsdk.asyncio.plugins.action import ActionAsync
 from mavsdk.asyncio.plugins.mission import MissionAsync, MissionItem, MissionPlan
 from mavsdk.asyncio.plugins.telemetry import TelemetryAsync
 
-from scripts.common import DEFAULT_ADDRESS, Watch, connect, print_figures, wait_healthy
+from skytrack.scripts.common import DEFAULT_ADDRESS, Watch, connect, print_figures, wait_healthy
 
 EARTH_RADIUS_M = 6_371_000.0
 

@@ -6,7 +6,7 @@ connect, wait for health, arm, take off, send one setpoint before starting
 offboard, fly two legs in the NED frame and two in the body frame, stop
 offboard (the vehicle holds), land and wait for the automatic disarm.
 
-    python -m scripts.offboard_square --address udpin://0.0.0.0:14540
+    python -m skytrack.scripts.offboard_square --address udpin://0.0.0.0:14540
 """
 
 from __future__ import annotations
@@ -20,7 +20,7 @@ from mavsdk.asyncio.plugins.action import ActionAsync
 from mavsdk.asyncio.plugins.offboard import OffboardAsync, OffboardError, VelocityBodyYawspeed, VelocityNedYaw
 from mavsdk.asyncio.plugins.telemetry import TelemetryAsync
 
-from scripts.common import DEFAULT_ADDRESS, Watch, connect, land_and_disarm, print_figures, wait_healthy
+from skytrack.scripts.common import DEFAULT_ADDRESS, Watch, connect, land_and_disarm, print_figures, wait_healthy
 
 
 async def run(address: str = DEFAULT_ADDRESS, altitude_m: float = 10.0, side_m: float = 10.0, speed_mps: float = 2.0) -> dict:

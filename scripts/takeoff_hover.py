@@ -1,8 +1,8 @@
 #!/usr/bin/env python3
 """Take off, hover, and land (or stay up): MAVSDK's `takeoff_and_land.py` with figures.
 
-    python -m scripts.takeoff_hover --altitude 20 --hover 10
-    python -m scripts.takeoff_hover --altitude 20 --hover 2 --no-land   # leave it hovering for the next script
+    python -m skytrack.scripts.takeoff_hover --altitude 20 --hover 10
+    python -m skytrack.scripts.takeoff_hover --altitude 20 --hover 2 --no-land   # leave it hovering for the next script
 """
 
 from __future__ import annotations
@@ -15,7 +15,7 @@ import time
 from mavsdk.asyncio.plugins.action import ActionAsync
 from mavsdk.asyncio.plugins.telemetry import TelemetryAsync
 
-from scripts.common import DEFAULT_ADDRESS, Watch, connect, land_and_disarm, print_figures, take_off, wait_healthy
+from skytrack.scripts.common import DEFAULT_ADDRESS, Watch, connect, land_and_disarm, print_figures, take_off, wait_healthy
 
 
 async def run(address: str = DEFAULT_ADDRESS, altitude_m: float = 10.0, hover_s: float = 10.0, land: bool = True) -> dict:

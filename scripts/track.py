@@ -10,8 +10,8 @@ OFFBOARD and flies; this script prints the tracking status it reports
 (CAMERA_TRACKING_IMAGE_STATUS) and the vehicle's mode once a second, then
 stops tracking, waits for the agent to let go, and lands.
 
-    python -m scripts.track --rect 0.45,0.30,0.55,0.40 --seconds 60
-    python -m scripts.track --point 0.5,0.4 --address udpout://localhost:14580
+    python -m skytrack.scripts.track --rect 0.45,0.30,0.55,0.40 --seconds 60
+    python -m skytrack.scripts.track --point 0.5,0.4 --address udpout://localhost:14580
 """
 
 from __future__ import annotations
@@ -27,7 +27,7 @@ from mavsdk.asyncio.plugins.camera import CameraAsync, CameraError
 from mavsdk.asyncio.plugins.mavlink_direct import MavlinkDirectAsync
 from mavsdk.asyncio.plugins.telemetry import TelemetryAsync
 
-from scripts.common import DEFAULT_ADDRESS, Watch, connect, land_and_disarm, print_figures, take_off, wait_healthy
+from skytrack.scripts.common import DEFAULT_ADDRESS, Watch, connect, land_and_disarm, print_figures, take_off, wait_healthy
 
 CAMERA_COMPONENT = 100  # MAV_COMP_ID_CAMERA: where `skytrack agent` listens
 TRACKING_ACTIVE = 1  # CAMERA_TRACKING_STATUS_FLAGS_ACTIVE

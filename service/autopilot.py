@@ -16,18 +16,18 @@ from collections import deque
 from dataclasses import dataclass, replace
 from enum import IntEnum
 
-from service.control import (
+from skytrack.service.control import (
     NAN,
     ControlGains,
     MulticopterController,
     TrajectorySetpoint,
     esc_from_thrust,
 )
-from service.mission import Cmd, Frame, MissionItem, MissionType
-from service.modes import FlightMode
-from service.params import ParamStore
-from sim.geometry import LocalFrame, Vec3, wrap_pi
-from sim.vehicle import VehicleState
+from skytrack.service.mission import Cmd, Frame, MissionItem, MissionType
+from skytrack.service.modes import FlightMode
+from skytrack.service.params import ParamStore
+from skytrack.sim.geometry import LocalFrame, Vec3, wrap_pi
+from skytrack.sim.vehicle import VehicleState
 
 FORCE_MAGIC = 21196  # MAV_CMD_COMPONENT_ARM_DISARM param2 that forces (dis)arming
 MANUAL_TIMEOUT_US = 500_000

@@ -13,10 +13,10 @@ import time
 from contextlib import closing
 from pathlib import Path
 
-from service.autopilot import OffboardFrame, OffboardSetpoint
-from service.config import SitlConfig
-from service.modes import FlightMode
-from service.sitl import Sitl
+from skytrack.service.autopilot import OffboardFrame, OffboardSetpoint
+from skytrack.service.config import SitlConfig
+from skytrack.service.modes import FlightMode
+from skytrack.service.sitl import Sitl
 
 
 def realtime_factor(seconds: float = 60.0) -> dict[str, float]:
@@ -49,9 +49,9 @@ def render_rate(frames: int = 600, scenario: str = "car-turns", noise: bool = Tr
     """
     import cv2
 
-    from sim.camera import Gimbal, Renderer
-    from sim.scenario import load_scenario
-    from sim.world import World
+    from skytrack.sim.camera import Gimbal, Renderer
+    from skytrack.sim.scenario import load_scenario
+    from skytrack.sim.world import World
 
     os.sched_setaffinity(0, {min(os.sched_getaffinity(0))})
     cv2.setNumThreads(1)

@@ -11,8 +11,8 @@ from typing import Any
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 from pydantic_settings import BaseSettings, PydanticBaseSettingsSource, SettingsConfigDict, TomlConfigSettingsSource
 
-from sim.config import VehicleConfig
-from skytrack.zenoh_io import DEFAULT_ENDPOINT, ZenohConfig
+from skytrack.sim.config import VehicleConfig
+from skytrack.ground.zenoh_io import DEFAULT_ENDPOINT, ZenohConfig
 
 
 class _Model(BaseModel):

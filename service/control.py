@@ -10,8 +10,8 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-from service.params import ParamStore
-from sim.geometry import (
+from skytrack.service.params import ParamStore
+from skytrack.sim.geometry import (
     Quat,
     Vec3,
     quat_between,
@@ -22,7 +22,7 @@ from sim.geometry import (
     quat_normalized,
     quat_rotate,
 )
-from sim.vehicle import VehicleState
+from skytrack.sim.vehicle import VehicleState
 
 G = 9.80665
 NAN = float("nan")

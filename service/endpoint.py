@@ -23,7 +23,7 @@ from pathlib import Path
 
 from pymavlink.dialects.v20 import common as mavlink
 
-from service.autopilot import (
+from skytrack.service.autopilot import (
     FORCE_MAGIC,
     Autopilot,
     CommandResult,
@@ -32,14 +32,14 @@ from service.autopilot import (
     OffboardSetpointError,
     Severity,
 )
-from service.config import MavlinkConfig, TelemetryConfig
-from service.links import Peer, TcpServer, UdpLink
-from service.mission import MAX_ITEMS, MissionItem, MissionResult, MissionType, validate_item
-from service.modes import FlightMode, MainMode
-from service.params import ParamError, ParamType, decode_bytewise, encode_bytewise
-from sim.camera import Gimbal
-from sim.geometry import quat_from_euler
-from sim.vehicle import VehicleState
+from skytrack.service.config import MavlinkConfig, TelemetryConfig
+from skytrack.service.links import Peer, TcpServer, UdpLink
+from skytrack.service.mission import MAX_ITEMS, MissionItem, MissionResult, MissionType, validate_item
+from skytrack.service.modes import FlightMode, MainMode
+from skytrack.service.params import ParamError, ParamType, decode_bytewise, encode_bytewise
+from skytrack.sim.camera import Gimbal
+from skytrack.sim.geometry import quat_from_euler
+from skytrack.sim.vehicle import VehicleState
 
 log = logging.getLogger("skytrack.mavlink")
 M = mavlink

@@ -18,15 +18,15 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from service.autopilot import Autopilot
-from service.config import SitlConfig
-from service.endpoint import MavlinkEndpoint
-from service.params import ParamStore
-from sim.camera import CameraPose, Gimbal, Renderer, TargetTruth
-from sim.clock import SimClock
-from sim.scenario import Scenario, load_scenario
-from sim.vehicle import Multicopter
-from sim.world import World
+from skytrack.service.autopilot import Autopilot
+from skytrack.service.config import SitlConfig
+from skytrack.service.endpoint import MavlinkEndpoint
+from skytrack.service.params import ParamStore
+from skytrack.sim.camera import CameraPose, Gimbal, Renderer, TargetTruth
+from skytrack.sim.clock import SimClock
+from skytrack.sim.scenario import Scenario, load_scenario
+from skytrack.sim.vehicle import Multicopter
+from skytrack.sim.world import World
 
 log = logging.getLogger("skytrack.sitl")
 MAX_CATCHUP_STEPS = 50  # if the host stalls, slow down rather than lurch
@@ -75,7 +75,7 @@ class Sitl:
             if with_zenoh is None:
                 with_zenoh = with_mavlink
             if with_zenoh:
-                from sim.publisher import FramePublisher
+                from skytrack.sim.publisher import FramePublisher
 
                 self.publisher = FramePublisher(
                     config.zenoh, self.renderer.k, self.scenario.camera.rate_hz, config.vehicle_name,

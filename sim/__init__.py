@@ -5,9 +5,9 @@ sensor noise, stepped by a seeded clock. It knows nothing of MAVLink; the
 autopilot in `service` drives it through its ESC inputs.
 """
 
-from sim.clock import SimClock
-from sim.config import BatteryConfig, NoiseConfig, VehicleConfig, WindConfig
-from sim.vehicle import Multicopter, VehicleState
+from skytrack.sim.clock import SimClock
+from skytrack.sim.config import BatteryConfig, NoiseConfig, VehicleConfig, WindConfig
+from skytrack.sim.vehicle import Multicopter, VehicleState
 
 __all__ = [
     "BatteryConfig",

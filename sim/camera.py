@@ -22,9 +22,9 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
-from sim.geometry import Quat
-from sim.scenario import CameraConfig, LightingSpec
-from sim.world import Box, City, TargetState
+from skytrack.sim.geometry import Quat
+from skytrack.sim.scenario import CameraConfig, LightingSpec
+from skytrack.sim.world import Box, City, TargetState
 
 NEAR = 0.5
 SHIFT = 4  # sub-pixel bits for cv2 polygon drawing

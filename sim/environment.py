@@ -6,7 +6,7 @@ import math
 
 import numpy as np
 
-from sim.config import BatteryConfig, WindConfig
+from skytrack.sim.config import BatteryConfig, WindConfig
 
 HP_TO_W = 745.699872
 

@@ -14,9 +14,9 @@ from dataclasses import asdict
 import cv2
 import numpy as np
 
-from sim.camera import CameraPose, Intrinsics, TargetTruth
-from skytrack import wire
-from skytrack.zenoh_io import ZenohConfig, open_session
+from skytrack.sim.camera import CameraPose, Intrinsics, TargetTruth
+from skytrack.ground import wire
+from skytrack.ground.zenoh_io import ZenohConfig, open_session
 
 
 class FramePublisher:

@@ -42,7 +42,7 @@ from typing import Literal
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
-from sim.config import NoiseConfig, WindConfig
+from skytrack.sim.config import NoiseConfig, WindConfig
 
 BUILTIN_DIR = Path(__file__).with_name("scenarios")
 

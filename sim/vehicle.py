@@ -16,9 +16,9 @@ from dataclasses import dataclass
 import jsbsim
 import numpy as np
 
-from sim.config import VehicleConfig
-from sim.environment import HP_TO_W, Battery, Wind
-from sim.geometry import LocalFrame, Quat, quat_from_euler, wrap_pi
+from skytrack.sim.config import VehicleConfig
+from skytrack.sim.environment import HP_TO_W, Battery, Wind
+from skytrack.sim.geometry import LocalFrame, Quat, quat_from_euler, wrap_pi
 
 FT = 0.3048
 ESC_PROPERTIES = ("fcs/cmdFR_ext_nd", "fcs/cmdAL_ext_nd", "fcs/cmdFL_ext_nd", "fcs/cmdAR_ext_nd")

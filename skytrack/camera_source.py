@@ -23,9 +23,9 @@ from pathlib import Path
 
 import cv2
 
-from sim.camera import Intrinsics
-from sim.publisher import FramePublisher
-from skytrack.zenoh_io import ZenohConfig
+from skytrack.sim.camera import Intrinsics
+from skytrack.sim.publisher import FramePublisher
+from skytrack.ground.zenoh_io import ZenohConfig
 
 log = logging.getLogger("skytrack.camera")
 LIVE_PREFIXES = ("rtsp://", "rtsps://", "http://", "https://", "udp://", "tcp://")

@@ -25,7 +25,7 @@ import typer
 from pydantic import ValidationError
 from rich.console import Console
 
-from agent import WEIGHTS_DIR
+from skytrack.agent import WEIGHTS_DIR
 
 app = typer.Typer(add_completion=False, no_args_is_help=True, help=__doc__.splitlines()[0])
 console = Console(stderr=True, soft_wrap=True)
@@ -38,7 +38,7 @@ def _fail(message: str) -> None:
 
 def _require_tracker(name: str) -> None:
     """Refuse an unknown tracking unit before any process or flight starts."""
-    from agent.trackers import TrackerError, make_tracker
+    from skytrack.agent.trackers import TrackerError, make_tracker
 
     try:
         make_tracker(name)
@@ -48,8 +48,8 @@ def _require_tracker(name: str) -> None:
 
 def _require_training_env(scenarios: list[str], setup: str, expert: str | None = None) -> None:
     """Refuse unknown scenarios (or ones without a primary target), set-ups and experts before any actor starts."""
-    from agent.training.env import EnvConfig, TrackingEnv
-    from sim.scenario import ScenarioError
+    from skytrack.training.env import EnvConfig, TrackingEnv
+    from skytrack.sim.scenario import ScenarioError
 
     try:
         TrackingEnv(EnvConfig(scenario=tuple(scenarios), setup=setup, expert=expert)).close()
@@ -93,8 +93,8 @@ def sitl(
     Also configurable through SKYTRACK_* environment variables (nested with __,
     for example SKYTRACK_VEHICLE__WIND__NORTH_MPS=3).
     """
-    from service.config import SitlConfig
-    from service.sitl import Sitl
+    from skytrack.service.config import SitlConfig
+    from skytrack.service.sitl import Sitl
 
     logging.basicConfig(level=logging.DEBUG if verbose else logging.INFO, format="%(name)s: %(message)s")
     try:
@@ -126,7 +126,7 @@ def sitl(
         )
     except (ValidationError, FileNotFoundError, ValueError) as exc:
         _fail(f"bad configuration: {exc}")
-    from sim.scenario import ScenarioError
+    from skytrack.sim.scenario import ScenarioError
 
     try:
         sim = Sitl(cfg)
@@ -165,7 +165,7 @@ def demo(
 
         if policy not in ("dqn", "pid"):
             _fail(f"unknown policy {policy!r}: dqn or pid")
-        from agent.policies import default_tracker
+        from skytrack.agent.policies import default_tracker
 
         tracker = tracker or default_tracker(policy)
         console.print(f"skytrack demo: SITL (car-follow), agent ({tracker}, {policy}) and viewer (http://127.0.0.1:{viewer_port}/); "
@@ -182,7 +182,7 @@ def demo(
 
 
 def _demo_square(run_dir: Path) -> dict:
-    from scripts.offboard_square import run as fly_square
+    from skytrack.scripts.offboard_square import run as fly_square
 
     cmd = [sys.executable, "-m", "skytrack", "sitl", "--run-dir", str(run_dir), "--params-file", str(run_dir / "params.json")]
     proc = subprocess.Popen(cmd, env={**os.environ, "PYTHONUNBUFFERED": "1"})
@@ -210,7 +210,7 @@ ZENOH_MULTICAST = typer.Option(False, "--multicast-scouting/--no-multicast-scout
 
 
 def _zenoh(mode, connect, listen, multicast_scouting):
-    from skytrack.zenoh_io import DEFAULT_ENDPOINT, ZenohConfig
+    from skytrack.ground.zenoh_io import DEFAULT_ENDPOINT, ZenohConfig
 
     if not connect and not listen and not multicast_scouting:
         connect = [DEFAULT_ENDPOINT]  # where `skytrack sitl` listens by default
@@ -260,7 +260,7 @@ def camera(
 ) -> None:
     """Publish a real camera's frames on the simulator's Zenoh keys (the agent and viewer take them unchanged)."""
     from skytrack.camera_source import CameraSource, CameraSourceError, run
-    from skytrack.zenoh_io import DEFAULT_ENDPOINT
+    from skytrack.ground.zenoh_io import DEFAULT_ENDPOINT
 
     logging.basicConfig(level=logging.INFO, format="%(name)s: %(message)s")
     zc = _zenoh(zenoh_mode, zenoh_connect, zenoh_listen or ([] if zenoh_connect else [DEFAULT_ENDPOINT]), multicast_scouting)
@@ -309,9 +309,9 @@ def eval_tracker(
     from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
     from rich.table import Table
 
-    from agent.datasets import DatasetError, load_sequences
-    from agent.evaluation import aggregate, machine, plot, run_sequence, write_json
-    from agent.trackers import TrackerError, make_tracker
+    from skytrack.agent.datasets import DatasetError, load_sequences
+    from skytrack.agent.evaluation import aggregate, machine, plot, run_sequence, write_json
+    from skytrack.agent.trackers import TrackerError, make_tracker
 
     try:
         sequences = load_sequences(data, sequence)
@@ -357,8 +357,8 @@ def eval_detector(
     """AP50, recall and precision per class of a detector on held-out simulator scenes."""
     import time as _time
 
-    from agent.detector import DetectorError, OnnxDetector, SimDetector
-    from agent.training.detector import evaluate, held_out_scenes
+    from skytrack.agent.detector import DetectorError, OnnxDetector, SimDetector
+    from skytrack.training.detector import evaluate, held_out_scenes
 
     try:
         det = OnnxDetector(onnx, threshold=0.05) if onnx else SimDetector(weights, threshold=0.05)
@@ -393,17 +393,17 @@ def eval_closed_loop(
     """Fly a policy in closed loop (lockstep, in process) and measure how well it keeps the target in view."""
     from rich.progress import Progress
 
-    from agent.training.closed_loop import POLICIES, plot_traces, run_episode, summarise
-    from sim.scenario import ScenarioError, builtin_names, load_scenario
+    from skytrack.training.closed_loop import POLICIES, plot_traces, run_episode, summarise
+    from skytrack.sim.scenario import ScenarioError, builtin_names, load_scenario
 
     if policy not in POLICIES:
         _fail(f"unknown policy {policy!r}; known: {', '.join(POLICIES)}")
-    from agent.policies import default_tracker
+    from skytrack.agent.policies import default_tracker
 
     tracker = tracker or default_tracker(policy)
     _require_tracker(tracker)
     if policy == "dqn":
-        from agent.policies import require_weights
+        from skytrack.agent.policies import require_weights
 
         try:
             require_weights(weights)
@@ -475,8 +475,8 @@ def agent(
     duration: Optional[float] = typer.Option(None, help="Stop after this many seconds."),
 ) -> None:
     """The companion computer: track what a ground station selects and fly to keep it in view."""
-    from agent.live import AgentConfig, LiveAgent
-    from agent.policies import default_tracker
+    from skytrack.agent.live import AgentConfig, LiveAgent
+    from skytrack.agent.policies import default_tracker
 
     tracker = tracker or default_tracker(policy)
     logging.basicConfig(level=logging.INFO, format="%(name)s: %(message)s")
@@ -538,7 +538,7 @@ def train_detector(
 
     The shipped agent/weights/detector.pt was made by this command with its defaults.
     """
-    from agent.training.detector import train as train_det
+    from skytrack.training.detector import train as train_det
 
     report = train_det(images=images, epochs=epochs, eval_images=eval_images, seed=seed, out=out,
                        progress=lambda line: console.print(line))
@@ -567,8 +567,8 @@ def train_tracker(
 
     See the README for how the shipped agent/weights/tracker_dqn.npz was made.
     """
-    from agent.training.tracker import TrackerArgs
-    from agent.training.tracker import train as train_trk
+    from skytrack.training.tracker import TrackerArgs
+    from skytrack.training.tracker import train as train_trk
 
     report = train_trk(TrackerArgs(pretrain_sequences=pretrain_sequences, rl_sequences=rl_sequences,
                                    test_sequences=test_sequences, frames=frames, epochs=epochs, seed=seed, out=out,
@@ -592,7 +592,7 @@ def train_refiner(
 
     See the README for how the shipped agent/weights/refiner.npz was made.
     """
-    from agent.training.refiner import train as train_ref
+    from skytrack.training.refiner import train as train_ref
 
     report = train_ref(sequences=sequences, test_sequences=test_sequences, frames=frames, epochs=epochs, seed=seed,
                        out=out, progress=lambda line: console.print(line))
@@ -614,7 +614,7 @@ def make_sequences(
     import cv2
     import numpy as np
 
-    from agent.training.tracker import SequenceMaker
+    from skytrack.training.tracker import SequenceMaker
 
     maker = SequenceMaker(seed, loose)
     for _ in range(count):
@@ -657,7 +657,7 @@ def train(
     end_e: float = typer.Option(0.05, min=0.0, max=1.0, help="Epsilon at the end of the schedule."),
 ) -> None:
     """Train the flight policy with deep Q-learning in the lockstep simulator (see agent/training/dqn.py)."""
-    from agent.training.dqn import Args, train as run_training
+    from skytrack.training.dqn import Args, train as run_training
 
     if resume is not None and not resume.is_file():
         _fail(f"checkpoint {resume} does not exist")
@@ -694,7 +694,7 @@ def bench_lockstep(
     repeats: int = typer.Option(3, help="Runs; the best is reported."),
 ) -> None:
     """Lockstep real-time factor of physics + autopilot (no camera, no MAVLink), on one core."""
-    from service.bench import realtime_factor
+    from skytrack.service.bench import realtime_factor
 
     results = [realtime_factor(seconds) for _ in range(repeats)]
     best = max(results, key=lambda r: r["realtime_factor"])
@@ -720,7 +720,7 @@ def bench_train(
     without any."""
     import tempfile
 
-    from agent.training.dqn import Args, train as run_training
+    from skytrack.training.dqn import Args, train as run_training
 
     _require_tracker(tracker)
     _require_training_env(scenario, setup)
@@ -741,7 +741,7 @@ def bench_render(
     scenario: str = typer.Option("car-turns", help="Scenario to render."),
 ) -> None:
     """Camera render rate on one core, with and without pixel noise."""
-    from service.bench import render_rate
+    from skytrack.service.bench import render_rate
 
     for noise in (True, False):
         r = render_rate(frames, scenario, noise)
@@ -752,7 +752,7 @@ def bench_render(
 @bench_app.command("latency")
 def bench_latency(seconds: float = typer.Option(20.0, help="Seconds to measure.")) -> None:
     """Publish-to-receive latency of 640x480 frames across processes over Zenoh on loopback."""
-    from service.bench import zenoh_latency
+    from skytrack.service.bench import zenoh_latency
 
     r = zenoh_latency(seconds)
     print(f"zenoh 640x480 BGR frames, SITL -> probe process: p50 {r['latency_ms_p50']:.2f} ms, "
@@ -763,7 +763,7 @@ def bench_latency(seconds: float = typer.Option(20.0, help="Seconds to measure."
 @bench_app.command("cpu")
 def bench_cpu(seconds: float = typer.Option(20.0, help="Seconds to measure.")) -> None:
     """CPU load of `skytrack sitl` in real time with the camera at 30 Hz and subscribers attached."""
-    from service.bench import sitl_cpu
+    from skytrack.service.bench import sitl_cpu
 
     for viewer in (False, True):
         r = sitl_cpu(seconds, with_viewer=viewer)

@@ -21,10 +21,10 @@ import threading
 import time
 from pathlib import Path
 
-from scripts.takeoff_hover import run as takeoff_hover
-from scripts.track import run as track
+from skytrack.scripts.takeoff_hover import run as takeoff_hover
+from skytrack.scripts.track import run as track
 from skytrack.truth import TruthWatch
-from skytrack.zenoh_io import DEFAULT_ENDPOINT
+from skytrack.ground.zenoh_io import DEFAULT_ENDPOINT
 
 ALTITUDE_M = {"pid": 20.0, "dqn": 25.0}  # the flight DQN holds the 25 m it was trained at
 

@@ -14,8 +14,8 @@ import time
 
 import numpy as np
 
-from skytrack import wire
-from skytrack.zenoh_io import ZenohConfig, open_session
+from skytrack.ground import wire
+from skytrack.ground.zenoh_io import ZenohConfig, open_session
 
 
 def probe(zenoh: ZenohConfig, seconds: float, vehicle: str = "vehicle1", stall_s: float = 0.0,

@@ -12,8 +12,8 @@ import time
 
 import zenoh
 
-from skytrack import wire
-from skytrack.zenoh_io import ZenohConfig
+from skytrack.ground import wire
+from skytrack.ground.zenoh_io import ZenohConfig
 
 IN_VIEW = 0.2  # visible fraction above which the target counts as in view
 

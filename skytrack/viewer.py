@@ -20,8 +20,8 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from skytrack import wire
-from skytrack.zenoh_io import ZenohConfig, open_session
+from skytrack.ground import wire
+from skytrack.ground.zenoh_io import ZenohConfig, open_session
 
 PAGE = """<!doctype html>
 <html><head><meta charset="utf-8"><title>skytrack view</title>

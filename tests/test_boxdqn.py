@@ -11,13 +11,13 @@ import numpy as np
 import pytest
 import torch
 
-from agent import boxdqn
-from agent.datasets import load_sequences
-from agent.evaluation import run_sequence
-from agent.qnet import RecurrentQNetwork
-from agent.trackers import make_tracker
-from agent.boxdqn import expert_action
-from agent.training.tracker import TrackerArgs, train
+from skytrack.agent import boxdqn
+from skytrack.agent.datasets import load_sequences
+from skytrack.agent.evaluation import run_sequence
+from skytrack.agent.qnet import RecurrentQNetwork
+from skytrack.agent.trackers import make_tracker
+from skytrack.agent.boxdqn import expert_action
+from skytrack.training.tracker import TrackerArgs, train
 
 
 def test_actions_move_by_fractions_of_the_box_and_scale_about_its_centre():
@@ -89,7 +89,7 @@ def test_tracker_follows_a_moving_target(name):
 
 
 def boxdqn_iou(a, b):
-    from agent.metrics import rect_iou
+    from skytrack.agent.metrics import rect_iou
 
     return float(rect_iou(np.array([a]), np.array([b]))[0])
 
@@ -219,7 +219,7 @@ def test_make_sequences_writes_an_otb_folder_that_evaluates(tmp_path):
 
 
 def test_margin_loss_is_zero_only_when_the_expert_leads_by_the_margin():
-    from agent.training.dqn import MARGIN, margin_loss
+    from skytrack.training.dqn import MARGIN, margin_loss
 
     class Fixed(torch.nn.Module):
         def __init__(self, q):
@@ -250,7 +250,7 @@ def test_q_learning_from_pretrained_weights(tmp_path):
 
 
 def test_rendered_sequences_are_labelled_distinct_and_seeded():
-    from agent.training.tracker import SequenceMaker
+    from skytrack.training.tracker import SequenceMaker
 
     a, b = SequenceMaker(3), SequenceMaker(3)
     first, second = a.sequence(4), a.sequence(4)
@@ -262,7 +262,7 @@ def test_rendered_sequences_are_labelled_distinct_and_seeded():
 
 
 def test_loose_annotation_grows_boxes_about_the_same_centre():
-    from agent.training.tracker import SequenceMaker
+    from skytrack.training.tracker import SequenceMaker
 
     tight, loose = SequenceMaker(5, loose=1.0).sequence(4), SequenceMaker(5, loose=1.4).sequence(4)
     assert np.array_equal(tight.images[2], loose.images[2])  # the same frames, only the boxes differ

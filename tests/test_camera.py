@@ -8,9 +8,9 @@ import cv2
 import numpy as np
 import pytest
 
-from sim.camera import Gimbal, Renderer
-from sim.scenario import CameraConfig, LightingSpec, Scenario, ScenarioError, TargetSpec, WorldSpec, load_scenario
-from sim.world import World
+from skytrack.sim.camera import Gimbal, Renderer
+from skytrack.sim.scenario import CameraConfig, LightingSpec, Scenario, ScenarioError, TargetSpec, WorldSpec, load_scenario
+from skytrack.sim.world import World
 
 
 def _bare_scenario(**target) -> Scenario:
@@ -58,7 +58,7 @@ def test_truth_box_agrees_with_rendered_pixels(pitch, offset_n, alt):
 def test_occlusion_by_a_tree_gives_the_visible_fraction():
     sc = _bare_scenario()
     world = World(sc)
-    from sim.world import Tree
+    from skytrack.sim.world import Tree
 
     world.city.trees[:] = [Tree(0.0, 3.0, 5.0, 2.0, (30, 90, 30))]
     r = Renderer(world.city, sc.lighting, sc.camera, sc.seed)
@@ -105,7 +105,7 @@ def test_same_seed_same_frames(name):
 
 
 def test_builtin_scenarios_load_and_move():
-    from sim.scenario import builtin_names
+    from skytrack.sim.scenario import builtin_names
 
     names = builtin_names()
     assert {"car-straight", "car-turns", "pedestrian-walk", "under-trees", "look-alikes", "car-follow"} <= set(names)
@@ -134,8 +134,8 @@ def test_targets_move_continuously_and_cars_keep_to_their_lanes():
     """No target jumps between world steps (cars once teleported across a junction when they turned), and a
     road car's centre is always on a right-hand lane line, or crossing a junction between two (or turning round at
     the end of a road to the city's edge)."""
-    from sim.scenario import builtin_names
-    from sim.world import LANE_OFFSET
+    from skytrack.sim.scenario import builtin_names
+    from skytrack.sim.world import LANE_OFFSET
 
     dt = 0.02
     for name in builtin_names():

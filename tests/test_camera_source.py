@@ -11,8 +11,8 @@ import cv2
 import numpy as np
 import zenoh
 
-from skytrack import wire
-from skytrack.zenoh_io import ZenohConfig
+from skytrack.ground import wire
+from skytrack.ground.zenoh_io import ZenohConfig
 from tests.conftest import REPO, free_tcp_port
 
 

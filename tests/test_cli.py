@@ -7,7 +7,7 @@ import sys
 
 from typer.testing import CliRunner
 
-from service.config import SitlConfig
+from skytrack.service.config import SitlConfig
 from skytrack.cli import app
 
 runner = CliRunner()

@@ -8,8 +8,8 @@ from __future__ import annotations
 
 import math
 
-from service.autopilot import OffboardFrame, OffboardSetpoint
-from service.modes import FlightMode
+from skytrack.service.autopilot import OffboardFrame, OffboardSetpoint
+from skytrack.service.modes import FlightMode
 from tests.conftest import lockstep_sitl
 
 
@@ -98,7 +98,7 @@ def test_offboard_position_and_offset_frames():
 
 def test_a_vehicle_started_in_the_air_holds_there_armed():
     """VehicleConfig.start_altitude_m (training resets): armed, flying, holding its start point from the first step."""
-    from sim.config import VehicleConfig
+    from skytrack.sim.config import VehicleConfig
 
     sim = lockstep_sitl(vehicle=VehicleConfig(start_altitude_m=25.0, start_north_m=12.0, home_heading_deg=40.0))
     ap = sim.autopilot

@@ -5,9 +5,9 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from agent.detector import (CLASSES, INPUT_H, INPUT_W, STRIDE, WEIGHTS, Detection, DetectorError, OnnxDetector,
+from skytrack.agent.detector import (CLASSES, INPUT_H, INPUT_W, STRIDE, WEIGHTS, Detection, DetectorError, OnnxDetector,
                             SimDetector, decode, export_onnx, nearest)
-from agent.training.detector import SceneMaker, evaluate, targets_for, train
+from skytrack.training.detector import SceneMaker, evaluate, targets_for, train
 
 
 def test_decode_reads_peaks_sizes_and_offsets():

@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from sim import VehicleConfig, WindConfig
+from skytrack.sim import VehicleConfig, WindConfig
 from tests.conftest import lockstep_sitl
 
 

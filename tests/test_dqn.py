@@ -10,10 +10,10 @@ import pytest
 import torch
 from typer.testing import CliRunner
 
-from agent.flight import N_FLIGHT_ACTIONS, ObservationBuilder
-from agent.qnet import RecurrentQNetwork
-from agent.replay import SequenceReplayMemory
-from agent.training.dqn import linear_schedule
+from skytrack.agent.flight import N_FLIGHT_ACTIONS, ObservationBuilder
+from skytrack.agent.qnet import RecurrentQNetwork
+from skytrack.agent.replay import SequenceReplayMemory
+from skytrack.training.dqn import linear_schedule
 from skytrack.cli import app
 
 
@@ -111,7 +111,7 @@ def test_training_can_start_from_given_weights(tmp_path):
 
 def test_training_with_the_pid_demonstrating(tmp_path):
     """--expert pid: every stored step carries the PID's action, and the margin loss trains on them."""
-    from agent.training.env import EnvConfig, TrackingEnv
+    from skytrack.training.env import EnvConfig, TrackingEnv
 
     env = TrackingEnv(EnvConfig(scenario="car-straight", tracker="kcf", episode_s=2.0, image_scale=0.5, expert="pid"))
     try:
@@ -137,7 +137,7 @@ def test_training_with_the_pid_demonstrating(tmp_path):
 def test_the_privileged_teacher_keeps_the_target_centred_through_its_own_labels():
     """--expert follow: one discrete action a frame towards the teacher's command follows a car that drives off,
     keeping it in view and near the frame centre (it knows the true target; the student never sees that)."""
-    from agent.training.env import EnvConfig, TrackingEnv
+    from skytrack.training.env import EnvConfig, TrackingEnv
 
     env = TrackingEnv(EnvConfig(scenario="car-straight", tracker="kcf", episode_s=8.0, image_scale=0.5, expert="follow"))
     try:
@@ -162,7 +162,7 @@ def test_the_privileged_teacher_keeps_the_target_centred_through_its_own_labels(
 def test_the_shipped_flight_weights_follow_a_car_through_the_project_tracker():
     """agent/weights/flight_dqn.pt, greedy, through the dqn tracker at 640x480 as evaluated: a car that drives
     off from the standoff stays in view and near the frame centre, at the altitude it was trained to hold."""
-    from agent.training.closed_loop import run_episode
+    from skytrack.training.closed_loop import run_episode
 
     trace = run_episode("dqn", "car-straight", 0, duration_s=12.0, tracker="dqn")
     m = trace.metrics()
@@ -175,10 +175,10 @@ def test_the_shipped_flight_weights_follow_a_car_through_the_project_tracker():
 def test_dqn_policy_flies_its_weights_in_closed_loop(tmp_path):
     import torch
 
-    from agent.flight import N_FLIGHT_ACTIONS, ObservationBuilder, Telemetry
-    from agent.policies import DqnPolicy
-    from agent.qnet import RecurrentQNetwork
-    from agent.training.closed_loop import run_episode
+    from skytrack.agent.flight import N_FLIGHT_ACTIONS, ObservationBuilder, Telemetry
+    from skytrack.agent.policies import DqnPolicy
+    from skytrack.agent.qnet import RecurrentQNetwork
+    from skytrack.training.closed_loop import run_episode
 
     weights = tmp_path / "flight.pt"
     torch.manual_seed(0)
@@ -215,7 +215,7 @@ def test_training_with_actor_processes_is_the_same_for_a_seed(tmp_path):
 
 
 def test_an_actor_that_fails_stops_the_run_with_its_traceback(tmp_path):
-    from agent.training.dqn import Args, train
+    from skytrack.training.dqn import Args, train
 
     with pytest.raises(RuntimeError, match="actor process failed(.|\n)*no-such-scenario"):
         train(Args(run_dir=tmp_path, scenarios=("no-such-scenario",), num_envs=2, total_timesteps=100, progress=False))

@@ -9,7 +9,7 @@ import pytest
 from gymnasium.utils.env_checker import check_env
 from typer.testing import CliRunner
 
-from agent.flight import (
+from skytrack.agent.flight import (
     HISTORY,
     FlightAction,
     ObservationBuilder,
@@ -49,7 +49,7 @@ def test_velocity_actions_change_by_a_quarter_and_clip():
 
 
 def test_expert_action_steps_towards_the_demonstrators_command():
-    from agent.flight import YAW_RATE_STEP, expert_action
+    from skytrack.agent.flight import YAW_RATE_STEP, expert_action
 
     now = VelocityCommand(1.0, 0.0, 0.0, 0.0)
     assert expert_action(now, VelocityCommand(1.1, 0.0, 0.0, 0.0)) == FlightAction.HOLD  # within half a step
@@ -82,7 +82,7 @@ def test_observation_has_history_telemetry_and_no_truth():
 
 @pytest.fixture(scope="module")
 def env():
-    from agent.training.env import EnvConfig, TrackingEnv
+    from skytrack.training.env import EnvConfig, TrackingEnv
 
     e = TrackingEnv(EnvConfig(scenario="car-straight", episode_s=3.0))
     yield e
@@ -108,7 +108,7 @@ def test_episode_steps_and_truncates(env):
 
 
 def test_an_environment_over_several_scenarios_draws_one_per_episode():
-    from agent.training.env import EnvConfig, TrackingEnv
+    from skytrack.training.env import EnvConfig, TrackingEnv
 
     env = TrackingEnv(EnvConfig(scenario=("car-straight", "pedestrian-walk"), tracker="kcf", episode_s=1.0,
                                 image_scale=0.5))
@@ -168,7 +168,7 @@ def test_training_and_evaluation_refuse_bad_options_before_they_start(args, tmp_
 
 def test_a_hot_reset_starts_where_the_flown_set_up_ends():
     """setup="hot" (training's default): in the air behind the target, still, the target in view; same standoff."""
-    from agent.training.env import EnvConfig, TrackingEnv
+    from skytrack.training.env import EnvConfig, TrackingEnv
 
     ends = {}
     for setup in ("fly", "hot"):
@@ -193,7 +193,7 @@ def test_the_environment_vectorises_with_gymnasium():
     import gymnasium as gym
     import numpy as np
 
-    from agent.training.env import EnvConfig, TrackingEnv
+    from skytrack.training.env import EnvConfig, TrackingEnv
 
     make = lambda: TrackingEnv(EnvConfig(scenario="car-straight", tracker="kcf", episode_s=0.5, image_scale=0.5,  # noqa: E731
                                          setup="hot"))

@@ -171,9 +171,9 @@ def test_a_heartbeat_from_before_the_switch_to_offboard_does_not_make_the_agent_
     """The agent asks for OFFBOARD after its first setpoints; a heartbeat the autopilot sent just before it
     switched can still arrive. Taken for the pilot leaving OFFBOARD, it once stopped the setpoints, and the
     offboard-loss failsafe put the demo's vehicle in Hold a second into the flight."""
-    from agent.live import PX4_OFFBOARD, AgentConfig, LiveAgent
-    from agent.flight import VelocityCommand
-    from skytrack.zenoh_io import ZenohConfig
+    from skytrack.agent.live import PX4_OFFBOARD, AgentConfig, LiveAgent
+    from skytrack.agent.flight import VelocityCommand
+    from skytrack.ground.zenoh_io import ZenohConfig
     from tests.conftest import free_udp_port
 
     port = free_udp_port()
@@ -208,13 +208,13 @@ def test_a_heartbeat_from_before_the_switch_to_offboard_does_not_make_the_agent_
 def test_the_agent_stops_commanding_when_the_autopilot_never_enters_offboard(monkeypatch):
     """An autopilot that ignores the request (a refusal, a lost command): no heartbeat shows OFFBOARD, so after
     OFFBOARD_CONFIRM_S the agent stops streaming instead of waiting forever; it never asks again on its own."""
-    import agent.live
-    from agent.flight import VelocityCommand
-    from agent.live import AgentConfig, LiveAgent
-    from skytrack.zenoh_io import ZenohConfig
+    import skytrack.agent.live
+    from skytrack.agent.flight import VelocityCommand
+    from skytrack.agent.live import AgentConfig, LiveAgent
+    from skytrack.ground.zenoh_io import ZenohConfig
     from tests.conftest import free_udp_port
 
-    monkeypatch.setattr(agent.live, "OFFBOARD_CONFIRM_S", 0.2)
+    monkeypatch.setattr(skytrack.agent.live, "OFFBOARD_CONFIRM_S", 0.2)
     port = free_udp_port()
     live = LiveAgent(AgentConfig(mavlink=f"udpin:127.0.0.1:{port}", zenoh=ZenohConfig(), detector="none"))
     autopilot = mavutil.mavlink_connection(f"udpout:127.0.0.1:{port}", source_system=1, source_component=1)

@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import asyncio
 
-from scripts.offboard_square import run as fly_square
+from skytrack.scripts.offboard_square import run as fly_square
 
 
 def test_mavsdk_takeoff_offboard_square_land(sitl_process):
@@ -25,7 +25,7 @@ def test_mavsdk_takeoff_offboard_square_land(sitl_process):
 
 
 def test_mavsdk_mission_script_flies_the_box_and_returns_home(sitl_process):
-    from scripts.mission import run as fly_mission
+    from skytrack.scripts.mission import run as fly_mission
 
     sitl = sitl_process(speed=2.0, default_ports=True)
     figures = asyncio.run(asyncio.wait_for(fly_mission(altitude_m=10.0, side_m=20.0, speed_mps=5.0), 240))
@@ -36,7 +36,7 @@ def test_mavsdk_mission_script_flies_the_box_and_returns_home(sitl_process):
 
 
 def test_mavsdk_takeoff_hover_script(sitl_process):
-    from scripts.takeoff_hover import run as takeoff_hover
+    from skytrack.scripts.takeoff_hover import run as takeoff_hover
 
     sitl_process(speed=2.0, default_ports=True)
     figures = asyncio.run(asyncio.wait_for(takeoff_hover(altitude_m=8.0, hover_s=5.0), 150))

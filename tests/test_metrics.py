@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from agent import metrics
+from skytrack.agent import metrics
 
 
 def test_iou_hand_computed():

@@ -8,12 +8,12 @@ import numpy as np
 import pytest
 import torch
 
-from agent import refiner
-from agent.evaluation import run_sequence
-from agent.metrics import rect_iou
-from agent.trackers import make_tracker
-from agent.training.refiner import train
-from agent.training.tracker import SequenceMaker
+from skytrack.agent import refiner
+from skytrack.agent.evaluation import run_sequence
+from skytrack.agent.metrics import rect_iou
+from skytrack.agent.trackers import make_tracker
+from skytrack.training.refiner import train
+from skytrack.training.tracker import SequenceMaker
 
 
 def _iou(a, b) -> float:

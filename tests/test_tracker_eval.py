@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 from typer.testing import CliRunner
 
-from agent.datasets import DatasetError, load_sequences
+from skytrack.agent.datasets import DatasetError, load_sequences
 from skytrack.cli import app
 
 

@@ -2,9 +2,9 @@
 
 from pymavlink.dialects.v20 import common as M
 
-from service.autopilot import CommandResult, LandedState, Severity
-from service.mission import MissionResult
-from service.modes import FlightMode
+from skytrack.service.autopilot import CommandResult, LandedState, Severity
+from skytrack.service.mission import MissionResult
+from skytrack.service.modes import FlightMode
 
 
 def test_enums_match_mavlink():

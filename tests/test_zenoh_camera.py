@@ -161,9 +161,9 @@ def test_viewer_draws_truth_and_the_agents_track(sitl_process, tmp_path):
 
     import zenoh
 
-    from skytrack import wire
+    from skytrack.ground import wire
     from skytrack.viewer import Viewer, serve
-    from skytrack.zenoh_io import ZenohConfig
+    from skytrack.ground.zenoh_io import ZenohConfig
 
     sitl = sitl_process(speed=1.0, args=["--scenario", "car-straight"])
     cfg = ZenohConfig(connect=[sitl.zenoh], multicast_scouting=False)

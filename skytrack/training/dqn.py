@@ -41,9 +41,9 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 
-from agent.flight import N_FLIGHT_ACTIONS, ObservationBuilder
-from agent.qnet import RecurrentQNetwork
-from agent.replay import SequenceReplayMemory
+from skytrack.agent.flight import N_FLIGHT_ACTIONS, ObservationBuilder
+from skytrack.agent.qnet import RecurrentQNetwork
+from skytrack.agent.replay import SequenceReplayMemory
 
 
 @dataclass
@@ -130,7 +130,7 @@ def linear_schedule(start_e: float, end_e: float, duration: int, t: int) -> floa
 
 def env_config(args: Args):
     """The environment every actor flies: all of args' scenarios, each episode drawing one."""
-    from agent.training.env import EnvConfig
+    from skytrack.training.env import EnvConfig
 
     return EnvConfig(scenario=tuple(args.scenarios), tracker=args.tracker, episode_s=args.episode_s,
                      image_scale=args.image_scale, expert=args.expert, setup=args.setup)
@@ -142,7 +142,7 @@ class Actor:
     within a round. Its exploration draws from its own generator, so a run is the same whatever the timing."""
 
     def __init__(self, args: Args, index: int, first_step: int) -> None:
-        from agent.training.env import TrackingEnv
+        from skytrack.training.env import TrackingEnv
 
         torch.set_num_threads(1)
         self.args = args

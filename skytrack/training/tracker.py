@@ -47,13 +47,13 @@ from pathlib import Path
 
 import numpy as np
 
-from agent import boxdqn
-from agent.boxdqn import expert_action
-from agent.evaluation import aggregate, run_sequence
-from agent.metrics import rect_iou
-from sim.camera import CameraPose, Renderer, camera_rotation
-from sim.scenario import builtin_names
-from sim.world import World
+from skytrack.agent import boxdqn
+from skytrack.agent.boxdqn import expert_action
+from skytrack.agent.evaluation import aggregate, run_sequence
+from skytrack.agent.metrics import rect_iou
+from skytrack.sim.camera import CameraPose, Renderer, camera_rotation
+from skytrack.sim.scenario import builtin_names
+from skytrack.sim.world import World
 
 FPS = 10.0
 VISIBLE = 0.25
@@ -80,7 +80,7 @@ class SequenceMaker:
     """Random labelled sequences; the same seed gives the same sequences."""
 
     def __init__(self, seed: int, loose: float = LOOSE) -> None:
-        from agent.training.detector import SceneMaker
+        from skytrack.training.detector import SceneMaker
 
         self.loose = loose
         self.rng = np.random.default_rng(seed)
@@ -368,8 +368,8 @@ def reinforce(net, maker: SequenceMaker, args: TrackerArgs, rng: np.random.Gener
 
     import torch
 
-    from agent.replay import SequenceReplayMemory
-    from agent.training.dqn import linear_schedule, margin_loss, td_loss
+    from skytrack.agent.replay import SequenceReplayMemory
+    from skytrack.training.dqn import linear_schedule, margin_loss, td_loss
 
     target = copy.deepcopy(net)
     opt = torch.optim.Adam(net.parameters(), lr=args.rl_lr)
@@ -442,8 +442,8 @@ def reinforce(net, maker: SequenceMaker, args: TrackerArgs, rng: np.random.Gener
 def train(args: TrackerArgs, progress=print) -> dict:
     import torch
 
-    from agent.qnet import RecurrentQNetwork
-    from agent.training.dqn import seed_everything
+    from skytrack.agent.qnet import RecurrentQNetwork
+    from skytrack.training.dqn import seed_everything
 
     seed_everything(args.seed)
     torch.set_num_threads(args.threads)

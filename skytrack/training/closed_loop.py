@@ -15,9 +15,9 @@ from pathlib import Path
 
 import numpy as np
 
-from agent.policies import FLIGHT_WEIGHTS, DqnPolicy, PidVisualServo, RandomPolicy
-from agent.training.env import EnvConfig, TrackingEnv, telemetry_of
-from service.autopilot import OffboardFrame, OffboardSetpoint
+from skytrack.agent.policies import FLIGHT_WEIGHTS, DqnPolicy, PidVisualServo, RandomPolicy
+from skytrack.training.env import EnvConfig, TrackingEnv, telemetry_of
+from skytrack.service.autopilot import OffboardFrame, OffboardSetpoint
 
 POLICIES = ("dqn", "pid", "oracle", "random")
 

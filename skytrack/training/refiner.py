@@ -1,6 +1,6 @@
 """Train the box refiner (agent.refiner) on crops of simulator sequences, labelled by the renderer's tight truth.
 
-Per visible frame of a rendered sequence (agent.training.tracker.SequenceMaker, tight boxes: loose 1), a few
+Per visible frame of a rendered sequence (skytrack.training.tracker.SequenceMaker, tight boxes: loose 1), a few
 boxes around the truth, moved and resized at random the way a tracker errs (its size lags a zooming camera,
 its aspect a turning car), are cropped as the refiner sees them at run time; the label is the truth in the
 crop's units. The network learns the regression with a smooth-L1 loss; held-out sequences (other seeds) give
@@ -19,15 +19,15 @@ from pathlib import Path
 
 import numpy as np
 
-from agent import refiner
-from agent.metrics import rect_iou
+from skytrack.agent import refiner
+from skytrack.agent.metrics import rect_iou
 
 SAMPLES = 6  # boxes per visible frame
 DATA_SEED = 30_000  # the refiner's sequences: seeds from here (train-tracker's held-out set is 10000)
 
 
 def _sequences_data(seed: int, count: int, frames: int) -> tuple[np.ndarray, np.ndarray]:
-    from agent.training.tracker import SequenceMaker
+    from skytrack.training.tracker import SequenceMaker
 
     maker = SequenceMaker(seed, loose=1.0)
     rng = np.random.default_rng(seed + 1)
@@ -72,7 +72,7 @@ def calibrate(weights: dict[str, np.ndarray], sequences: int, seed: int, percent
     """The refiner's check (agent.refiner.check) on the first frames of `sequences` rendered sequences, boxed
     in benchmark annotators' looser style as `make-sequences` writes them: its `percentile` becomes the
     weights' check_iou, the figure a sequence's first frame must reach for the tracker to use the refiner."""
-    from agent.training.tracker import LOOSE, SequenceMaker
+    from skytrack.training.tracker import LOOSE, SequenceMaker
 
     net = refiner.NumpyRefiner(weights)
     maker = SequenceMaker(seed, loose=LOOSE)

@@ -20,11 +20,11 @@ from pathlib import Path
 
 import numpy as np
 
-from agent.detector import CLASSES, INPUT_H, INPUT_W, STRIDE, WEIGHTS, Detection, build_network, decode, to_input
-from agent.metrics import rect_iou
-from sim.camera import CameraPose, Renderer, camera_rotation
-from sim.scenario import Behaviour, TargetKind, TargetSpec, builtin_names, load_scenario
-from sim.world import World, city_for
+from skytrack.agent.detector import CLASSES, INPUT_H, INPUT_W, STRIDE, WEIGHTS, Detection, build_network, decode, to_input
+from skytrack.agent.metrics import rect_iou
+from skytrack.sim.camera import CameraPose, Renderer, camera_rotation
+from skytrack.sim.scenario import Behaviour, TargetKind, TargetSpec, builtin_names, load_scenario
+from skytrack.sim.world import World, city_for
 
 PALETTE = [(200, 30, 30), (230, 230, 230), (25, 25, 25), (30, 60, 190), (160, 160, 165), (220, 190, 40), (40, 120, 60)]
 LABEL_VISIBLE = 0.3

@@ -22,7 +22,7 @@ from dataclasses import dataclass
 import gymnasium as gym
 import numpy as np
 
-from agent.flight import (
+from skytrack.agent.flight import (
     N_FLIGHT_ACTIONS,
     OBS_LIMIT,
     ObservationBuilder,
@@ -32,15 +32,15 @@ from agent.flight import (
     expert_action,
     reward,
 )
-from agent.trackers import Tracker, make_tracker
-from service.autopilot import OffboardFrame, OffboardSetpoint
-from service.config import SitlConfig
-from service.modes import FlightMode
-from service.sitl import Sitl
-from sim.config import VehicleConfig
-from sim.scenario import Scenario, load_scenario
-from sim.geometry import wrap_pi
-from sim.world import TargetState, World
+from skytrack.agent.trackers import Tracker, make_tracker
+from skytrack.service.autopilot import OffboardFrame, OffboardSetpoint
+from skytrack.service.config import SitlConfig
+from skytrack.service.modes import FlightMode
+from skytrack.service.sitl import Sitl
+from skytrack.sim.config import VehicleConfig
+from skytrack.sim.scenario import Scenario, load_scenario
+from skytrack.sim.geometry import wrap_pi
+from skytrack.sim.world import TargetState, World
 
 STANDOFF_PITCH_DEG = -60.0
 EXPERTS = {
@@ -158,7 +158,7 @@ class TrackingEnv(gym.Env):
         self.sim.world_paused = False
         self._obs.reset()
         if self.config.expert == "pid":
-            from agent.policies import PidVisualServo
+            from skytrack.agent.policies import PidVisualServo
 
             self._expert = PidVisualServo(self.width, self.height, self.config.altitude_m)  # fresh for each episode
         self.t0 = self.sim.time_s
