@@ -18,7 +18,7 @@ import numpy as np
 
 from skytrack.agent import metrics
 from skytrack.agent.datasets import Sequence
-from skytrack.agent.trackers import Tracker
+from skytrack.agent.interfaces import Tracker
 
 
 @dataclass

@@ -32,7 +32,8 @@ from pymavlink import mavutil  # noqa: E402
 from pymavlink.dialects.v20 import common as M  # noqa: E402
 
 from skytrack.agent.flight import Telemetry, VelocityCommand  # noqa: E402
-from skytrack.agent.policies import FLIGHT_WEIGHTS, DqnPolicy, PidVisualServo, require_weights  # noqa: E402
+from skytrack.agent.interfaces import Policy  # noqa: E402
+from skytrack.agent.policies import policy_entry, require_weights  # noqa: E402
 from skytrack.agent.trackers import make_tracker  # noqa: E402
 from skytrack.ground import wire  # noqa: E402
 from skytrack.ground.zenoh_io import ZenohConfig, open_session  # noqa: E402
@@ -64,10 +65,11 @@ class AgentConfig:
 
 class LiveAgent:
     def __init__(self, config: AgentConfig) -> None:
-        if config.policy not in ("pid", "dqn"):
-            raise ValueError(f"unknown policy {config.policy!r}: pid or dqn")
-        if config.policy == "dqn":
-            require_weights(FLIGHT_WEIGHTS)
+        entry = policy_entry(config.policy)
+        if not entry.live:
+            raise ValueError(f"policy {config.policy!r} is for evaluation only, not for a live vehicle")
+        if entry.weights is not None:
+            require_weights(entry.weights)
         self.config = config
         self._frame_lock = threading.Lock()
         self._frame: tuple[wire.FrameHeader, object] | None = None
@@ -90,7 +92,7 @@ class LiveAgent:
         self._last_detect = 0.0
         self._point = None  # (x, y, r) of a TRACK_POINT request, normalised
         self.tracker = None
-        self.policy: PidVisualServo | DqnPolicy | None = None
+        self.policy: Policy | None = None
         self.state = "idle"  # idle | pending | tracking | lost
         self._request = None  # normalised (x0, y0, x1, y1) from the ground station
         self.box = None
@@ -262,8 +264,7 @@ class LiveAgent:
                     box = found.box
             self.tracker = make_tracker(self.config.tracker)
             self.tracker.init(image, box)
-            self.policy = (DqnPolicy(w, h) if self.config.policy == "dqn"
-                           else PidVisualServo(w, h, self.config.altitude_m))
+            self.policy = policy_entry(self.config.policy).build(w, h, self.config.altitude_m)
             self.box, self.confidence, self.state = box, 1.0, "tracking"
             self._lost_since = None
             return

@@ -1,16 +1,21 @@
-"""Flight policies that need no training: the PID image-based visual servo baseline and random actions.
+"""The registry of flight policies (POLICIES): the PID image-based visual servo, the trained DQN, random actions.
 
-Both see only what the deployed agent sees (the tracker's box and telemetry).
+Each sees only what the deployed agent sees (the tracker's box and telemetry)
+and is an `agent.interfaces.Policy`; the live agent, the demo, the closed-loop
+evaluation and the CLI choose them by name here. Adding one is one entry.
 """
 
 from __future__ import annotations
 
+from dataclasses import dataclass
 from pathlib import Path
+from typing import Callable
 
 import numpy as np
 
 from skytrack.agent import WEIGHTS_DIR
 from skytrack.agent.flight import MAX_XY, MAX_YAW_RATE, Box, FlightAction, ObservationBuilder, Telemetry, VelocityCommand
+from skytrack.agent.interfaces import Policy
 
 
 class PidVisualServo:
@@ -73,12 +78,6 @@ FLIGHT_TRACKER = "dqn-norefine"  # the tracking unit the shipped flight weights 
 #     view less (all built-ins x 10 seeds: 95.8 % against 98.0 %; car-turns 89.0 %)
 
 
-def default_tracker(policy: str) -> str:
-    """The tracking unit a flight policy flies through unless told otherwise: `dqn`, the project's tracker; for
-    the DQN policy, the one its shipped weights were trained through."""
-    return FLIGHT_TRACKER if policy == "dqn" else "dqn"
-
-
 def require_weights(path: Path) -> Path:
     """`path` if it is a file; else a ValueError that says how to make it."""
     if not Path(path).is_file():
@@ -121,10 +120,55 @@ class DqnPolicy:
 
 
 class RandomPolicy:
-    """Uniformly random discrete actions (a floor for the learned policy)."""
+    """Uniformly random discrete velocity changes (a floor for the learned policy)."""
 
     def __init__(self, seed: int = 0) -> None:
-        self.rng = np.random.default_rng(seed)
+        self.seed = seed
+        self.reset()
+
+    def reset(self) -> None:
+        self.rng = np.random.default_rng(self.seed)
+        self.command = VelocityCommand()
 
     def action(self) -> int:
         return int(self.rng.integers(len(FlightAction)))
+
+    def act(self, box: Box | None, confidence: float, telemetry: Telemetry) -> VelocityCommand:
+        self.command = self.command.apply(self.action())
+        return self.command
+
+
+@dataclass(frozen=True)
+class PolicyEntry:
+    """One flight policy: how to build it for a camera of width x height flying at altitude_m, where it flies
+    best (altitude_m), which tracking unit it flies through unless told otherwise, and what it needs."""
+
+    build: Callable[..., Policy]  # (width, height, altitude_m, seed, weights) -> Policy
+    about: str
+    altitude_m: float = 25.0
+    tracker: str = "dqn"
+    weights: Path | None = None  # a file it loads: checked before any flight (require_weights)
+    live: bool = True  # the live agent may fly it (random is for evaluation only)
+
+
+POLICIES: dict[str, PolicyEntry] = {
+    "pid": PolicyEntry(lambda w, h, altitude_m, seed=0, weights=None: PidVisualServo(w, h, altitude_m),
+                       "the tuned PID visual servo", altitude_m=20.0),
+    "dqn": PolicyEntry(lambda w, h, altitude_m, seed=0, weights=None: DqnPolicy(w, h, weights or FLIGHT_WEIGHTS),
+                       "the trained recurrent DQN (it holds the 25 m it was trained at)", altitude_m=25.0,
+                       tracker=FLIGHT_TRACKER, weights=FLIGHT_WEIGHTS),
+    "random": PolicyEntry(lambda w, h, altitude_m, seed=0, weights=None: RandomPolicy(seed),
+                          "uniformly random velocity changes (a floor; evaluation only)", live=False),
+}
+
+
+def policy_entry(name: str) -> PolicyEntry:
+    """The registry's entry, or a ValueError naming the known policies."""
+    if name not in POLICIES:
+        raise ValueError(f"unknown policy {name!r}; known: {', '.join(POLICIES)}")
+    return POLICIES[name]
+
+
+def default_tracker(policy: str) -> str:
+    """The tracking unit a flight policy flies through unless told otherwise."""
+    return policy_entry(policy).tracker

@@ -1,37 +1,29 @@
-"""The tracker interface and the peer trackers behind it.
+"""The registry of tracking units (TRACKERS): the project's own tracker and its ablations, and the peers.
 
-Every tracker is `init(frame, box)` / `update(frame) -> (box, confidence)`, as
-in the got10k toolkit, with boxes (x, y, w, h) in pixels and frames BGR
-uint8 arrays, so trackers are interchangeable in the agent and in evaluation.
-
-Peers: OpenCV's CSRT, KCF and MIL (from opencv-contrib), and NanoTrack
-through `cv2.TrackerNano` when its two ONNX files are given.
+Every unit is an `agent.interfaces.Tracker` (got10k's `init` / `update`), so
+they are interchangeable in the live agent, the evaluations and training;
+adding one is one entry in TRACKERS. Peers: OpenCV's CSRT, KCF and MIL (from
+opencv-contrib), and NanoTrack through `cv2.TrackerNano` when its two ONNX
+files are given.
 """
 
 from __future__ import annotations
 
+from dataclasses import dataclass
 from pathlib import Path
-from typing import Callable, Protocol
+from typing import Callable
 
 import cv2
 import numpy as np
 
-Box = tuple[float, float, float, float]
-
-
-class Tracker(Protocol):
-    name: str
-
-    def init(self, frame: np.ndarray, box: Box) -> None: ...
-
-    def update(self, frame: np.ndarray) -> tuple[Box, float]: ...
+from skytrack.agent.interfaces import Box, Tracker
 
 
 class TrackerError(ValueError):
     """A tracker that cannot be built as asked; says what is missing."""
 
 
-class OpenCVTracker:
+class OpenCVTracker(Tracker):
     """A cv2.Tracker: keeps the last box when the tracker reports a loss (confidence 0)."""
 
     def __init__(self, name: str, factory: Callable[[], "cv2.Tracker"]) -> None:
@@ -91,34 +83,59 @@ def _csrt_fast() -> "cv2.Tracker":
     return cv2.TrackerCSRT_create(params)
 
 
-PEERS = ("csrt", "csrt-fast", "kcf", "mil", "nanotrack")
-OWN = ("dqn", "dqn-adapt", "dqn-pretrained", "dqn-peak", "dqn-norefine", "dqn-peak-norefine", "dqn-scale",
-       "dqn-peak-scale")  # the project's tracker (agent.boxdqn) with the box refiner (agent.refiner); its
-#     ablations: without the Q-network (peak), without the refiner (norefine); with the scale filter instead
-NAMES = OWN + PEERS
+
+@dataclass(frozen=True)
+class TrackerEntry:
+    """One tracking unit: how to build it (`build(nanotrack_dir)`) and what it is, for --help."""
+
+    build: Callable[[Path | None], Tracker]
+    about: str
+
+
+def _own(name: str, mode: str = "dqn", weights: str = "final", adapt: bool = False, scale: bool = False,
+         refine: bool = True) -> Callable[[Path | None], Tracker]:
+    def build(_: Path | None) -> Tracker:
+        from skytrack.agent import boxdqn
+
+        try:
+            if mode == "peak":
+                return boxdqn.DqnTracker(mode="peak", name=name, scale=scale, refine=refine)
+            net = boxdqn.load_weights(boxdqn.PRETRAINED if weights == "pretrained" else boxdqn.WEIGHTS)
+            return boxdqn.DqnTracker(net, name=name, adapt=adapt, scale=scale, refine=refine)
+        except FileNotFoundError as e:
+            raise TrackerError(str(e)) from None
+
+    return build
+
+
+def _peer(name: str, factory: Callable[[Path | None], Callable[[], "cv2.Tracker"]]) -> Callable[[Path | None], Tracker]:
+    return lambda nanotrack_dir: OpenCVTracker(name, factory(nanotrack_dir))
+
+
+TRACKERS: dict[str, TrackerEntry] = {
+    "dqn": TrackerEntry(_own("dqn"), "the project's tracker (agent.boxdqn) with its box refiner"),
+    "dqn-adapt": TrackerEntry(_own("dqn-adapt", adapt=True), "dqn with ADNet's online adaptation on the first frame"),
+    "dqn-pretrained": TrackerEntry(_own("dqn-pretrained", weights="pretrained"),
+                                   "dqn with the Q-network after supervised pretraining only"),
+    "dqn-peak": TrackerEntry(_own("dqn-peak", mode="peak"), "dqn without the Q-network: the merged cues' peak"),
+    "dqn-norefine": TrackerEntry(_own("dqn-norefine", refine=False), "dqn without the box refiner"),
+    "dqn-peak-norefine": TrackerEntry(_own("dqn-peak-norefine", mode="peak", refine=False),
+                                      "without the Q-network and the refiner"),
+    "dqn-scale": TrackerEntry(_own("dqn-scale", scale=True, refine=False), "dqn with DSST's scale filter instead of the refiner"),
+    "dqn-peak-scale": TrackerEntry(_own("dqn-peak-scale", mode="peak", scale=True, refine=False),
+                                   "dqn-peak with the scale filter"),
+    "csrt": TrackerEntry(_peer("csrt", lambda _: cv2.TrackerCSRT_create), "OpenCV's CSRT"),
+    "csrt-fast": TrackerEntry(_peer("csrt-fast", lambda _: _csrt_fast), "CSRT with a smaller template and fewer scales"),
+    "kcf": TrackerEntry(_peer("kcf", lambda _: cv2.TrackerKCF_create), "OpenCV's KCF"),
+    "mil": TrackerEntry(_peer("mil", lambda _: cv2.TrackerMIL_create), "OpenCV's MIL"),
+    "nanotrack": TrackerEntry(_peer("nanotrack", _nanotrack), "NanoTrack v2 (cv2.TrackerNano; needs --nanotrack-dir)"),
+}
+NAMES = tuple(TRACKERS)
 
 
 def make_tracker(name: str, nanotrack_dir: Path | None = None) -> Tracker:
-    """A tracker by its command-line name."""
-    if name in OWN:
-        from skytrack.agent import boxdqn
-
-        scale = name.endswith("-scale")
-        refine = not (scale or name.endswith("-norefine"))
-        try:
-            if name.startswith("dqn-peak"):
-                return boxdqn.DqnTracker(mode="peak", name=name, scale=scale, refine=refine)
-            weights = boxdqn.load_weights(boxdqn.PRETRAINED if name == "dqn-pretrained" else boxdqn.WEIGHTS)
-            return boxdqn.DqnTracker(weights, name=name, adapt=name == "dqn-adapt", scale=scale, refine=refine)
-        except FileNotFoundError as e:
-            raise TrackerError(str(e)) from None
-    factories: dict[str, Callable[[], Callable[[], "cv2.Tracker"]]] = {
-        "csrt": lambda: cv2.TrackerCSRT_create,
-        "csrt-fast": lambda: _csrt_fast,
-        "kcf": lambda: cv2.TrackerKCF_create,
-        "mil": lambda: cv2.TrackerMIL_create,
-        "nanotrack": lambda: _nanotrack(nanotrack_dir),
-    }
-    if name not in factories:
+    """A tracker by its registry name."""
+    entry = TRACKERS.get(name)
+    if entry is None:
         raise TrackerError(f"unknown tracker {name!r}; known: {', '.join(NAMES)}")
-    return OpenCVTracker(name, factories[name]())
+    return entry.build(nanotrack_dir)

@@ -1,3 +1,3 @@
-from skytrack.cli import app
+from skytrack.cli import main
 
-app()
+main()

@@ -26,6 +26,11 @@ from pydantic import ValidationError
 from rich.console import Console
 
 from skytrack.agent import WEIGHTS_DIR
+from skytrack.agent.policies import POLICIES
+from skytrack.agent.trackers import TRACKERS
+
+TRACKER_NAMES = ", ".join(TRACKERS)
+LIVE_POLICIES = ", ".join(name for name, entry in POLICIES.items() if entry.live)
 
 app = typer.Typer(add_completion=False, no_args_is_help=True, help=__doc__.splitlines()[0])
 console = Console(stderr=True, soft_wrap=True)
@@ -152,7 +157,7 @@ def demo(
     flight: str = typer.Option("track", help="track: follow a car for a minute with the agent; square: the offboard square."),
     seconds: float = typer.Option(60.0, help="track: how long the agent follows the car."),
     tracker: Optional[str] = typer.Option(None, help="track: the agent's tracking unit (default: dqn; with --policy dqn, dqn-norefine, which its weights were trained through)."),
-    policy: str = typer.Option("pid", help="track: the agent's flight policy, pid or dqn (it flies at the 25 m it was trained at)."),
+    policy: str = typer.Option("pid", help=f"track: the agent's flight policy: {LIVE_POLICIES}."),
     viewer_port: int = typer.Option(8080, help="track: HTTP port of the live viewer while it flies."),
     run_dir: Path = typer.Option(Path("runs/demo"), help="Folder for the flight log, the video, logs and metrics.json."),
 ) -> None:
@@ -163,10 +168,10 @@ def demo(
     elif flight == "track":
         from skytrack.demo import run as run_demo
 
-        if policy not in ("dqn", "pid"):
-            _fail(f"unknown policy {policy!r}: dqn or pid")
-        from skytrack.agent.policies import default_tracker
+        from skytrack.agent.policies import POLICIES, default_tracker
 
+        if policy not in POLICIES or not POLICIES[policy].live:
+            _fail(f"unknown policy {policy!r}; known: {', '.join(n for n, e in POLICIES.items() if e.live)}")
         tracker = tracker or default_tracker(policy)
         console.print(f"skytrack demo: SITL (car-follow), agent ({tracker}, {policy}) and viewer (http://127.0.0.1:{viewer_port}/); "
                       f"take off, follow the car for {seconds:.0f} s, land")
@@ -295,11 +300,8 @@ app.add_typer(eval_app, name="eval")
 @eval_app.command("tracker")
 def eval_tracker(
     data: Path = typer.Option(..., help="Benchmark folder in OTB, UAV123 or VisDrone-SOT layout."),
-    tracker: list[str] = typer.Option(["dqn"], help="Tracker to run (repeatable): dqn (the project's own), its ablations "
-                                      "dqn-adapt (with online adaptation), dqn-pretrained (no Q-learning), dqn-peak (no "
-                                      "Q-network), dqn-norefine and dqn-peak-norefine (no box refiner), dqn-scale and "
-                                      "dqn-peak-scale (the scale filter instead of the refiner), and csrt, csrt-fast, kcf, "
-                                      "mil, nanotrack."),
+    tracker: list[str] = typer.Option(["dqn"], help=f"Tracker to run (repeatable): {TRACKER_NAMES} "
+                                      "(agent/trackers.py says what each is)."),
     sequence: Optional[list[str]] = typer.Option(None, help="Only these sequences (repeatable)."),
     json_out: Optional[Path] = typer.Option(None, "--json", help="Write the results here as JSON."),
     plots: Optional[Path] = typer.Option(None, help="Write success and precision plots (PNG) into this folder."),
@@ -381,7 +383,7 @@ def eval_detector(
 def eval_closed_loop(
     scenario: list[str] = typer.Option(["car-turns"], help="Scenario (repeatable); 'all' for every built-in one."),
     seed: list[int] = typer.Option([0], help="World seed (repeatable)."),
-    policy: str = typer.Option("pid", help="Policy: dqn, pid, oracle or random."),
+    policy: str = typer.Option("pid", help=f"Policy: {', '.join(POLICIES)}, or oracle (follows the true target)."),
     weights: Path = typer.Option(WEIGHTS_DIR / "flight_dqn.pt", help="dqn: the flight weights (from skytrack train)."),
     duration: float = typer.Option(60.0, help="Seconds of sim time per run."),
     tracker: Optional[str] = typer.Option(None, help="Tracking unit the policy sees through (any `eval tracker` name; "
@@ -393,16 +395,16 @@ def eval_closed_loop(
     """Fly a policy in closed loop (lockstep, in process) and measure how well it keeps the target in view."""
     from rich.progress import Progress
 
-    from skytrack.training.closed_loop import POLICIES, plot_traces, run_episode, summarise
     from skytrack.sim.scenario import ScenarioError, builtin_names, load_scenario
+    from skytrack.training.closed_loop import POLICIES as FLOWN, plot_traces, run_episode, summarise
 
-    if policy not in POLICIES:
-        _fail(f"unknown policy {policy!r}; known: {', '.join(POLICIES)}")
+    if policy not in FLOWN:
+        _fail(f"unknown policy {policy!r}; known: {', '.join(FLOWN)}")
     from skytrack.agent.policies import default_tracker
 
-    tracker = tracker or default_tracker(policy)
+    tracker = tracker or (default_tracker(policy) if policy in POLICIES else "dqn")  # the oracle sees the truth
     _require_tracker(tracker)
-    if policy == "dqn":
+    if POLICIES.get(policy) and POLICIES[policy].weights is not None:
         from skytrack.agent.policies import require_weights
 
         try:
@@ -454,10 +456,10 @@ def agent(
                                      "(default: PX4 SITL's onboard-payload link)."),
     vehicle: str = typer.Option("vehicle1", envvar="SKYTRACK_AGENT_VEHICLE", help="<vehicle> in the Zenoh keys."),
     tracker: Optional[str] = typer.Option(None, envvar="SKYTRACK_AGENT_TRACKER",
-                                          help="Tracking unit: dqn, csrt-fast, csrt, kcf, mil, nanotrack, or any `eval "
-                                               "tracker` name (default: dqn; with --policy dqn, dqn-norefine, which its weights were trained through)."),
+                                          help=f"Tracking unit: {TRACKER_NAMES} (default: the policy's own; dqn, and for "
+                                               "--policy dqn, dqn-norefine, which its weights were trained through)."),
     policy: str = typer.Option("pid", envvar="SKYTRACK_AGENT_POLICY",
-                               help="Flight policy: pid (the tuned visual servo) or dqn (agent/weights/flight_dqn.pt)."),
+                               help=f"Flight policy: {LIVE_POLICIES}."),
     altitude: float = typer.Option(25.0, envvar="SKYTRACK_AGENT_ALTITUDE",
                                    help="Altitude the pid policy holds, m (the dqn holds the 25 m it was trained at)."),
     status_file: Optional[Path] = typer.Option(None, envvar="SKYTRACK_AGENT_STATUS_FILE",
@@ -478,11 +480,11 @@ def agent(
     from skytrack.agent.live import AgentConfig, LiveAgent
     from skytrack.agent.policies import default_tracker
 
-    tracker = tracker or default_tracker(policy)
     logging.basicConfig(level=logging.INFO, format="%(name)s: %(message)s")
 
     zc = _zenoh(zenoh_mode, zenoh_connect, zenoh_listen, multicast_scouting)
     try:
+        tracker = tracker or default_tracker(policy)
         if auto_acquire not in (None, "car", "pedestrian"):
             raise ValueError(f"--auto-acquire {auto_acquire!r}: car or pedestrian")
         live = LiveAgent(AgentConfig(mavlink=mavlink, zenoh=zc, vehicle=vehicle, tracker=tracker, policy=policy,
@@ -773,3 +775,18 @@ def bench_cpu(seconds: float = typer.Option(20.0, help="Seconds to measure.")) -
 
 if __name__ == "__main__":
     app()
+
+
+TRAIN_EXTRA = {"gymnasium", "tensorboard", "matplotlib"}  # the [train] extra: training, closed loop, plots
+
+
+def main() -> None:
+    """The console script: `app`, with a clear word when a command needs the [train] extra."""
+    try:
+        app()
+    except ModuleNotFoundError as exc:
+        if (exc.name or "").split(".")[0] not in TRAIN_EXTRA:
+            raise
+        console.print(f"[bold red]error:[/] this command needs {exc.name}, part of the training extra: "
+                      "pip install 'skytrack[train]'")
+        raise SystemExit(2) from None

@@ -21,12 +21,12 @@ import threading
 import time
 from pathlib import Path
 
+from skytrack.agent.policies import policy_entry
 from skytrack.scripts.takeoff_hover import run as takeoff_hover
 from skytrack.scripts.track import run as track
 from skytrack.truth import TruthWatch
 from skytrack.ground.zenoh_io import DEFAULT_ENDPOINT
 
-ALTITUDE_M = {"pid": 20.0, "dqn": 25.0}  # the flight DQN holds the 25 m it was trained at
 
 
 class _Proc:
@@ -65,6 +65,7 @@ class _Proc:
 
 def run(run_dir: Path, seconds: float = 60.0, tracker: str = "dqn", policy: str = "pid", viewer_port: int = 8080,
         scenario: str = "car-follow") -> dict:
+    altitude_m = policy_entry(policy).altitude_m  # where the policy flies best (the DQN: the 25 m it was trained at)
     run_dir.mkdir(parents=True, exist_ok=True)
     video = run_dir / "demo.mp4"
     procs: list[_Proc] = []
@@ -75,16 +76,16 @@ def run(run_dir: Path, seconds: float = 60.0, tracker: str = "dqn", policy: str 
         time.sleep(2.0)
         if not sitl.alive():
             raise RuntimeError("the SITL exited at start:\n" + "\n".join(sitl.lines[-10:]))
-        agent = _Proc("agent", ["agent", "--tracker", tracker, "--policy", policy, "--altitude", str(ALTITUDE_M[policy]),
+        agent = _Proc("agent", ["agent", "--tracker", tracker, "--policy", policy, "--altitude", str(altitude_m),
                                 "--status-file", str(run_dir / "agent-status.json")], run_dir / "agent.log")
         viewer = _Proc("viewer", ["view", "--port", str(viewer_port), "--record", str(video)], run_dir / "viewer.log")
         procs += [agent, viewer]
         truth = TruthWatch(DEFAULT_ENDPOINT)
         try:
-            lift = asyncio.run(takeoff_hover(altitude_m=ALTITUDE_M[policy], hover_s=1.0, land=False))
+            lift = asyncio.run(takeoff_hover(altitude_m=altitude_m, hover_s=1.0, land=False))
             rect = truth.wait_box(30)
             start = time.monotonic()
-            flown = asyncio.run(track(rect=rect, altitude_m=ALTITUDE_M[policy], seconds=seconds, land=True))
+            flown = asyncio.run(track(rect=rect, altitude_m=altitude_m, seconds=seconds, land=True))
             until = start + flown["offboard_s"] + flown["tracked_s"]
             seen = truth.metrics(start, until)
         finally:

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 import torch
 
-from skytrack.agent import refiner
+from skytrack.agent.boxdqn import refiner
 from skytrack.agent.evaluation import run_sequence
 from skytrack.agent.metrics import rect_iou
 from skytrack.agent.trackers import make_tracker

@@ -15,11 +15,13 @@ from pathlib import Path
 
 import numpy as np
 
-from skytrack.agent.policies import FLIGHT_WEIGHTS, DqnPolicy, PidVisualServo, RandomPolicy
-from skytrack.training.env import EnvConfig, TrackingEnv, telemetry_of
+from skytrack.agent import policies
+from skytrack.agent.policies import FLIGHT_WEIGHTS
 from skytrack.service.autopilot import OffboardFrame, OffboardSetpoint
+from skytrack.training.env import EnvConfig, TrackingEnv, telemetry_of
 
-POLICIES = ("dqn", "pid", "oracle", "random")
+ORACLE = "oracle"  # simulation only: it reads the target's true position
+POLICIES = (*policies.POLICIES, ORACLE)  # the agent's registry, and the oracle
 
 
 @dataclass
@@ -75,18 +77,15 @@ def run_episode(policy: str, scenario: str, seed: int, duration_s: float = 60.0,
     trace = RunTrace(scenario, seed, policy)
     try:
         env.reset(seed=seed)
-        pid = PidVisualServo(env.width, env.height, env.config.altitude_m)
-        dqn = DqnPolicy(env.width, env.height, weights) if policy == "dqn" else None
-        rnd = RandomPolicy(seed)
+        flyer = None
+        if policy != ORACLE:
+            flyer = policies.POLICIES[policy].build(env.width, env.height, env.config.altitude_m, seed=seed,
+                                                    weights=weights)
         while True:
-            if policy == "pid":
-                command = pid.act(env.box, env.confidence, telemetry_of(env.sim))
-            elif policy == "dqn":
-                command = dqn.act(env.box, env.confidence, telemetry_of(env.sim))
-            elif policy == "oracle":
+            if flyer is None:
                 command = oracle_setpoint(env)
             else:
-                command = env.command.apply(rnd.action())
+                command = flyer.act(env.box, env.confidence, telemetry_of(env.sim))
             _, truth = env.advance(command)
             _, _, terminated, truncated, info = env.outcome(truth)
             trace.times.append(info["time_s"])

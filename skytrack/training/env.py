@@ -32,7 +32,8 @@ from skytrack.agent.flight import (
     expert_action,
     reward,
 )
-from skytrack.agent.trackers import Tracker, make_tracker
+from skytrack.agent.interfaces import Tracker
+from skytrack.agent.trackers import make_tracker
 from skytrack.service.autopilot import OffboardFrame, OffboardSetpoint
 from skytrack.service.config import SitlConfig
 from skytrack.service.modes import FlightMode

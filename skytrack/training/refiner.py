@@ -19,7 +19,7 @@ from pathlib import Path
 
 import numpy as np
 
-from skytrack.agent import refiner
+from skytrack.agent.boxdqn import refiner
 from skytrack.agent.metrics import rect_iou
 
 SAMPLES = 6  # boxes per visible frame

@@ -9,7 +9,7 @@ train-refiner`) against the renderer's tight boxes, from boxes moved and
 resized the way a tracker errs.
 
 Annotations differ in style (benchmark boxes are looser than the renderer's),
-so the tracker uses the refiner relatively (agent.boxdqn): the first frame's
+so the tracker uses the refiner relatively (boxdqn.tracker): the first frame's
 box against the refiner's answer there gives the sequence's style, which
 every later answer is read in. Whether to use it at all is decided per
 sequence on the first frame, where the box is known (`check`): the refiner
@@ -31,6 +31,8 @@ from pathlib import Path
 import numpy as np
 
 from skytrack.agent import WEIGHTS_DIR
+from skytrack.agent.boxdqn.features import crop
+from skytrack.agent.metrics import rect_iou
 
 INPUT = 48
 CONTEXT = 2.5
@@ -47,8 +49,6 @@ WEIGHTS = WEIGHTS_DIR / "refiner.npz"
 
 def crop_for(frame: np.ndarray, box: np.ndarray) -> np.ndarray:
     """The refiner's input for a box (x, y, w, h): CONTEXT times the box per axis, INPUT x INPUT BGR uint8."""
-    from skytrack.agent.boxdqn import crop
-
     x, y, w, h = box
     return crop(frame, x + w / 2, y + h / 2, w * CONTEXT, h * CONTEXT, INPUT)
 
@@ -92,8 +92,6 @@ def refine(net: "NumpyRefiner", frame: np.ndarray, box: np.ndarray, code0: np.nd
 def check(net: "NumpyRefiner", frame: np.ndarray, box: np.ndarray) -> tuple[float, np.ndarray]:
     """How well the refiner reads this target: the mean IoU with `box` of CHECK_STARTS boxes around it (the
     same ones on every call) after one refinement; and its answer on `box` itself (refine's `code0`)."""
-    from skytrack.agent.metrics import rect_iou
-
     code0 = net(crop_for(frame, box))
     rng = np.random.default_rng(0)
     starts = [perturb(box, rng) for _ in range(CHECK_STARTS)]

@@ -1,0 +1,244 @@
+"""The command handlers: COMMAND_LONG / COMMAND_INT, one method per MAV_CMD (the COMMANDS table), and the
+other messages that command the vehicle (SET_MODE, offboard setpoints, MANUAL_CONTROL, gimbal, TIMESYNC).
+
+Bad parameters get MAVLink's refusal (DENIED); a command the autopilot does not know, UNSUPPORTED."""
+
+from __future__ import annotations
+
+import math
+import time
+from typing import Callable
+
+from pymavlink.dialects.v20 import common as mavlink
+
+from skytrack.service.autopilot import (
+    FORCE_MAGIC,
+    Autopilot,
+    CommandResult,
+    OffboardFrame,
+    OffboardSetpoint,
+    OffboardSetpointError,
+    Severity,
+)
+from skytrack.service.modes import FlightMode
+from skytrack.sim.camera import Gimbal
+
+M = mavlink
+
+# type_mask bits of SET_POSITION_TARGET_LOCAL_NED (POSITION_TARGET_TYPEMASK)
+IGNORE_POS = 0b111
+IGNORE_VEL = 0b111 << 3
+IGNORE_ACC = 0b111 << 6
+IGNORE_YAW = 1 << 10
+IGNORE_YAW_RATE = 1 << 11
+
+Params = tuple[float, ...]  # param1 .. param7; COMMAND_INT's x, y as degrees (NaN when both are 0), z as AMSL
+
+
+class CommandHandlers:
+    """Mixed into MavlinkEndpoint, which provides `mav`, `send` and the telemetry's builders and intervals."""
+
+    autopilot: Autopilot
+    gimbal: Gimbal | None
+    mav: mavlink.MAVLink
+
+    def _ack(self, msg: mavlink.MAVLink_message, result: int) -> None:
+        self.send(self.mav.command_ack_encode(
+            msg.command, int(result), 0, 0, msg.get_srcSystem(), msg.get_srcComponent()
+        ))
+
+    def _on_command_long(self, msg: mavlink.MAVLink_message) -> None:
+        params = (msg.param1, msg.param2, msg.param3, msg.param4, msg.param5, msg.param6, msg.param7)
+        self._ack(msg, self._command(msg.command, params))
+
+    def _on_command_int(self, msg: mavlink.MAVLink_message) -> None:
+        nan = float("nan")
+        lat, lon = (nan, nan) if msg.x == 0 and msg.y == 0 else (msg.x * 1e-7, msg.y * 1e-7)
+        alt = msg.z
+        if msg.frame in (M.MAV_FRAME_GLOBAL_RELATIVE_ALT, M.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT):
+            alt = msg.z + self.autopilot.home.alt_m
+        elif msg.frame not in (M.MAV_FRAME_GLOBAL, M.MAV_FRAME_GLOBAL_INT) and msg.command == M.MAV_CMD_DO_REPOSITION:
+            self._ack(msg, CommandResult.UNSUPPORTED)
+            return
+        params = (msg.param1, msg.param2, msg.param3, msg.param4, lat, lon, alt)
+        self._ack(msg, self._command(msg.command, params))
+
+    def _command(self, command: int, p: Params) -> CommandResult:
+        handler = COMMANDS.get(command)
+        return CommandResult.UNSUPPORTED if handler is None else handler(self, p)
+
+    def _arm_disarm(self, p: Params) -> CommandResult:
+        if p[0] not in (0.0, 1.0):
+            return CommandResult.DENIED
+        force = int(p[1]) == FORCE_MAGIC if math.isfinite(p[1]) else False
+        return self.autopilot.arm(force) if p[0] == 1.0 else self.autopilot.disarm(force)
+
+    def _do_set_mode(self, p: Params) -> CommandResult:
+        ap = self.autopilot
+        if not all(math.isfinite(v) for v in p[:3]) or not (int(p[0]) & M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED):
+            return CommandResult.DENIED
+        mode = FlightMode.from_px4(int(p[1]), int(p[2]))
+        if mode is None:
+            ap.say(Severity.CRITICAL, f"Unsupported mode {int(p[1])}/{int(p[2])}")
+            return CommandResult.UNSUPPORTED
+        return ap.set_mode(mode)
+
+    def _takeoff(self, p: Params) -> CommandResult:
+        return self.autopilot.takeoff(p[6])
+
+    def _land(self, p: Params) -> CommandResult:
+        return self.autopilot.land()
+
+    def _return_to_launch(self, p: Params) -> CommandResult:
+        return self.autopilot.return_to_launch()
+
+    def _loiter_unlimited(self, p: Params) -> CommandResult:
+        return self.autopilot.set_mode(FlightMode.HOLD)
+
+    def _reposition(self, p: Params) -> CommandResult:
+        return self.autopilot.reposition(p[4], p[5], p[6])
+
+    def _mission_start(self, p: Params) -> CommandResult:
+        ap = self.autopilot
+        first = int(p[0]) if math.isfinite(p[0]) else 0
+        if first > 0 and ap.set_mission_current(first) is not CommandResult.ACCEPTED:
+            return CommandResult.DENIED
+        return ap.set_mode(FlightMode.MISSION)
+
+    def _set_mission_current(self, p: Params) -> CommandResult:
+        if not math.isfinite(p[0]):
+            return CommandResult.DENIED
+        return self.autopilot.set_mission_current(int(p[0]))
+
+    def _change_speed(self, p: Params) -> CommandResult:
+        ap = self.autopilot
+        if not (math.isfinite(p[1]) and 0 < p[1] <= ap.params["MPC_XY_VEL_MAX"]):
+            return CommandResult.DENIED
+        ap.params.set("MPC_XY_CRUISE", max(3.0, p[1]))
+        ap.params_changed()
+        return CommandResult.ACCEPTED
+
+    def _flight_termination(self, p: Params) -> CommandResult:
+        if not math.isfinite(p[0]):
+            return CommandResult.DENIED
+        return self.autopilot.terminate() if p[0] > 0.5 else CommandResult.ACCEPTED
+
+    def _gimbal_pitchyaw(self, p: Params) -> CommandResult:
+        flags = int(p[4]) if math.isfinite(p[4]) else 0
+        return self._point_gimbal(math.radians(p[0]), math.radians(p[1]), bool(flags & M.GIMBAL_MANAGER_FLAGS_YAW_LOCK))
+
+    def _mount_control(self, p: Params) -> CommandResult:
+        return self._point_gimbal(math.radians(p[0]), math.radians(p[2]), False)
+
+    def _set_message_interval(self, p: Params) -> CommandResult:
+        return self._set_interval(p[0], p[1])
+
+    def _get_message_interval(self, p: Params) -> CommandResult:
+        return self._message_interval(p[0])
+
+    def _request_message(self, p: Params) -> CommandResult:
+        if not math.isfinite(p[0]):
+            return CommandResult.DENIED
+        builder = self._builders.get(int(p[0]))
+        if builder is None:
+            return CommandResult.UNSUPPORTED
+        self.send(builder())
+        return CommandResult.ACCEPTED
+
+    def _request_capabilities(self, p: Params) -> CommandResult:
+        self.send(self._autopilot_version())
+        return CommandResult.ACCEPTED
+
+    def _get_home_position(self, p: Params) -> CommandResult:
+        self.send(self._home_position())
+        return CommandResult.ACCEPTED
+
+    def _preflight_storage(self, p: Params) -> CommandResult:
+        ap = self.autopilot
+        if p[0] == 2.0 and not ap.armed:  # reset parameters to defaults
+            ap.params.reset_all()
+            ap.params_changed()
+            return CommandResult.ACCEPTED
+        return CommandResult.DENIED if ap.armed else CommandResult.UNSUPPORTED
+
+    def _point_gimbal(self, pitch_rad: float, yaw_rad: float, yaw_lock: bool) -> CommandResult:
+        if self.gimbal is None:
+            return CommandResult.UNSUPPORTED
+        # NaN keeps an axis where it is; infinities and nonsense angles are refused
+        if math.isinf(pitch_rad) or math.isinf(yaw_rad) or (math.isnan(pitch_rad) and math.isnan(yaw_rad)):
+            return CommandResult.DENIED
+        if math.isfinite(pitch_rad) and abs(pitch_rad) > math.pi:
+            return CommandResult.DENIED
+        self.gimbal.set_target(pitch_rad, yaw_rad, yaw_lock)
+        return CommandResult.ACCEPTED
+
+    def _on_gimbal_manager_set_pitchyaw(self, msg: mavlink.MAVLink_message) -> None:
+        self._point_gimbal(msg.pitch, msg.yaw, bool(msg.flags & M.GIMBAL_MANAGER_FLAGS_YAW_LOCK))
+
+    def _on_set_mode(self, msg: mavlink.MAVLink_message) -> None:
+        mode = FlightMode.from_custom_mode(msg.custom_mode)
+        if mode is not None and msg.base_mode & M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED:
+            self.autopilot.set_mode(mode)
+
+    def _on_set_position_target_local_ned(self, msg: mavlink.MAVLink_message) -> None:
+        mask = msg.type_mask
+        try:
+            frame = OffboardFrame(msg.coordinate_frame)
+        except ValueError:
+            self._reject_setpoint(f"frame {msg.coordinate_frame} unsupported")
+            return
+        if not mask & IGNORE_ACC and (mask & IGNORE_POS == IGNORE_POS and mask & IGNORE_VEL == IGNORE_VEL):
+            self._reject_setpoint("acceleration setpoints unsupported")
+            return
+        sp = OffboardSetpoint(
+            frame=frame,
+            position=None if mask & IGNORE_POS == IGNORE_POS else (msg.x, msg.y, msg.z),
+            velocity=None if mask & IGNORE_VEL == IGNORE_VEL else (msg.vx, msg.vy, msg.vz),
+            yaw=None if mask & IGNORE_YAW else msg.yaw,
+            yaw_rate=None if mask & IGNORE_YAW_RATE else msg.yaw_rate,
+        )
+        try:
+            self.autopilot.set_offboard_setpoint(sp)
+        except OffboardSetpointError as exc:
+            self._reject_setpoint(str(exc))
+
+    _last_reject = 0.0
+
+    def _reject_setpoint(self, why: str) -> None:
+        now = time.monotonic()
+        if now - self._last_reject > 1.0:  # at most one complaint a second
+            self._last_reject = now
+            self.autopilot.say(Severity.WARNING, f"Offboard setpoint dropped: {why}")
+
+    def _on_manual_control(self, msg: mavlink.MAVLink_message) -> None:
+        try:
+            self.autopilot.set_manual_control(msg.x / 1000.0, msg.y / 1000.0, msg.z / 1000.0, msg.r / 1000.0)
+        except ValueError:
+            pass
+
+    def _on_timesync(self, msg: mavlink.MAVLink_message) -> None:
+        if msg.tc1 == 0:
+            self.send(self.mav.timesync_encode(time.monotonic_ns(), msg.ts1))
+
+
+COMMANDS: dict[int, Callable[[CommandHandlers, Params], CommandResult]] = {
+    M.MAV_CMD_COMPONENT_ARM_DISARM: CommandHandlers._arm_disarm,
+    M.MAV_CMD_DO_SET_MODE: CommandHandlers._do_set_mode,
+    M.MAV_CMD_NAV_TAKEOFF: CommandHandlers._takeoff,
+    M.MAV_CMD_NAV_LAND: CommandHandlers._land,
+    M.MAV_CMD_NAV_RETURN_TO_LAUNCH: CommandHandlers._return_to_launch,
+    M.MAV_CMD_NAV_LOITER_UNLIM: CommandHandlers._loiter_unlimited,
+    M.MAV_CMD_DO_REPOSITION: CommandHandlers._reposition,
+    M.MAV_CMD_MISSION_START: CommandHandlers._mission_start,
+    M.MAV_CMD_DO_SET_MISSION_CURRENT: CommandHandlers._set_mission_current,
+    M.MAV_CMD_DO_CHANGE_SPEED: CommandHandlers._change_speed,
+    M.MAV_CMD_DO_FLIGHTTERMINATION: CommandHandlers._flight_termination,
+    M.MAV_CMD_DO_GIMBAL_MANAGER_PITCHYAW: CommandHandlers._gimbal_pitchyaw,
+    M.MAV_CMD_DO_MOUNT_CONTROL: CommandHandlers._mount_control,
+    M.MAV_CMD_SET_MESSAGE_INTERVAL: CommandHandlers._set_message_interval,
+    M.MAV_CMD_GET_MESSAGE_INTERVAL: CommandHandlers._get_message_interval,
+    M.MAV_CMD_REQUEST_MESSAGE: CommandHandlers._request_message,
+    M.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES: CommandHandlers._request_capabilities,
+    M.MAV_CMD_GET_HOME_POSITION: CommandHandlers._get_home_position,
+    M.MAV_CMD_PREFLIGHT_STORAGE: CommandHandlers._preflight_storage,
+}
