@@ -75,9 +75,14 @@ def _images(folder: Path) -> list[Path]:
 def _sequence(name: str, frames: list[Path], gt_path: Path) -> Sequence:
     gt = read_groundtruth(gt_path)
     if len(gt) < len(frames):
-        raise DatasetError(f"{gt_path}: {len(gt)} ground-truth lines for {len(frames)} images (short by {len(frames) - len(gt)})")
+        raise DatasetError(
+            f"{gt_path}: {len(gt)} ground-truth lines for {len(frames)} images (short by "
+            f"{len(frames) - len(gt)})"
+        )
     if len(gt) > len(frames):
-        raise DatasetError(f"{gt_path}: {len(gt)} ground-truth lines but only {len(frames)} images in {frames[0].parent}")
+        raise DatasetError(
+            f"{gt_path}: {len(gt)} ground-truth lines but only {len(frames)} images in {frames[0].parent}"
+        )
     if np.isnan(gt[0]).any():
         raise DatasetError(f"{gt_path}:1: the first frame needs a box to initialise trackers")
     return Sequence(name, frames, gt, gt_path)
@@ -136,7 +141,9 @@ def _check_sizes(seq: Sequence) -> None:
         if first is None:
             first = size
         elif size != first:
-            raise DatasetError(f"{path}: image is {size[0]}x{size[1]}, the sequence's first is {first[0]}x{first[1]}")
+            raise DatasetError(
+                f"{path}: image is {size[0]}x{size[1]}, the sequence's first is {first[0]}x{first[1]}"
+            )
 
 
 def _image_size(path: Path) -> tuple[int, int]:
@@ -152,8 +159,8 @@ def _image_size(path: Path) -> tuple[int, int]:
                 continue
             marker = head[i + 1]
             if marker in (0xC0, 0xC1, 0xC2, 0xC3, 0xC5, 0xC6, 0xC7, 0xC9, 0xCA, 0xCB, 0xCD, 0xCE, 0xCF):
-                return int.from_bytes(head[i + 7:i + 9], "big"), int.from_bytes(head[i + 5:i + 7], "big")
-            i += 2 + int.from_bytes(head[i + 2:i + 4], "big")
+                return int.from_bytes(head[i + 7 : i + 9], "big"), int.from_bytes(head[i + 5 : i + 7], "big")
+            i += 2 + int.from_bytes(head[i + 2 : i + 4], "big")
     img = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
     if img is None:
         raise DatasetError(f"{path}: cannot be read as an image")

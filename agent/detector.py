@@ -23,7 +23,6 @@ from typing import Protocol
 
 import cv2
 import numpy as np
-
 from skytrack.agent import WEIGHTS_DIR
 
 CLASSES = ("car", "pedestrian")
@@ -52,8 +51,12 @@ class DetectorError(ValueError):
     pass
 
 
-def nearest(detections: list[Detection], point: tuple[float, float], kind: str | None = None,
-            max_distance: float = math.inf) -> Detection | None:
+def nearest(
+    detections: list[Detection],
+    point: tuple[float, float],
+    kind: str | None = None,
+    max_distance: float = math.inf,
+) -> Detection | None:
     """The detection (of `kind`, if given) whose centre is nearest `point`, within `max_distance` pixels."""
     best, best_d = None, max_distance
     for d in detections:
@@ -72,14 +75,22 @@ def build_network():
     import torch.nn as nn
 
     def block(cin, cout, stride=1, dilation=1):
-        return [nn.Conv2d(cin, cout, 3, stride, padding=dilation, dilation=dilation, bias=False),
-                nn.BatchNorm2d(cout), nn.ReLU(inplace=True)]
+        return [
+            nn.Conv2d(cin, cout, 3, stride, padding=dilation, dilation=dilation, bias=False),
+            nn.BatchNorm2d(cout),
+            nn.ReLU(inplace=True),
+        ]
 
     class TinyCenterNet(nn.Module):
         def __init__(self) -> None:
             super().__init__()
-            self.body = nn.Sequential(*block(3, 12, 2), *block(12, 24, 2), *block(24, 32), *block(32, 32, dilation=2),
-                                      *block(32, 32, dilation=4))
+            self.body = nn.Sequential(
+                *block(3, 12, 2),
+                *block(12, 24, 2),
+                *block(24, 32),
+                *block(32, 32, dilation=2),
+                *block(32, 32, dilation=4),
+            )
             self.heat = nn.Conv2d(32, len(CLASSES), 1)
             self.size = nn.Conv2d(32, 2, 1)  # log of box width and height, in stride cells
             self.offset = nn.Conv2d(32, 2, 1)  # sub-cell centre offset, 0..1
@@ -98,11 +109,19 @@ def to_input(frame: np.ndarray) -> np.ndarray:
     return np.ascontiguousarray(small.transpose(2, 0, 1), dtype=np.float32) / 255.0
 
 
-def decode(heat: np.ndarray, size: np.ndarray, offset: np.ndarray, sx: float, sy: float,
-           threshold: float = 0.35, top_k: int = 50) -> list[Detection]:
+def decode(
+    heat: np.ndarray,
+    size: np.ndarray,
+    offset: np.ndarray,
+    sx: float,
+    sy: float,
+    threshold: float = 0.35,
+    top_k: int = 50,
+) -> list[Detection]:
     """Peaks of the heatmap (after its sigmoid) that are 3x3 local maxima, as boxes in frame pixels.
 
-    `size` is the raw size head (log cells), `offset` the raw offset head (its sigmoid is the sub-cell offset).
+    `size` is the raw size head (log cells), `offset` the raw offset head (its sigmoid is the sub-cell
+    offset).
     """
     import torch
     import torch.nn.functional as F
@@ -142,14 +161,22 @@ class SimDetector:
         with torch.no_grad():
             heat, size, offset = self.net(x)
         sx, sy = frame.shape[1] / INPUT_W, frame.shape[0] / INPUT_H
-        return decode(torch.sigmoid(heat)[0].numpy(), size[0].numpy(), offset[0].numpy(), sx, sy, self.threshold)
+        return decode(
+            torch.sigmoid(heat)[0].numpy(), size[0].numpy(), offset[0].numpy(), sx, sy, self.threshold
+        )
 
 
 class OnnxDetector:
     """A user's ONNX detector (YOLOv8 export layout) through OpenCV's DNN module."""
 
-    def __init__(self, path: Path, classes: dict[int, str] | None = None, input_size: tuple[int, int] = (640, 640),
-                 threshold: float = 0.35, nms: float = 0.5) -> None:
+    def __init__(
+        self,
+        path: Path,
+        classes: dict[int, str] | None = None,
+        input_size: tuple[int, int] = (640, 640),
+        threshold: float = 0.35,
+        nms: float = 0.5,
+    ) -> None:
         path = Path(path)
         if not path.is_file():
             raise DetectorError(f"{path}: no such ONNX file")
@@ -173,15 +200,27 @@ class OnnxDetector:
         best = scores[np.arange(len(rows)), cls]
         keep = [i for i in np.nonzero(best > self.threshold)[0] if int(cls[i]) in self.classes]
         sx, sy = frame.shape[1] / iw, frame.shape[0] / ih
-        boxes = [[float((rows[i, 0] - rows[i, 2] / 2) * sx), float((rows[i, 1] - rows[i, 3] / 2) * sy),
-                  float(rows[i, 2] * sx), float(rows[i, 3] * sy)] for i in keep]
-        picked = cv2.dnn.NMSBoxes(boxes, [float(best[i]) for i in keep], self.threshold, self.nms) if boxes else []
-        return [Detection(tuple(boxes[j]), self.classes[int(cls[keep[j]])], float(best[keep[j]]))
-                for j in np.array(picked).reshape(-1)]
+        boxes = [
+            [
+                float((rows[i, 0] - rows[i, 2] / 2) * sx),
+                float((rows[i, 1] - rows[i, 3] / 2) * sy),
+                float(rows[i, 2] * sx),
+                float(rows[i, 3] * sy),
+            ]
+            for i in keep
+        ]
+        picked = (
+            cv2.dnn.NMSBoxes(boxes, [float(best[i]) for i in keep], self.threshold, self.nms) if boxes else []
+        )
+        return [
+            Detection(tuple(boxes[j]), self.classes[int(cls[keep[j]])], float(best[keep[j]]))
+            for j in np.array(picked).reshape(-1)
+        ]
 
 
-def make_detector(onnx: Path | None = None, classes: dict[int, str] | None = None,
-                  input_size: tuple[int, int] = (640, 640)) -> Detector:
+def make_detector(
+    onnx: Path | None = None, classes: dict[int, str] | None = None, input_size: tuple[int, int] = (640, 640)
+) -> Detector:
     return OnnxDetector(onnx, classes, input_size) if onnx is not None else SimDetector()
 
 
@@ -199,7 +238,9 @@ def export_onnx(weights: Path, path: Path) -> Path:
         def __init__(self) -> None:
             super().__init__()
             self.net = net
-            gy, gx = torch.meshgrid(torch.arange(INPUT_H // STRIDE), torch.arange(INPUT_W // STRIDE), indexing="ij")
+            gy, gx = torch.meshgrid(
+                torch.arange(INPUT_H // STRIDE), torch.arange(INPUT_W // STRIDE), indexing="ij"
+            )
             self.register_buffer("grid", torch.stack([gx, gy]).float()[None])
 
         def forward(self, x):
@@ -210,6 +251,12 @@ def export_onnx(weights: Path, path: Path) -> Path:
             return out.flatten(2)
 
     path = Path(path)
-    torch.onnx.export(YoloLayout().eval(), torch.zeros(1, 3, INPUT_H, INPUT_W), str(path), dynamo=False,
-                      input_names=["images"], output_names=["output0"])
+    torch.onnx.export(
+        YoloLayout().eval(),
+        torch.zeros(1, 3, INPUT_H, INPUT_W),
+        str(path),
+        dynamo=False,
+        input_names=["images"],
+        output_names=["output0"],
+    )
     return path

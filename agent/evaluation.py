@@ -10,12 +10,11 @@ from __future__ import annotations
 import json
 import platform
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Callable
 
 import numpy as np
-
 from skytrack.agent import metrics
 from skytrack.agent.datasets import Sequence
 from skytrack.agent.interfaces import Tracker
@@ -39,7 +38,9 @@ class SequenceResult:
         return {**metrics.summary(self.success, self.precision, self.ious), "fps": self.fps}
 
 
-def run_sequence(tracker: Tracker, seq: Sequence, on_frame: Callable[[], None] | None = None) -> SequenceResult:
+def run_sequence(
+    tracker: Tracker, seq: Sequence, on_frame: Callable[[], None] | None = None
+) -> SequenceResult:
     boxes = np.zeros((len(seq.frames), 4))
     first = seq.image(0)
     tracker.init(first, tuple(seq.groundtruth[0]))
@@ -96,7 +97,13 @@ def plot(report: dict, folder: Path) -> list[Path]:
     out = []
     for kind, xs, key, score, xlabel in (
         ("success", metrics.IOU_THRESHOLDS, "success_curve", "auc", "overlap threshold (IoU)"),
-        ("precision", metrics.CENTRE_THRESHOLDS, "precision_curve", "precision20", "location error threshold (px)"),
+        (
+            "precision",
+            metrics.CENTRE_THRESHOLDS,
+            "precision_curve",
+            "precision20",
+            "location error threshold (px)",
+        ),
     ):
         fig, ax = plt.subplots(figsize=(6, 4.5), dpi=100)
         ranked = sorted(report["trackers"].items(), key=lambda kv: -kv[1][score])

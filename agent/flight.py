@@ -64,32 +64,48 @@ class VelocityCommand:
     down: float = 0.0
     yaw_rate: float = 0.0
 
-    def apply(self, action: int) -> "VelocityCommand":
+    def apply(self, action: int) -> VelocityCommand:
         df, dr, dd, dy = _DELTAS[FlightAction(action)]
-        return VelocityCommand(self.forward + df, self.right + dr, self.down + dd, self.yaw_rate + dy).clipped()
+        return VelocityCommand(
+            self.forward + df, self.right + dr, self.down + dd, self.yaw_rate + dy
+        ).clipped()
 
-    def clipped(self) -> "VelocityCommand":
+    def clipped(self) -> VelocityCommand:
         """This command within the limits the actions can reach."""
         clip = lambda v, m: max(-m, min(m, v))  # noqa: E731
-        return VelocityCommand(clip(self.forward, MAX_XY), clip(self.right, MAX_XY), clip(self.down, MAX_Z),
-                               clip(self.yaw_rate, MAX_YAW_RATE))
+        return VelocityCommand(
+            clip(self.forward, MAX_XY),
+            clip(self.right, MAX_XY),
+            clip(self.down, MAX_Z),
+            clip(self.yaw_rate, MAX_YAW_RATE),
+        )
 
     def as_array(self) -> np.ndarray:
-        return np.array([self.forward / MAX_XY, self.right / MAX_XY, self.down / MAX_Z, self.yaw_rate / MAX_YAW_RATE],
-                        np.float32)
+        return np.array(
+            [self.forward / MAX_XY, self.right / MAX_XY, self.down / MAX_Z, self.yaw_rate / MAX_YAW_RATE],
+            np.float32,
+        )
 
 
 def expert_action(command: VelocityCommand, wanted: VelocityCommand) -> int:
     """The discrete action that takes `command` most of the way towards a demonstrator's `wanted` one (in
     steps of each action's size); HOLD when every component is within half a step."""
     w = wanted.clipped()
-    steps = ((w.forward - command.forward) / VEL_STEP, (w.right - command.right) / VEL_STEP,
-             (w.down - command.down) / VEL_STEP, (w.yaw_rate - command.yaw_rate) / YAW_RATE_STEP)
+    steps = (
+        (w.forward - command.forward) / VEL_STEP,
+        (w.right - command.right) / VEL_STEP,
+        (w.down - command.down) / VEL_STEP,
+        (w.yaw_rate - command.yaw_rate) / YAW_RATE_STEP,
+    )
     k = max(range(4), key=lambda i: abs(steps[i]))
     if abs(steps[k]) < 0.5:
         return int(FlightAction.HOLD)
-    up, down = ((FlightAction.FORWARD, FlightAction.BACK), (FlightAction.RIGHT, FlightAction.LEFT),
-                (FlightAction.DOWN, FlightAction.UP), (FlightAction.YAW_RIGHT, FlightAction.YAW_LEFT))[k]
+    up, down = (
+        (FlightAction.FORWARD, FlightAction.BACK),
+        (FlightAction.RIGHT, FlightAction.LEFT),
+        (FlightAction.DOWN, FlightAction.UP),
+        (FlightAction.YAW_RIGHT, FlightAction.YAW_LEFT),
+    )[k]
     return int(up if steps[k] > 0 else down)
 
 
@@ -128,15 +144,26 @@ class ObservationBuilder:
     def reset(self) -> None:
         self.history.clear()
 
-    def __call__(self, box: Box | None, confidence: float, telemetry: Telemetry, command: VelocityCommand) -> np.ndarray:
+    def __call__(
+        self, box: Box | None, confidence: float, telemetry: Telemetry, command: VelocityCommand
+    ) -> np.ndarray:
         self.history.append(box_features(box, confidence, self.width, self.height))
         while len(self.history) < HISTORY:
             self.history.appendleft(self.history[0])
         c, s = math.cos(telemetry.yaw), math.sin(telemetry.yaw)
         vn, ve, vd = telemetry.velocity_ned
         body = (c * vn + s * ve, -s * vn + c * ve, vd)
-        tel = np.array([body[0] / MAX_XY, body[1] / MAX_XY, body[2] / MAX_Z, telemetry.altitude_m / 50.0,
-                        telemetry.roll, telemetry.pitch], np.float32)
+        tel = np.array(
+            [
+                body[0] / MAX_XY,
+                body[1] / MAX_XY,
+                body[2] / MAX_Z,
+                telemetry.altitude_m / 50.0,
+                telemetry.roll,
+                telemetry.pitch,
+            ],
+            np.float32,
+        )
         # newest first, so the first six values are always the current box
         obs = np.concatenate([*reversed(self.history), tel, command.as_array()]).astype(np.float32)
         return np.clip(obs, -OBS_LIMIT, OBS_LIMIT)
@@ -155,7 +182,8 @@ class RewardConfig:
 
 
 def reward(box: Box | None, width: int, height: int, cfg: RewardConfig = RewardConfig()) -> float:
-    """Scaled sum of centre closeness, IoU with the desired centred box, and being inside the imaginary box."""
+    """Scaled sum of centre closeness, IoU with the desired centred box, and being inside the imaginary
+    box."""
     if box is None:
         return cfg.lost_penalty
     x, y, w, h = box

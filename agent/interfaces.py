@@ -12,7 +12,6 @@ from abc import ABC, abstractmethod
 from typing import Protocol
 
 import numpy as np
-
 from skytrack.agent.flight import Telemetry, VelocityCommand
 
 Box = tuple[float, float, float, float]
@@ -29,7 +28,8 @@ class Tracker(ABC):
 
     @abstractmethod
     def update(self, image: np.ndarray) -> tuple[Box, float]:
-        """The target's box in the next image and a confidence in [0, 1] (0: lost; the box is the last one)."""
+        """The target's box in the next image and a confidence in [0, 1] (0: lost; the box is the last
+        one)."""
 
 
 class Policy(Protocol):

@@ -30,11 +30,11 @@ from pathlib import Path
 os.environ.setdefault("MAVLINK20", "1")
 from pymavlink import mavutil  # noqa: E402
 from pymavlink.dialects.v20 import common as M  # noqa: E402
-
 from skytrack.agent.flight import Telemetry, VelocityCommand  # noqa: E402
 from skytrack.agent.interfaces import Policy  # noqa: E402
 from skytrack.agent.policies import policy_entry, require_weights  # noqa: E402
 from skytrack.agent.trackers import make_tracker  # noqa: E402
+
 from skytrack.ground import wire  # noqa: E402
 from skytrack.ground.zenoh_io import ZenohConfig, open_session  # noqa: E402
 
@@ -60,7 +60,9 @@ class AgentConfig:
     setpoints_before_offboard: int = 5
     status_file: Path | None = None  # JSON status once a second (container healthchecks read it)
     detector: str = "sim"  # sim (the project's), none, or a path to a user's ONNX detector
-    auto_acquire: str | None = None  # car | pedestrian: start tracking the nearest one to the centre once hovering
+    auto_acquire: str | None = (
+        None  # car | pedestrian: start tracking the nearest one to the centre once hovering
+    )
 
 
 class LiveAgent:
@@ -116,9 +118,13 @@ class LiveAgent:
     # ------------------------------------------------------------------ links
 
     def _connect(self):
-        return mavutil.mavlink_connection(self.config.mavlink, source_system=1,
-                                          source_component=self.config.component_id, dialect="common",
-                                          autoreconnect=True)
+        return mavutil.mavlink_connection(
+            self.config.mavlink,
+            source_system=1,
+            source_component=self.config.component_id,
+            dialect="common",
+            autoreconnect=True,
+        )
 
     def _on_frame(self, sample) -> None:
         try:
@@ -162,17 +168,26 @@ class LiveAgent:
                     elif self._offboard_seen:
                         log.info("pilot left OFFBOARD: stop commanding until the next track command")
                         self._disengage()
-                    elif (self._offboard_requested is not None
-                          and time.monotonic() - self._offboard_requested > OFFBOARD_CONFIRM_S):
-                        log.warning("the autopilot did not enter OFFBOARD: stop commanding until the next track command")
+                    elif (
+                        self._offboard_requested is not None
+                        and time.monotonic() - self._offboard_requested > OFFBOARD_CONFIRM_S
+                    ):
+                        log.warning(
+                            "the autopilot did not enter OFFBOARD: stop commanding until the next track "
+                            "command"
+                        )
                         self._disengage()
                 self.mode = new_mode
             elif t == "LOCAL_POSITION_NED":
                 tel = self.telemetry
-                self.telemetry = Telemetry((msg.vx, msg.vy, msg.vz), -msg.z, tel.roll, tel.pitch, tel.yaw, tel.yaw_rate)
+                self.telemetry = Telemetry(
+                    (msg.vx, msg.vy, msg.vz), -msg.z, tel.roll, tel.pitch, tel.yaw, tel.yaw_rate
+                )
             elif t == "ATTITUDE":
                 tel = self.telemetry
-                self.telemetry = Telemetry(tel.velocity_ned, tel.altitude_m, msg.roll, msg.pitch, msg.yaw, msg.yawspeed)
+                self.telemetry = Telemetry(
+                    tel.velocity_ned, tel.altitude_m, msg.roll, msg.pitch, msg.yaw, msg.yawspeed
+                )
             elif t == "COMMAND_LONG" and msg.target_component == self.config.component_id:
                 self._on_command(msg)
 
@@ -191,7 +206,9 @@ class LiveAgent:
             if not (0.0 <= x <= 1.0 and 0.0 <= y <= 1.0 and 0.0 < r <= 0.5):
                 result = M.MAV_RESULT_DENIED
             else:
-                self._start((max(0.0, x - r), max(0.0, y - r), min(1.0, x + r), min(1.0, y + r)), point=(x, y, r))
+                self._start(
+                    (max(0.0, x - r), max(0.0, y - r), min(1.0, x + r), min(1.0, y + r)), point=(x, y, r)
+                )
         elif c == M.MAV_CMD_CAMERA_STOP_TRACKING:
             self._disengage()
             self.state = "idle"
@@ -208,8 +225,22 @@ class LiveAgent:
         flags = M.CAMERA_CAP_FLAGS_HAS_TRACKING_POINT | M.CAMERA_CAP_FLAGS_HAS_TRACKING_RECTANGLE
         w, h = self._frame_size
         self.conn.mav.camera_information_send(
-            int((time.monotonic() - self._started) * 1000), list(b"skytrack".ljust(32, b"\0")), list(b"tracking agent".ljust(32, b"\0")),
-            0, float("nan"), float("nan"), float("nan"), w, h, 0, flags, 0, b"", 0, 0)
+            int((time.monotonic() - self._started) * 1000),
+            list(b"skytrack".ljust(32, b"\0")),
+            list(b"tracking agent".ljust(32, b"\0")),
+            0,
+            float("nan"),
+            float("nan"),
+            float("nan"),
+            w,
+            h,
+            0,
+            flags,
+            0,
+            b"",
+            0,
+            0,
+        )
 
     def _start(self, rect, point=None) -> None:
         self._request = rect
@@ -259,7 +290,9 @@ class LiveAgent:
                 from skytrack.agent.detector import nearest
 
                 px, py, r = self._point
-                found = nearest(self.detector.detect(image), (px * w, py * h), max_distance=max(2 * r * w, 40.0))
+                found = nearest(
+                    self.detector.detect(image), (px * w, py * h), max_distance=max(2 * r * w, 40.0)
+                )
                 if found is not None:
                     box = found.box
             self.tracker = make_tracker(self.config.tracker)
@@ -283,16 +316,25 @@ class LiveAgent:
             cmd = VelocityCommand(0.0, 0.0, 0.0, SEARCH_YAW_RATE)  # hold and search
         else:
             cmd = self.policy.act(self.box if conf > 0 else None, conf, self.telemetry)
-        self._track_pub.put(json.dumps({"seq": header.seq, "time_us": header.time_us,
-                                        "box": list(self.box) if self.state == "tracking" else None,
-                                        "confidence": self.confidence, "action": self.state}))
+        self._track_pub.put(
+            json.dumps(
+                {
+                    "seq": header.seq,
+                    "time_us": header.time_us,
+                    "box": list(self.box) if self.state == "tracking" else None,
+                    "confidence": self.confidence,
+                    "action": self.state,
+                }
+            )
+        )
         if command and self.engaged:
             self._send_setpoint(cmd)
             self.latencies_ms.append((time.time_ns() - header.publish_ns) / 1e6)
             self.setpoints_sent += 1
 
     def _maybe_auto_acquire(self, image) -> None:
-        """Hovering (armed, Hold, airborne) and asked to acquire by itself: the nearest target of the class."""
+        """Hovering (armed, Hold, airborne) and asked to acquire by itself: the nearest target of the
+        class."""
         from skytrack.agent.detector import nearest
 
         now = time.monotonic()
@@ -304,20 +346,54 @@ class LiveAgent:
         found = nearest(self.detector.detect(image), (w / 2, h / 2), kind=self.config.auto_acquire)
         if found is not None:
             x, y, bw, bh = found.box
-            log.info("auto-acquired a %s at %s (score %.2f)", found.kind, tuple(round(v) for v in found.box), found.score)
+            log.info(
+                "auto-acquired a %s at %s (score %.2f)",
+                found.kind,
+                tuple(round(v) for v in found.box),
+                found.score,
+            )
             self._auto_done = True
             self._start((max(0.0, x / w), max(0.0, y / h), min(1.0, (x + bw) / w), min(1.0, (y + bh) / h)))
 
     def _send_setpoint(self, cmd: VelocityCommand) -> None:
         mask = 0b0000_0101_1100_0111  # velocity + yaw rate (ignore position, acceleration, yaw)
         self.conn.mav.set_position_target_local_ned_send(
-            0, 1, 1, M.MAV_FRAME_BODY_NED, mask, 0, 0, 0, cmd.forward, cmd.right, cmd.down, 0, 0, 0, 0, cmd.yaw_rate
+            0,
+            1,
+            1,
+            M.MAV_FRAME_BODY_NED,
+            mask,
+            0,
+            0,
+            0,
+            cmd.forward,
+            cmd.right,
+            cmd.down,
+            0,
+            0,
+            0,
+            0,
+            cmd.yaw_rate,
         )
         self._sent += 1
-        if (self._offboard_requested is None and self._sent >= self.config.setpoints_before_offboard
-                and self.mode[0] != PX4_OFFBOARD):
-            self.conn.mav.command_long_send(1, 1, M.MAV_CMD_DO_SET_MODE, 0,
-                                            M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, PX4_OFFBOARD, 0, 0, 0, 0, 0)
+        if (
+            self._offboard_requested is None
+            and self._sent >= self.config.setpoints_before_offboard
+            and self.mode[0] != PX4_OFFBOARD
+        ):
+            self.conn.mav.command_long_send(
+                1,
+                1,
+                M.MAV_CMD_DO_SET_MODE,
+                0,
+                M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED,
+                PX4_OFFBOARD,
+                0,
+                0,
+                0,
+                0,
+                0,
+            )
             # heartbeats sent before the switch may still arrive: only one showing OFFBOARD confirms it,
             # and only leaving OFFBOARD after that is the pilot taking over
             self._offboard_requested = time.monotonic()
@@ -328,17 +404,37 @@ class LiveAgent:
         nan = float("nan")
         if tracking:
             x, y, bw, bh = self.box
-            args = (M.CAMERA_TRACKING_STATUS_FLAGS_ACTIVE, M.CAMERA_TRACKING_MODE_RECTANGLE, M.CAMERA_TRACKING_TARGET_DATA_IN_STATUS,
-                    (x + bw / 2) / w, (y + bh / 2) / h, nan, x / w, y / h, (x + bw) / w, (y + bh) / h)
+            args = (
+                M.CAMERA_TRACKING_STATUS_FLAGS_ACTIVE,
+                M.CAMERA_TRACKING_MODE_RECTANGLE,
+                M.CAMERA_TRACKING_TARGET_DATA_IN_STATUS,
+                (x + bw / 2) / w,
+                (y + bh / 2) / h,
+                nan,
+                x / w,
+                y / h,
+                (x + bw) / w,
+                (y + bh) / h,
+            )
         else:
-            status = M.CAMERA_TRACKING_STATUS_FLAGS_ERROR if self.state == "lost" else M.CAMERA_TRACKING_STATUS_FLAGS_IDLE
+            status = (
+                M.CAMERA_TRACKING_STATUS_FLAGS_ERROR
+                if self.state == "lost"
+                else M.CAMERA_TRACKING_STATUS_FLAGS_IDLE
+            )
             args = (status, M.CAMERA_TRACKING_MODE_NONE, 0, nan, nan, nan, nan, nan, nan, nan)
         self.conn.mav.camera_tracking_image_status_send(*args)
 
     def _write_status_file(self, now: float, link_ok: bool) -> None:
-        status = {"written": time.time(), "frames": self.frames_received,
-                  "last_frame_age_s": now - self._frame_rx if self.frames_received else None,
-                  "autopilot_link": link_ok, "state": self.state, "engaged": self.engaged, **self.summary()}
+        status = {
+            "written": time.time(),
+            "frames": self.frames_received,
+            "last_frame_age_s": now - self._frame_rx if self.frames_received else None,
+            "autopilot_link": link_ok,
+            "state": self.state,
+            "engaged": self.engaged,
+            **self.summary(),
+        }
         path = self.config.status_file
         tmp = path.with_name(path.name + ".tmp")
         try:
@@ -369,8 +465,12 @@ class LiveAgent:
         import numpy as np
 
         lat = np.array(self.latencies_ms) if self.latencies_ms else np.array([float("nan")])
-        return {"setpoints": self.setpoints_sent, "latency_ms_p50": float(np.percentile(lat, 50)),
-                "latency_ms_p99": float(np.percentile(lat, 99)), "state": self.state}
+        return {
+            "setpoints": self.setpoints_sent,
+            "latency_ms_p50": float(np.percentile(lat, 50)),
+            "latency_ms_p99": float(np.percentile(lat, 99)),
+            "state": self.state,
+        }
 
     def close(self) -> None:
         try:

@@ -1,4 +1,5 @@
-"""The registry of flight policies (POLICIES): the PID image-based visual servo, the trained DQN, random actions.
+"""The registry of flight policies (POLICIES): the PID image-based visual servo, the trained DQN, random
+actions.
 
 Each sees only what the deployed agent sees (the tracker's box and telemetry)
 and is an `agent.interfaces.Policy`; the live agent, the demo, the closed-loop
@@ -7,14 +8,21 @@ evaluation and the CLI choose them by name here. Adding one is one entry.
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Callable
 
 import numpy as np
-
 from skytrack.agent import WEIGHTS_DIR
-from skytrack.agent.flight import MAX_XY, MAX_YAW_RATE, Box, FlightAction, ObservationBuilder, Telemetry, VelocityCommand
+from skytrack.agent.flight import (
+    MAX_XY,
+    MAX_YAW_RATE,
+    Box,
+    FlightAction,
+    ObservationBuilder,
+    Telemetry,
+    VelocityCommand,
+)
 from skytrack.agent.interfaces import Policy
 
 
@@ -35,9 +43,19 @@ class PidVisualServo:
     is in the frame when it reappears; then it holds and waits.
     """
 
-    def __init__(self, width: int, height: int, altitude_m: float = 25.0, rate_hz: float = 30.0,
-                 k_yaw: float = 1.6, k_fwd: float = 8.0, ki_fwd: float = 0.15, kd_fwd: float = 0.3, k_alt: float = 0.6,
-                 coast_s: float = 3.0) -> None:
+    def __init__(
+        self,
+        width: int,
+        height: int,
+        altitude_m: float = 25.0,
+        rate_hz: float = 30.0,
+        k_yaw: float = 1.6,
+        k_fwd: float = 8.0,
+        ki_fwd: float = 0.15,
+        kd_fwd: float = 0.3,
+        k_alt: float = 0.6,
+        coast_s: float = 3.0,
+    ) -> None:
         self.width, self.height, self.altitude = width, height, altitude_m
         self.dt = 1.0 / rate_hz
         self.k_yaw, self.k_fwd, self.ki_fwd, self.kd_fwd, self.k_alt = k_yaw, k_fwd, ki_fwd, kd_fwd, k_alt
@@ -73,8 +91,11 @@ class PidVisualServo:
 
 
 FLIGHT_WEIGHTS = WEIGHTS_DIR / "flight_dqn.pt"
-FLIGHT_TRACKER = "dqn-norefine"  # the tracking unit the shipped flight weights were trained through: its boxes
-#     keep their aspect, and through `dqn`, whose refiner's boxes follow a turning car's, the policy kept the car in
+FLIGHT_TRACKER = (
+    "dqn-norefine"  # the tracking unit the shipped flight weights were trained through: its boxes
+)
+# keep their aspect, and through `dqn`, whose refiner's boxes follow a turning car's, the policy kept the car
+# in
 #     view less (all built-ins x 10 seeds: 95.8 % against 98.0 %; car-turns 89.0 %)
 
 
@@ -94,7 +115,6 @@ class DqnPolicy:
 
     def __init__(self, width: int, height: int, weights: Path = FLIGHT_WEIGHTS) -> None:
         import torch
-
         from skytrack.agent.qnet import RecurrentQNetwork
 
         require_weights(weights)
@@ -152,13 +172,23 @@ class PolicyEntry:
 
 
 POLICIES: dict[str, PolicyEntry] = {
-    "pid": PolicyEntry(lambda w, h, altitude_m, seed=0, weights=None: PidVisualServo(w, h, altitude_m),
-                       "the tuned PID visual servo", altitude_m=20.0),
-    "dqn": PolicyEntry(lambda w, h, altitude_m, seed=0, weights=None: DqnPolicy(w, h, weights or FLIGHT_WEIGHTS),
-                       "the trained recurrent DQN (it holds the 25 m it was trained at)", altitude_m=25.0,
-                       tracker=FLIGHT_TRACKER, weights=FLIGHT_WEIGHTS),
-    "random": PolicyEntry(lambda w, h, altitude_m, seed=0, weights=None: RandomPolicy(seed),
-                          "uniformly random velocity changes (a floor; evaluation only)", live=False),
+    "pid": PolicyEntry(
+        lambda w, h, altitude_m, seed=0, weights=None: PidVisualServo(w, h, altitude_m),
+        "the tuned PID visual servo",
+        altitude_m=20.0,
+    ),
+    "dqn": PolicyEntry(
+        lambda w, h, altitude_m, seed=0, weights=None: DqnPolicy(w, h, weights or FLIGHT_WEIGHTS),
+        "the trained recurrent DQN (it holds the 25 m it was trained at)",
+        altitude_m=25.0,
+        tracker=FLIGHT_TRACKER,
+        weights=FLIGHT_WEIGHTS,
+    ),
+    "random": PolicyEntry(
+        lambda w, h, altitude_m, seed=0, weights=None: RandomPolicy(seed),
+        "uniformly random velocity changes (a floor; evaluation only)",
+        live=False,
+    ),
 }
 
 

@@ -10,7 +10,9 @@ class RecurrentQNetwork(nn.Module):
     def __init__(self, obs_size: int, n_actions: int, lstm_size: int = 64, dense_size: int = 32) -> None:
         super().__init__()
         self.lstm = nn.LSTM(obs_size, lstm_size, batch_first=True)
-        self.head = nn.Sequential(nn.Linear(lstm_size, dense_size), nn.ReLU(), nn.Linear(dense_size, n_actions))
+        self.head = nn.Sequential(
+            nn.Linear(lstm_size, dense_size), nn.ReLU(), nn.Linear(dense_size, n_actions)
+        )
         self.lstm_size = lstm_size
 
     def initial_state(self, batch: int) -> tuple[torch.Tensor, torch.Tensor]:
@@ -18,7 +20,8 @@ class RecurrentQNetwork(nn.Module):
         return z, z.clone()
 
     def forward(self, obs: torch.Tensor, state: tuple[torch.Tensor, torch.Tensor] | None = None):
-        """obs (batch, time, obs_size) -> Q (batch, time, n_actions) and the LSTM state after the last step."""
+        """obs (batch, time, obs_size) -> Q (batch, time, n_actions) and the LSTM state after the last
+        step."""
         out, state = self.lstm(obs, state)
         return self.head(out), state
 

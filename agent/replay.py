@@ -15,7 +15,9 @@ class SequenceReplayMemory:
     def __init__(self, capacity: int, obs_size: int, seq_len: int, n_streams: int = 1, seed: int = 0) -> None:
         per = capacity // n_streams
         if per < seq_len + 1:
-            raise ValueError(f"capacity {capacity} over {n_streams} streams must exceed the sequence length {seq_len}")
+            raise ValueError(
+                f"capacity {capacity} over {n_streams} streams must exceed the sequence length {seq_len}"
+            )
         self.per, self.seq_len, self.n_streams = per, seq_len, n_streams
         shape = (n_streams, per)
         self.obs = np.zeros((*shape, obs_size), np.float32)
@@ -34,11 +36,30 @@ class SequenceReplayMemory:
 
     @property
     def nbytes(self) -> int:
-        return sum(a.nbytes for a in (self.obs, self.next_obs, self.actions, self.rewards, self.dones, self.terminals,
-                                      self.labels))
+        return sum(
+            a.nbytes
+            for a in (
+                self.obs,
+                self.next_obs,
+                self.actions,
+                self.rewards,
+                self.dones,
+                self.terminals,
+                self.labels,
+            )
+        )
 
-    def add(self, stream: int, obs, action: int, reward: float, next_obs, done: bool, terminal: bool,
-            label: int = -1) -> None:
+    def add(
+        self,
+        stream: int,
+        obs,
+        action: int,
+        reward: float,
+        next_obs,
+        done: bool,
+        terminal: bool,
+        label: int = -1,
+    ) -> None:
         i = self.pos[stream]
         self.labels[stream, i] = label
         self.obs[stream, i], self.next_obs[stream, i] = obs, next_obs
@@ -58,7 +79,9 @@ class SequenceReplayMemory:
         for k in self._ARRAYS:
             have, got = getattr(self, k), np.asarray(state[k])
             if have.shape != got.shape:
-                raise ValueError(f"replay memory {k}: shape {got.shape} does not fit this memory's {have.shape}")
+                raise ValueError(
+                    f"replay memory {k}: shape {got.shape} does not fit this memory's {have.shape}"
+                )
             setattr(self, k, got.astype(have.dtype, copy=True))
         self.rng.bit_generator.state = state["rng"]
 
@@ -77,7 +100,9 @@ class SequenceReplayMemory:
             idx[b] = (start + np.arange(L)) % self.per
         rows = streams[:, None]
         dones = self.dones[rows, idx]
-        ended = np.cumsum(np.concatenate([np.zeros((batch, 1), np.float32), dones[:, :-1]], axis=1), axis=1) > 0
+        ended = (
+            np.cumsum(np.concatenate([np.zeros((batch, 1), np.float32), dones[:, :-1]], axis=1), axis=1) > 0
+        )
         return {
             "obs": self.obs[rows, idx],
             "next_obs": self.next_obs[rows, idx],

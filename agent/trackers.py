@@ -9,13 +9,12 @@ files are given.
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Callable
 
 import cv2
 import numpy as np
-
 from skytrack.agent.interfaces import Box, Tracker
 
 
@@ -26,7 +25,7 @@ class TrackerError(ValueError):
 class OpenCVTracker(Tracker):
     """A cv2.Tracker: keeps the last box when the tracker reports a loss (confidence 0)."""
 
-    def __init__(self, name: str, factory: Callable[[], "cv2.Tracker"]) -> None:
+    def __init__(self, name: str, factory: Callable[[], cv2.Tracker]) -> None:
         self.name = name
         self._factory = factory
         self._tracker = None
@@ -47,13 +46,17 @@ class OpenCVTracker(Tracker):
         if not ok:
             return self._box, 0.0
         # only NanoTrack scores its result; OpenCV's other trackers report -1 there
-        score = float(self._tracker.getTrackingScore()) if hasattr(self._tracker, "getTrackingScore") else -1.0
+        score = (
+            float(self._tracker.getTrackingScore()) if hasattr(self._tracker, "getTrackingScore") else -1.0
+        )
         return self._box, score if score >= 0 else 1.0
 
 
-def _nanotrack(model_dir: Path | None) -> Callable[[], "cv2.Tracker"]:
+def _nanotrack(model_dir: Path | None) -> Callable[[], cv2.Tracker]:
     if model_dir is None:
-        raise TrackerError("nanotrack needs --nanotrack-dir with nanotrack_backbone*.onnx and nanotrack_head*.onnx")
+        raise TrackerError(
+            "nanotrack needs --nanotrack-dir with nanotrack_backbone*.onnx and nanotrack_head*.onnx"
+        )
     model_dir = Path(model_dir)
     backbone = sorted(model_dir.glob("*backbone*.onnx"))
     head = sorted(model_dir.glob("*head*.onnx"))
@@ -70,7 +73,7 @@ def _nanotrack(model_dir: Path | None) -> Callable[[], "cv2.Tracker"]:
     return make
 
 
-def _csrt_fast() -> "cv2.Tracker":
+def _csrt_fast() -> cv2.Tracker:
     """CSRT with a 100-px template and 17 scales instead of 200 and 33: for a live agent on a small computer.
 
     Measured on the six shared sequences (2-core x86_64, one thread): AUC 0.396
@@ -83,7 +86,6 @@ def _csrt_fast() -> "cv2.Tracker":
     return cv2.TrackerCSRT_create(params)
 
 
-
 @dataclass(frozen=True)
 class TrackerEntry:
     """One tracking unit: how to build it (`build(nanotrack_dir)`) and what it is, for --help."""
@@ -92,8 +94,14 @@ class TrackerEntry:
     about: str
 
 
-def _own(name: str, mode: str = "dqn", weights: str = "final", adapt: bool = False, scale: bool = False,
-         refine: bool = True) -> Callable[[Path | None], Tracker]:
+def _own(
+    name: str,
+    mode: str = "dqn",
+    weights: str = "final",
+    adapt: bool = False,
+    scale: bool = False,
+    refine: bool = True,
+) -> Callable[[Path | None], Tracker]:
     def build(_: Path | None) -> Tracker:
         from skytrack.agent import boxdqn
 
@@ -108,27 +116,43 @@ def _own(name: str, mode: str = "dqn", weights: str = "final", adapt: bool = Fal
     return build
 
 
-def _peer(name: str, factory: Callable[[Path | None], Callable[[], "cv2.Tracker"]]) -> Callable[[Path | None], Tracker]:
+def _peer(
+    name: str, factory: Callable[[Path | None], Callable[[], cv2.Tracker]]
+) -> Callable[[Path | None], Tracker]:
     return lambda nanotrack_dir: OpenCVTracker(name, factory(nanotrack_dir))
 
 
 TRACKERS: dict[str, TrackerEntry] = {
     "dqn": TrackerEntry(_own("dqn"), "the project's tracker (agent.boxdqn) with its box refiner"),
-    "dqn-adapt": TrackerEntry(_own("dqn-adapt", adapt=True), "dqn with ADNet's online adaptation on the first frame"),
-    "dqn-pretrained": TrackerEntry(_own("dqn-pretrained", weights="pretrained"),
-                                   "dqn with the Q-network after supervised pretraining only"),
-    "dqn-peak": TrackerEntry(_own("dqn-peak", mode="peak"), "dqn without the Q-network: the merged cues' peak"),
+    "dqn-adapt": TrackerEntry(
+        _own("dqn-adapt", adapt=True), "dqn with ADNet's online adaptation on the first frame"
+    ),
+    "dqn-pretrained": TrackerEntry(
+        _own("dqn-pretrained", weights="pretrained"),
+        "dqn with the Q-network after supervised pretraining only",
+    ),
+    "dqn-peak": TrackerEntry(
+        _own("dqn-peak", mode="peak"), "dqn without the Q-network: the merged cues' peak"
+    ),
     "dqn-norefine": TrackerEntry(_own("dqn-norefine", refine=False), "dqn without the box refiner"),
-    "dqn-peak-norefine": TrackerEntry(_own("dqn-peak-norefine", mode="peak", refine=False),
-                                      "without the Q-network and the refiner"),
-    "dqn-scale": TrackerEntry(_own("dqn-scale", scale=True, refine=False), "dqn with DSST's scale filter instead of the refiner"),
-    "dqn-peak-scale": TrackerEntry(_own("dqn-peak-scale", mode="peak", scale=True, refine=False),
-                                   "dqn-peak with the scale filter"),
+    "dqn-peak-norefine": TrackerEntry(
+        _own("dqn-peak-norefine", mode="peak", refine=False), "without the Q-network and the refiner"
+    ),
+    "dqn-scale": TrackerEntry(
+        _own("dqn-scale", scale=True, refine=False), "dqn with DSST's scale filter instead of the refiner"
+    ),
+    "dqn-peak-scale": TrackerEntry(
+        _own("dqn-peak-scale", mode="peak", scale=True, refine=False), "dqn-peak with the scale filter"
+    ),
     "csrt": TrackerEntry(_peer("csrt", lambda _: cv2.TrackerCSRT_create), "OpenCV's CSRT"),
-    "csrt-fast": TrackerEntry(_peer("csrt-fast", lambda _: _csrt_fast), "CSRT with a smaller template and fewer scales"),
+    "csrt-fast": TrackerEntry(
+        _peer("csrt-fast", lambda _: _csrt_fast), "CSRT with a smaller template and fewer scales"
+    ),
     "kcf": TrackerEntry(_peer("kcf", lambda _: cv2.TrackerKCF_create), "OpenCV's KCF"),
     "mil": TrackerEntry(_peer("mil", lambda _: cv2.TrackerMIL_create), "OpenCV's MIL"),
-    "nanotrack": TrackerEntry(_peer("nanotrack", _nanotrack), "NanoTrack v2 (cv2.TrackerNano; needs --nanotrack-dir)"),
+    "nanotrack": TrackerEntry(
+        _peer("nanotrack", _nanotrack), "NanoTrack v2 (cv2.TrackerNano; needs --nanotrack-dir)"
+    ),
 }
 NAMES = tuple(TRACKERS)
 

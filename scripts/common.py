@@ -57,14 +57,18 @@ class Watch:
     log: list[tuple[float, float, float, float, float]] = field(default_factory=list)  # t, n, e, d, vn
     _tasks: list[asyncio.Task] = field(default_factory=list)
 
-    async def __aenter__(self) -> "Watch":
+    async def __aenter__(self) -> Watch:
         t = self.telemetry
         self._tasks = [
             asyncio.create_task(self._follow(t.subscribe_position_velocity_ned(), self._on_pv)),
             asyncio.create_task(self._follow(t.subscribe_armed(), lambda v: setattr(self, "armed", v))),
             asyncio.create_task(self._follow(t.subscribe_in_air(), lambda v: setattr(self, "in_air", v))),
-            asyncio.create_task(self._follow(t.subscribe_flight_mode(), lambda v: setattr(self, "flight_mode", v.name))),
-            asyncio.create_task(self._follow(t.subscribe_attitude_euler(), lambda v: setattr(self, "yaw_deg", v.yaw_deg))),
+            asyncio.create_task(
+                self._follow(t.subscribe_flight_mode(), lambda v: setattr(self, "flight_mode", v.name))
+            ),
+            asyncio.create_task(
+                self._follow(t.subscribe_attitude_euler(), lambda v: setattr(self, "yaw_deg", v.yaw_deg))
+            ),
         ]
         await asyncio.sleep(0.5)
         return self
@@ -96,7 +100,8 @@ class Watch:
 
 
 async def take_off(action, watch: Watch, altitude_m: float, tolerance_m: float = 0.3) -> float:
-    """Arm and take off to `altitude_m`; returns the seconds until it is there, then waits for the hover (Hold)."""
+    """Arm and take off to `altitude_m`; returns the seconds until it is there, then waits for the hover
+    (Hold)."""
     await action.set_takeoff_altitude(altitude_m)
     print("-- Arming")
     await action.arm()
@@ -117,4 +122,7 @@ async def land_and_disarm(action, watch: Watch, timeout_s: float = 90.0) -> floa
 
 
 def print_figures(figures: dict) -> None:
-    print("-- Figures: " + ", ".join(f"{k}={v:.2f}" if isinstance(v, float) else f"{k}={v}" for k, v in figures.items()))
+    print(
+        "-- Figures: "
+        + ", ".join(f"{k}={v:.2f}" if isinstance(v, float) else f"{k}={v}" for k, v in figures.items())
+    )

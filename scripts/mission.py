@@ -19,7 +19,6 @@ import time
 from mavsdk.asyncio.plugins.action import ActionAsync
 from mavsdk.asyncio.plugins.mission import MissionAsync, MissionItem, MissionPlan
 from mavsdk.asyncio.plugins.telemetry import TelemetryAsync
-
 from skytrack.scripts.common import DEFAULT_ADDRESS, Watch, connect, print_figures, wait_healthy
 
 EARTH_RADIUS_M = 6_371_000.0
@@ -33,11 +32,27 @@ def _offset(lat_deg: float, lon_deg: float, north_m: float, east_m: float) -> tu
 
 def _item(lat: float, lon: float, altitude_m: float, speed_mps: float) -> MissionItem:
     nan = float("nan")
-    return MissionItem(lat, lon, altitude_m, speed_mps, True, nan, nan, MissionItem.CameraAction.NONE,
-                       nan, nan, 1.0, nan, nan, MissionItem.VehicleAction.NONE)
+    return MissionItem(
+        lat,
+        lon,
+        altitude_m,
+        speed_mps,
+        True,
+        nan,
+        nan,
+        MissionItem.CameraAction.NONE,
+        nan,
+        nan,
+        1.0,
+        nan,
+        nan,
+        MissionItem.VehicleAction.NONE,
+    )
 
 
-async def run(address: str = DEFAULT_ADDRESS, altitude_m: float = 15.0, side_m: float = 30.0, speed_mps: float = 5.0) -> dict:
+async def run(
+    address: str = DEFAULT_ADDRESS, altitude_m: float = 15.0, side_m: float = 30.0, speed_mps: float = 5.0
+) -> dict:
     """Fly the box mission and RTL; returns the figures it measured."""
     mavsdk, drone = await connect(address)
     telemetry, action, mission = TelemetryAsync(drone), ActionAsync(drone), MissionAsync(drone)
@@ -47,7 +62,10 @@ async def run(address: str = DEFAULT_ADDRESS, altitude_m: float = 15.0, side_m: 
         async for home in telemetry.subscribe_home():
             break
         corners = [(side_m, 0.0), (side_m, side_m), (0.0, side_m), (0.0, 0.0)]
-        items = [_item(*_offset(home.latitude_deg, home.longitude_deg, n, e), altitude_m, speed_mps) for n, e in corners]
+        items = [
+            _item(*_offset(home.latitude_deg, home.longitude_deg, n, e), altitude_m, speed_mps)
+            for n, e in corners
+        ]
         print(f"-- Uploading a {len(items)}-waypoint mission ({side_m:.0f} m box at {altitude_m:.0f} m)")
         await mission.set_return_to_launch_after_mission(False)
         await mission.upload_mission(MissionPlan(items))

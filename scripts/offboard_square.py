@@ -19,11 +19,19 @@ import time
 from mavsdk.asyncio.plugins.action import ActionAsync
 from mavsdk.asyncio.plugins.offboard import OffboardAsync, OffboardError, VelocityBodyYawspeed, VelocityNedYaw
 from mavsdk.asyncio.plugins.telemetry import TelemetryAsync
+from skytrack.scripts.common import (
+    DEFAULT_ADDRESS,
+    Watch,
+    connect,
+    land_and_disarm,
+    print_figures,
+    wait_healthy,
+)
 
-from skytrack.scripts.common import DEFAULT_ADDRESS, Watch, connect, land_and_disarm, print_figures, wait_healthy
 
-
-async def run(address: str = DEFAULT_ADDRESS, altitude_m: float = 10.0, side_m: float = 10.0, speed_mps: float = 2.0) -> dict:
+async def run(
+    address: str = DEFAULT_ADDRESS, altitude_m: float = 10.0, side_m: float = 10.0, speed_mps: float = 2.0
+) -> dict:
     """Fly the square; returns the figures it measured."""
     mavsdk, drone = await connect(address)
     telemetry, action, offboard = TelemetryAsync(drone), ActionAsync(drone), OffboardAsync(drone)

@@ -1,8 +1,9 @@
 #!/usr/bin/env python3
 """Take off, hover, and land (or stay up): MAVSDK's `takeoff_and_land.py` with figures.
 
-    python -m skytrack.scripts.takeoff_hover --altitude 20 --hover 10
-    python -m skytrack.scripts.takeoff_hover --altitude 20 --hover 2 --no-land   # leave it hovering for the next script
+python -m skytrack.scripts.takeoff_hover --altitude 20 --hover 10
+# leave it hovering for the next script:
+    python -m skytrack.scripts.takeoff_hover --altitude 20 --hover 2 --no-land
 """
 
 from __future__ import annotations
@@ -14,11 +15,20 @@ import time
 
 from mavsdk.asyncio.plugins.action import ActionAsync
 from mavsdk.asyncio.plugins.telemetry import TelemetryAsync
+from skytrack.scripts.common import (
+    DEFAULT_ADDRESS,
+    Watch,
+    connect,
+    land_and_disarm,
+    print_figures,
+    take_off,
+    wait_healthy,
+)
 
-from skytrack.scripts.common import DEFAULT_ADDRESS, Watch, connect, land_and_disarm, print_figures, take_off, wait_healthy
 
-
-async def run(address: str = DEFAULT_ADDRESS, altitude_m: float = 10.0, hover_s: float = 10.0, land: bool = True) -> dict:
+async def run(
+    address: str = DEFAULT_ADDRESS, altitude_m: float = 10.0, hover_s: float = 10.0, land: bool = True
+) -> dict:
     """Fly it; returns the figures it measured (takeoff time, worst hover drift, landing time)."""
     mavsdk, drone = await connect(address)
     telemetry, action = TelemetryAsync(drone), ActionAsync(drone)
@@ -51,7 +61,9 @@ def main() -> None:
     parser.add_argument("--address", default=DEFAULT_ADDRESS, help="MAVSDK connection URL")
     parser.add_argument("--altitude", type=float, default=10.0, help="takeoff altitude, m")
     parser.add_argument("--hover", type=float, default=10.0, help="seconds to hover")
-    parser.add_argument("--no-land", dest="land", action="store_false", help="stay in the air (Hold) at the end")
+    parser.add_argument(
+        "--no-land", dest="land", action="store_false", help="stay in the air (Hold) at the end"
+    )
     args = parser.parse_args()
     asyncio.run(run(args.address, args.altitude, args.hover, args.land))
 

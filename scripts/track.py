@@ -26,8 +26,15 @@ from mavsdk.asyncio.plugins.action import ActionAsync
 from mavsdk.asyncio.plugins.camera import CameraAsync, CameraError
 from mavsdk.asyncio.plugins.mavlink_direct import MavlinkDirectAsync
 from mavsdk.asyncio.plugins.telemetry import TelemetryAsync
-
-from skytrack.scripts.common import DEFAULT_ADDRESS, Watch, connect, land_and_disarm, print_figures, take_off, wait_healthy
+from skytrack.scripts.common import (
+    DEFAULT_ADDRESS,
+    Watch,
+    connect,
+    land_and_disarm,
+    print_figures,
+    take_off,
+    wait_healthy,
+)
 
 CAMERA_COMPONENT = 100  # MAV_COMP_ID_CAMERA: where `skytrack agent` listens
 TRACKING_ACTIVE = 1  # CAMERA_TRACKING_STATUS_FLAGS_ACTIVE
@@ -54,9 +61,15 @@ class TrackingStatus:
         self.log.append((time.monotonic(), self.status))
 
 
-async def run(address: str = DEFAULT_ADDRESS, rect: tuple[float, float, float, float] | None = None,
-              point: tuple[float, float] | None = None, radius: float = 0.05, altitude_m: float = 20.0,
-              seconds: float = 60.0, land: bool = True) -> dict:
+async def run(
+    address: str = DEFAULT_ADDRESS,
+    rect: tuple[float, float, float, float] | None = None,
+    point: tuple[float, float] | None = None,
+    radius: float = 0.05,
+    altitude_m: float = 20.0,
+    seconds: float = 60.0,
+    land: bool = True,
+) -> dict:
     """Fly the tracking flight; returns the figures it measured."""
     if (rect is None) == (point is None):
         raise ValueError("give exactly one of rect or point")
@@ -85,7 +98,9 @@ async def run(address: str = DEFAULT_ADDRESS, rect: tuple[float, float, float, f
             else:
                 print("-- Asking the camera to track point (%.3f, %.3f) radius %.3f" % (*point, radius))
                 await camera.track_point(CAMERA_COMPONENT, point[0], point[1], radius)
-            figures["offboard_s"] = await w.until(lambda s: s.flight_mode == "OFFBOARD", 10, "the agent taking OFFBOARD")
+            figures["offboard_s"] = await w.until(
+                lambda s: s.flight_mode == "OFFBOARD", 10, "the agent taking OFFBOARD"
+            )
             print("-- The agent flies (OFFBOARD)")
             start = time.monotonic()
             first_active = status.active
@@ -93,10 +108,14 @@ async def run(address: str = DEFAULT_ADDRESS, rect: tuple[float, float, float, f
             while time.monotonic() - start < seconds:
                 await asyncio.sleep(1.0)
                 where = "target at (%.2f, %.2f)" % status.centre if status.centre else "target not tracked"
-                print(f"   t={time.monotonic() - start:5.1f} s  mode {w.flight_mode:<9} {where}  "
-                      f"N {w.north:7.1f} E {w.east:7.1f} alt {-w.down:5.1f} m")
+                print(
+                    f"   t={time.monotonic() - start:5.1f} s  mode {w.flight_mode:<9} {where}  "
+                    f"N {w.north:7.1f} E {w.east:7.1f} alt {-w.down:5.1f} m"
+                )
                 if w.flight_mode != "OFFBOARD":
-                    print(f"-- The vehicle left OFFBOARD ({w.flight_mode}): the pilot or a failsafe took over")
+                    print(
+                        f"-- The vehicle left OFFBOARD ({w.flight_mode}): the pilot or a failsafe took over"
+                    )
                     break
             reports = status.reports - reports_start
             figures["tracked_fraction"] = (status.active - first_active) / reports if reports else 0.0
@@ -127,12 +146,16 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--address", default=DEFAULT_ADDRESS, help="MAVSDK connection URL")
     target = parser.add_mutually_exclusive_group(required=True)
-    target.add_argument("--rect", type=lambda t: _floats(t, 4), help="x0,y0,x1,y1 of the target in the image, 0..1")
+    target.add_argument(
+        "--rect", type=lambda t: _floats(t, 4), help="x0,y0,x1,y1 of the target in the image, 0..1"
+    )
     target.add_argument("--point", type=lambda t: _floats(t, 2), help="x,y of the target in the image, 0..1")
     parser.add_argument("--radius", type=float, default=0.05, help="with --point: half the box side, 0..0.5")
     parser.add_argument("--altitude", type=float, default=20.0, help="takeoff altitude, m")
     parser.add_argument("--seconds", type=float, default=60.0, help="how long to follow")
-    parser.add_argument("--no-land", dest="land", action="store_false", help="stay in the air (Hold) at the end")
+    parser.add_argument(
+        "--no-land", dest="land", action="store_false", help="stay in the air (Hold) at the end"
+    )
     args = parser.parse_args()
     asyncio.run(run(args.address, args.rect, args.point, args.radius, args.altitude, args.seconds, args.land))
 

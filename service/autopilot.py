@@ -231,8 +231,10 @@ class Autopilot:
         return CommandResult.ACCEPTED
 
     def start_in_air(self) -> None:
-        """Begin armed and flying, holding the current position: for a vehicle the simulation starts in the air
-        (`VehicleConfig.start_altitude_m`). No PX4 command does this; the SITL calls it before its first step."""
+        """Begin armed and flying, holding the current position: for a vehicle the simulation starts
+        in the air
+        (`VehicleConfig.start_altitude_m`). No PX4 command does this; the SITL calls it before its
+        first step."""
         self.armed = True
         self.landed = False
         self._took_off = True
@@ -305,7 +307,8 @@ class Autopilot:
             self.say(Severity.WARNING, "Takeoff denied: already in air")
             return CommandResult.TEMPORARILY_REJECTED
         self._enter(FlightMode.TAKEOFF)
-        # as PX4: an altitude below a safe minimum above home (0 or NaN from many clients) means MIS_TAKEOFF_ALT
+        # as PX4: an altitude below a safe minimum above home (0 or NaN from many clients) means
+        # MIS_TAKEOFF_ALT
         if math.isfinite(altitude_amsl) and altitude_amsl >= self.home.alt_m + 1.0:
             self._takeoff_alt = self.home.alt_m - altitude_amsl
         return CommandResult.ACCEPTED
@@ -337,18 +340,27 @@ class Autopilot:
         arrives, so they are made absolute here, once.
         """
         validate_offboard(sp)
-        if sp.position is not None and sp.frame in (OffboardFrame.LOCAL_OFFSET_NED, OffboardFrame.BODY_OFFSET_NED):
+        if sp.position is not None and sp.frame in (
+            OffboardFrame.LOCAL_OFFSET_NED,
+            OffboardFrame.BODY_OFFSET_NED,
+        ):
             x, y, z = sp.position
             if sp.frame is OffboardFrame.BODY_OFFSET_NED:
                 c, sn = math.cos(self._yaw()), math.sin(self._yaw())
                 x, y = c * x - sn * y, sn * x + c * y
             here = self._here()
-            frame = OffboardFrame.LOCAL_NED if sp.frame is OffboardFrame.LOCAL_OFFSET_NED else OffboardFrame.BODY_NED
+            frame = (
+                OffboardFrame.LOCAL_NED
+                if sp.frame is OffboardFrame.LOCAL_OFFSET_NED
+                else OffboardFrame.BODY_NED
+            )
             sp = replace(sp, frame=frame, position=(here[0] + x, here[1] + y, here[2] + z))
             if frame is OffboardFrame.BODY_NED:
                 # the position is now absolute; only the velocity still needs the body rotation
                 yaw = None if sp.yaw is None else wrap_pi(sp.yaw + self._yaw())
-                sp = replace(sp, frame=OffboardFrame.LOCAL_NED, velocity=self._body_to_ned(sp.velocity), yaw=yaw)
+                sp = replace(
+                    sp, frame=OffboardFrame.LOCAL_NED, velocity=self._body_to_ned(sp.velocity), yaw=yaw
+                )
         self.offboard = sp
         self._offboard_rx_us = self.time_us
 
@@ -363,7 +375,12 @@ class Autopilot:
         vals = (x, y, z, r)
         if not all(math.isfinite(v) for v in vals):
             raise ValueError(f"manual control {vals} is not finite")
-        self._manual = (max(-1.0, min(1.0, x)), max(-1.0, min(1.0, y)), max(0.0, min(1.0, z)), max(-1.0, min(1.0, r)))
+        self._manual = (
+            max(-1.0, min(1.0, x)),
+            max(-1.0, min(1.0, y)),
+            max(0.0, min(1.0, z)),
+            max(-1.0, min(1.0, r)),
+        )
         self._manual_rx_us = self.time_us
 
     def set_mission(self, mission_type: int, items: list[MissionItem]) -> None:
@@ -470,13 +487,30 @@ class Autopilot:
         if self.mode is FlightMode.OFFBOARD and not self._offboard_fresh():
             action = int(p["COM_OBL_RC_ACT"])
             self._failsafe_action(
-                {0: "POSCTL", 1: "POSCTL", 2: "POSCTL", 3: "RTL", 4: "LAND", 5: "HOLD", 6: "TERM", 7: "DISARM"}[action],
+                {
+                    0: "POSCTL",
+                    1: "POSCTL",
+                    2: "POSCTL",
+                    3: "RTL",
+                    4: "LAND",
+                    5: "HOLD",
+                    6: "TERM",
+                    7: "DISARM",
+                }[action],
                 "offboard signal lost",
             )
 
         # Battery: warn at low, act at critical and emergency (COM_LOW_BAT_ACT).
         charge = s.battery_charge
-        stage = 3 if charge < p["BAT_EMERGEN_THR"] else 2 if charge < p["BAT_CRIT_THR"] else 1 if charge < p["BAT_LOW_THR"] else 0
+        stage = (
+            3
+            if charge < p["BAT_EMERGEN_THR"]
+            else 2
+            if charge < p["BAT_CRIT_THR"]
+            else 1
+            if charge < p["BAT_LOW_THR"]
+            else 0
+        )
         if stage > self._battery_stage:
             self._battery_stage = stage
             act = int(p["COM_LOW_BAT_ACT"])
@@ -498,10 +532,16 @@ class Autopilot:
         breach = (hor > 0 and dist > hor) or (ver > 0 and height > ver)
         if breach and not self._fence_breached and not self.landed:
             self._fence_breached = True
-            what = f"horizontal {dist:.0f} m > {hor:g} m" if hor > 0 and dist > hor else f"height {height:.0f} m > {ver:g} m"
+            what = (
+                f"horizontal {dist:.0f} m > {hor:g} m"
+                if hor > 0 and dist > hor
+                else f"height {height:.0f} m > {ver:g} m"
+            )
             action = int(p["GF_ACTION"])
             self.say(Severity.CRITICAL, f"Geofence breached: {what}")
-            self._failsafe_action({0: "NONE", 1: "NONE", 2: "HOLD", 3: "RTL", 4: "TERM", 5: "LAND"}[action], "geofence breached")
+            self._failsafe_action(
+                {0: "NONE", 1: "NONE", 2: "HOLD", 3: "RTL", 4: "TERM", 5: "LAND"}[action], "geofence breached"
+            )
         elif not breach:
             self._fence_breached = False
 
@@ -516,7 +556,12 @@ class Autopilot:
             self.say(Severity.EMERGENCY, f"Failsafe: {reason}, disarming")
             self.disarm(force=True, reason="failsafe")
             return
-        mode = {"POSCTL": FlightMode.POSCTL, "RTL": FlightMode.RTL, "LAND": FlightMode.LAND, "HOLD": FlightMode.HOLD}[action]
+        mode = {
+            "POSCTL": FlightMode.POSCTL,
+            "RTL": FlightMode.RTL,
+            "LAND": FlightMode.LAND,
+            "HOLD": FlightMode.HOLD,
+        }[action]
         if self.landed and mode is not FlightMode.HOLD:
             mode = FlightMode.HOLD
         self._enter(mode)
@@ -579,7 +624,9 @@ class Autopilot:
         yawspeed = r * math.radians(self.params["MPC_MAN_Y_MAX"])
         self._yaw_sp = wrap_pi(self._yaw_sp + yawspeed * self.dt)
         self._hold = (s.position[0], s.position[1], s.position[2])
-        return TrajectorySetpoint(velocity=(c * vx - sn * vy, sn * vx + c * vy, vz * vz_lim), yawspeed=yawspeed)
+        return TrajectorySetpoint(
+            velocity=(c * vx - sn * vy, sn * vx + c * vy, vz * vz_lim), yawspeed=yawspeed
+        )
 
     def _offboard_setpoint(self, s: VehicleState) -> TrajectorySetpoint:
         sp = self.offboard
@@ -589,7 +636,11 @@ class Autopilot:
         pos = sp.position or (NAN, NAN, NAN)
         if body and sp.position is not None:  # PX4 rotates body-frame setpoints by heading only
             pos = (*self._body_to_ned(pos)[:2], pos[2])
-        vel = (NAN, NAN, NAN) if sp.velocity is None else (self._body_to_ned(sp.velocity) if body else sp.velocity)
+        vel = (
+            (NAN, NAN, NAN)
+            if sp.velocity is None
+            else (self._body_to_ned(sp.velocity) if body else sp.velocity)
+        )
         yawspeed = 0.0
         if sp.yaw is not None:
             self._yaw_sp = wrap_pi(sp.yaw + yaw) if body else wrap_pi(sp.yaw)

@@ -48,7 +48,6 @@ def render_rate(frames: int = 600, scenario: str = "car-turns", noise: bool = Tr
     behind, as a tracking drone would, while the world moves at 30 Hz.
     """
     import cv2
-
     from skytrack.sim.camera import Gimbal, Renderer
     from skytrack.sim.scenario import load_scenario
     from skytrack.sim.world import World
@@ -69,8 +68,12 @@ def render_rate(frames: int = 600, scenario: str = "car-turns", noise: bool = Tr
         start = time.perf_counter()
         renderer.render(pose, world.target_states())
         elapsed += time.perf_counter() - start
-    return {"fps": frames / elapsed, "ms_per_frame": elapsed / frames * 1e3,
-            "width": sc.camera.width, "height": sc.camera.height}
+    return {
+        "fps": frames / elapsed,
+        "ms_per_frame": elapsed / frames * 1e3,
+        "width": sc.camera.width,
+        "height": sc.camera.height,
+    }
 
 
 def _free_port(kind=socket.SOCK_STREAM) -> int:
@@ -85,10 +88,31 @@ class _SitlProcess:
     def __init__(self, run_dir: Path, scenario: str = "car-turns") -> None:
         self.zenoh = f"tcp/127.0.0.1:{_free_port()}"
         ports = [str(_free_port(socket.SOCK_DGRAM)) for _ in range(4)]
-        cmd = [sys.executable, "-m", "skytrack", "sitl", "--scenario", scenario, "--run-dir", str(run_dir),
-               "--params-file", str(run_dir / "params.json"), "--gcs-port", ports[0], "--api-port", ports[1],
-               "--gcs-local-port", ports[2], "--api-local-port", ports[3], "--tcp-port", "0",
-               "--zenoh-listen", self.zenoh, "--no-multicast-scouting"]
+        cmd = [
+            sys.executable,
+            "-m",
+            "skytrack",
+            "sitl",
+            "--scenario",
+            scenario,
+            "--run-dir",
+            str(run_dir),
+            "--params-file",
+            str(run_dir / "params.json"),
+            "--gcs-port",
+            ports[0],
+            "--api-port",
+            ports[1],
+            "--gcs-local-port",
+            ports[2],
+            "--api-local-port",
+            ports[3],
+            "--tcp-port",
+            "0",
+            "--zenoh-listen",
+            self.zenoh,
+            "--no-multicast-scouting",
+        ]
         self.proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
 
     def cpu_seconds(self) -> float:
@@ -96,9 +120,21 @@ class _SitlProcess:
         return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
 
     def client(self, command: str, *args: str) -> subprocess.Popen:
-        return subprocess.Popen([sys.executable, "-m", "skytrack", command, "--zenoh-connect", self.zenoh,
-                                 "--no-multicast-scouting", *args], stdout=subprocess.PIPE, stderr=subprocess.DEVNULL,
-                                text=True)
+        return subprocess.Popen(
+            [
+                sys.executable,
+                "-m",
+                "skytrack",
+                command,
+                "--zenoh-connect",
+                self.zenoh,
+                "--no-multicast-scouting",
+                *args,
+            ],
+            stdout=subprocess.PIPE,
+            stderr=subprocess.DEVNULL,
+            text=True,
+        )
 
     def stop(self) -> None:
         self.proc.send_signal(signal.SIGTERM)
@@ -125,8 +161,17 @@ def sitl_cpu(seconds: float = 20.0, run_dir: Path = Path("runs/bench"), with_vie
         time.sleep(5.0)  # start-up (city, JSBSim) is not steady-state load
         clients.append(sitl.client("probe", "--seconds", str(seconds + 30)))
         if with_viewer:  # a JPEG subscriber makes the SITL encode the JPEG twin too
-            clients.append(sitl.client("view", "--port", str(_free_port()), "--host", "127.0.0.1",
-                                       "--duration", str(seconds + 30)))
+            clients.append(
+                sitl.client(
+                    "view",
+                    "--port",
+                    str(_free_port()),
+                    "--host",
+                    "127.0.0.1",
+                    "--duration",
+                    str(seconds + 30),
+                )
+            )
         time.sleep(3.0)
         c0, t0 = sitl.cpu_seconds(), time.monotonic()
         time.sleep(seconds)

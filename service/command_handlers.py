@@ -7,10 +7,9 @@ from __future__ import annotations
 
 import math
 import time
-from typing import Callable
+from collections.abc import Callable
 
 from pymavlink.dialects.v20 import common as mavlink
-
 from skytrack.service.autopilot import (
     FORCE_MAGIC,
     Autopilot,
@@ -43,9 +42,11 @@ class CommandHandlers:
     mav: mavlink.MAVLink
 
     def _ack(self, msg: mavlink.MAVLink_message, result: int) -> None:
-        self.send(self.mav.command_ack_encode(
-            msg.command, int(result), 0, 0, msg.get_srcSystem(), msg.get_srcComponent()
-        ))
+        self.send(
+            self.mav.command_ack_encode(
+                msg.command, int(result), 0, 0, msg.get_srcSystem(), msg.get_srcComponent()
+            )
+        )
 
     def _on_command_long(self, msg: mavlink.MAVLink_message) -> None:
         params = (msg.param1, msg.param2, msg.param3, msg.param4, msg.param5, msg.param6, msg.param7)
@@ -57,7 +58,10 @@ class CommandHandlers:
         alt = msg.z
         if msg.frame in (M.MAV_FRAME_GLOBAL_RELATIVE_ALT, M.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT):
             alt = msg.z + self.autopilot.home.alt_m
-        elif msg.frame not in (M.MAV_FRAME_GLOBAL, M.MAV_FRAME_GLOBAL_INT) and msg.command == M.MAV_CMD_DO_REPOSITION:
+        elif (
+            msg.frame not in (M.MAV_FRAME_GLOBAL, M.MAV_FRAME_GLOBAL_INT)
+            and msg.command == M.MAV_CMD_DO_REPOSITION
+        ):
             self._ack(msg, CommandResult.UNSUPPORTED)
             return
         params = (msg.param1, msg.param2, msg.param3, msg.param4, lat, lon, alt)
@@ -125,7 +129,9 @@ class CommandHandlers:
 
     def _gimbal_pitchyaw(self, p: Params) -> CommandResult:
         flags = int(p[4]) if math.isfinite(p[4]) else 0
-        return self._point_gimbal(math.radians(p[0]), math.radians(p[1]), bool(flags & M.GIMBAL_MANAGER_FLAGS_YAW_LOCK))
+        return self._point_gimbal(
+            math.radians(p[0]), math.radians(p[1]), bool(flags & M.GIMBAL_MANAGER_FLAGS_YAW_LOCK)
+        )
 
     def _mount_control(self, p: Params) -> CommandResult:
         return self._point_gimbal(math.radians(p[0]), math.radians(p[2]), False)

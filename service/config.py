@@ -9,9 +9,14 @@ from pathlib import Path
 from typing import Any
 
 from pydantic import BaseModel, ConfigDict, Field, model_validator
-from pydantic_settings import BaseSettings, PydanticBaseSettingsSource, SettingsConfigDict, TomlConfigSettingsSource
-
+from pydantic_settings import (
+    BaseSettings,
+    PydanticBaseSettingsSource,
+    SettingsConfigDict,
+    TomlConfigSettingsSource,
+)
 from skytrack.sim.config import VehicleConfig
+
 from skytrack.ground.zenoh_io import DEFAULT_ENDPOINT, ZenohConfig
 
 
@@ -23,14 +28,20 @@ class MavlinkConfig(_Model):
     """Links laid out as PX4 SITL lays them out (see service/links.py)."""
 
     system_id: int = Field(1, ge=1, le=250, description="MAVLink system id of the vehicle.")
-    target_host: str = Field("127.0.0.1", description="Host the UDP links send to (ground station, offboard API).")
+    target_host: str = Field(
+        "127.0.0.1", description="Host the UDP links send to (ground station, offboard API)."
+    )
     bind_host: str = Field("0.0.0.0", description="Address the local ports bind to.")
     gcs_port: int = Field(14550, ge=1, le=65535, description="Ground-station port the SITL sends to.")
     gcs_local_port: int = Field(18570, ge=1, le=65535, description="Local port of the ground-station link.")
     api_port: int = Field(14540, ge=1, le=65535, description="Offboard-API port the SITL sends to (MAVSDK).")
     api_local_port: int = Field(14580, ge=1, le=65535, description="Local port of the offboard-API link.")
-    onboard_port: int = Field(14030, ge=1, le=65535, description="Onboard-payload port the SITL sends to (companion computer).")
-    onboard_local_port: int = Field(14280, ge=1, le=65535, description="Local port of the onboard-payload link.")
+    onboard_port: int = Field(
+        14030, ge=1, le=65535, description="Onboard-payload port the SITL sends to (companion computer)."
+    )
+    onboard_local_port: int = Field(
+        14280, ge=1, le=65535, description="Local port of the onboard-payload link."
+    )
     tcp_port: int = Field(5760, ge=0, le=65535, description="TCP server port (0: no TCP server).")
 
 
@@ -61,30 +72,42 @@ class SitlConfig(BaseSettings):
     )
 
     seed: int = Field(
-        0, ge=0, description="Seeds gusts, sensor noise and the targets' choices (the scenario's seed makes the city)."
+        0,
+        ge=0,
+        description="Seeds gusts, sensor noise and the targets' choices (the scenario's seed makes the "
+        "city).",
     )
-    speed: float = Field(1.0, gt=0, le=1000, description="Real-time factor: 2 runs twice as fast as the wall clock.")
-    autopilot_rate_hz: float = Field(250.0, gt=0, description="Autopilot (control loop) rate; must divide the physics rate.")
+    speed: float = Field(
+        1.0, gt=0, le=1000, description="Real-time factor: 2 runs twice as fast as the wall clock."
+    )
+    autopilot_rate_hz: float = Field(
+        250.0, gt=0, description="Autopilot (control loop) rate; must divide the physics rate."
+    )
     run_dir: Path = Field(Path("runs"), description="Folder for flight logs (.tlog).")
     params_file: Path | None = Field(
         Path("runs/params.json"), description="Where parameters persist across restarts (none: not saved)."
     )
     scenario: str = Field("car-turns", description="Built-in scenario name or path of a scenario TOML file.")
     camera: bool = Field(True, description="Render the gimbal camera and publish it on Zenoh.")
-    world_rate_hz: float = Field(50.0, gt=0, description="Rate the targets and the gimbal move at; must divide the physics rate.")
-    vehicle_name: str = Field("vehicle1", pattern=r"^[A-Za-z0-9_-]+$", description="<vehicle> in the Zenoh keys.")
+    world_rate_hz: float = Field(
+        50.0, gt=0, description="Rate the targets and the gimbal move at; must divide the physics rate."
+    )
+    vehicle_name: str = Field(
+        "vehicle1", pattern=r"^[A-Za-z0-9_-]+$", description="<vehicle> in the Zenoh keys."
+    )
     vehicle: VehicleConfig = Field(default_factory=VehicleConfig)
     zenoh: ZenohConfig = Field(default_factory=lambda: ZenohConfig(listen=[DEFAULT_ENDPOINT]))
     mavlink: MavlinkConfig = Field(default_factory=MavlinkConfig)
     telemetry: TelemetryConfig = Field(default_factory=TelemetryConfig)
 
     @model_validator(mode="after")
-    def _rates_divide(self) -> "SitlConfig":
+    def _rates_divide(self) -> SitlConfig:
         for name in ("autopilot_rate_hz", "world_rate_hz"):
             ratio = self.vehicle.physics_rate_hz / getattr(self, name)
             if abs(ratio - round(ratio)) > 1e-9 or round(ratio) < 1:
                 raise ValueError(
-                    f"{name}={getattr(self, name)} must divide vehicle.physics_rate_hz={self.vehicle.physics_rate_hz}"
+                    f"{name}={getattr(self, name)} must divide "
+                    f"vehicle.physics_rate_hz={self.vehicle.physics_rate_hz}"
                 )
         return self
 
@@ -104,13 +127,17 @@ class SitlConfig(BaseSettings):
         return sources
 
     @classmethod
-    def load(cls, toml_file: Path | None = None, **overrides: Any) -> "SitlConfig":
+    def load(cls, toml_file: Path | None = None, **overrides: Any) -> SitlConfig:
         """TOML < environment < explicit overrides (CLI flags); None overrides are skipped."""
         if toml_file is not None and not toml_file.is_file():
             raise FileNotFoundError(f"config file {toml_file} does not exist")
 
         # the same class with the TOML file as a source (named alike, for readable errors)
-        from_file = type(cls.__name__, (cls,), {"model_config": SettingsConfigDict(**{**cls.model_config, "toml_file": toml_file})})
+        from_file = type(
+            cls.__name__,
+            (cls,),
+            {"model_config": SettingsConfigDict(**{**cls.model_config, "toml_file": toml_file})},
+        )
 
         nested: dict[str, Any] = {}
         for key, value in overrides.items():

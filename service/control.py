@@ -66,7 +66,7 @@ class ControlGains:
     rate_max: Vec3
 
     @classmethod
-    def from_params(cls, p: ParamStore) -> "ControlGains":
+    def from_params(cls, p: ParamStore) -> ControlGains:
         rad = math.radians
         return cls(
             xy_p=p["MPC_XY_P"],

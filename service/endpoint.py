@@ -18,7 +18,6 @@ import selectors
 from pathlib import Path
 
 from pymavlink.dialects.v20 import common as mavlink
-
 from skytrack.service.autopilot import Autopilot
 from skytrack.service.command_handlers import CommandHandlers
 from skytrack.service.config import MavlinkConfig, TelemetryConfig
@@ -28,6 +27,7 @@ from skytrack.service.param_protocol import ParamProtocol
 from skytrack.service.telemetry import TelemetryStreams
 from skytrack.service.tlog import TlogWriter
 from skytrack.sim.camera import Gimbal
+
 log = logging.getLogger("skytrack.mavlink")
 M = mavlink
 
@@ -35,7 +35,7 @@ M = mavlink
 class _Broadcast:
     """File-like sink pymavlink writes packed messages into: fans out to links and the tlog."""
 
-    def __init__(self, endpoint: "MavlinkEndpoint") -> None:
+    def __init__(self, endpoint: MavlinkEndpoint) -> None:
         self.endpoint = endpoint
 
     def write(self, buf: bytes) -> None:
@@ -43,7 +43,8 @@ class _Broadcast:
 
 
 class MavlinkEndpoint(TelemetryStreams, CommandHandlers, ParamProtocol, MissionProtocol):
-    """All of the autopilot's MAVLink: the links, routing and logging here; the streams, the command handlers and
+    """All of the autopilot's MAVLink: the links, routing and logging here; the streams, the command
+    handlers and
     the parameter and mission micro-services from the mixins, one module each."""
 
     def __init__(
@@ -68,7 +69,9 @@ class MavlinkEndpoint(TelemetryStreams, CommandHandlers, ParamProtocol, MissionP
         host = config.target_host
         self.links.append(UdpLink("gcs", (config.bind_host, config.gcs_local_port), (host, config.gcs_port)))
         self.links.append(UdpLink("api", (config.bind_host, config.api_local_port), (host, config.api_port)))
-        self.links.append(UdpLink("onboard", (config.bind_host, config.onboard_local_port), (host, config.onboard_port)))
+        self.links.append(
+            UdpLink("onboard", (config.bind_host, config.onboard_local_port), (host, config.onboard_port))
+        )
         for link in self.links:
             self.selector.register(link.sock, selectors.EVENT_READ, link)
         self.tcp: TcpServer | None = None

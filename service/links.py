@@ -33,7 +33,7 @@ def new_parser() -> mavlink.MAVLink:
 class Peer:
     """One client: where it is, how to parse what it sends, when it last spoke."""
 
-    link: "UdpLink | TcpServer"
+    link: UdpLink | TcpServer
     address: tuple[str, int]
     parser: mavlink.MAVLink = field(default_factory=new_parser)
     last_rx: float = field(default_factory=time.monotonic)
@@ -94,9 +94,13 @@ class UdpLink:
 
 
 class TcpServer:
-    def __init__(self, name: str, bind: tuple[str, int], on_drop: Callable[[socket.socket], None] | None = None) -> None:
+    def __init__(
+        self, name: str, bind: tuple[str, int], on_drop: Callable[[socket.socket], None] | None = None
+    ) -> None:
         self.name = name
-        self.on_drop = on_drop  # told before a connection is closed (the endpoint unregisters it from its selector)
+        self.on_drop = (
+            on_drop  # told before a connection is closed (the endpoint unregisters it from its selector)
+        )
         self.sock = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
         self.sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
         self.sock.bind(bind)

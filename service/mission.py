@@ -56,7 +56,13 @@ class Frame(IntEnum):
     GLOBAL_RELATIVE_ALT_INT = 6
 
 
-POSITION_COMMANDS = {Cmd.NAV_WAYPOINT, Cmd.NAV_LOITER_UNLIM, Cmd.NAV_LOITER_TIME, Cmd.NAV_LAND, Cmd.NAV_TAKEOFF}
+POSITION_COMMANDS = {
+    Cmd.NAV_WAYPOINT,
+    Cmd.NAV_LOITER_UNLIM,
+    Cmd.NAV_LOITER_TIME,
+    Cmd.NAV_LAND,
+    Cmd.NAV_TAKEOFF,
+}
 MAX_ITEMS = 500
 
 
@@ -101,7 +107,12 @@ def validate_item(item: MissionItem) -> MissionResult:
     except ValueError:
         return MissionResult.UNSUPPORTED
     if cmd in POSITION_COMMANDS:
-        if item.frame not in (Frame.GLOBAL, Frame.GLOBAL_RELATIVE_ALT, Frame.GLOBAL_INT, Frame.GLOBAL_RELATIVE_ALT_INT):
+        if item.frame not in (
+            Frame.GLOBAL,
+            Frame.GLOBAL_RELATIVE_ALT,
+            Frame.GLOBAL_INT,
+            Frame.GLOBAL_RELATIVE_ALT_INT,
+        ):
             return MissionResult.UNSUPPORTED_FRAME
         if not -90e7 <= item.x <= 90e7:
             return MissionResult.INVALID_PARAM5_X

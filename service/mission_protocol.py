@@ -9,7 +9,6 @@ import time
 from dataclasses import dataclass
 
 from pymavlink.dialects.v20 import common as mavlink
-
 from skytrack.service.autopilot import Autopilot, CommandResult, Severity
 from skytrack.service.mission import MAX_ITEMS, MissionItem, MissionResult, MissionType, validate_item
 
@@ -74,7 +73,9 @@ class MissionProtocol:
 
     def _request_item(self, up: _Upload) -> None:
         up.last_tx = time.monotonic()
-        self.send(self.mav.mission_request_int_encode(up.partner[0], up.partner[1], len(up.items), up.mission_type))
+        self.send(
+            self.mav.mission_request_int_encode(up.partner[0], up.partner[1], len(up.items), up.mission_type)
+        )
 
     def _on_mission_item_int(self, msg: mavlink.MAVLink_message) -> None:
         self._receive_item(msg, msg.x, msg.y)
@@ -96,8 +97,19 @@ class MissionProtocol:
                 self._request_item(up)  # ask again for the one we need
             return
         item = MissionItem(
-            msg.seq, msg.frame, msg.command, msg.current, msg.autocontinue,
-            msg.param1, msg.param2, msg.param3, msg.param4, x, y, msg.z, msg.mission_type,
+            msg.seq,
+            msg.frame,
+            msg.command,
+            msg.current,
+            msg.autocontinue,
+            msg.param1,
+            msg.param2,
+            msg.param3,
+            msg.param4,
+            x,
+            y,
+            msg.z,
+            msg.mission_type,
         )
         result = validate_item(item)
         if result is not MissionResult.ACCEPTED:
@@ -129,16 +141,44 @@ class MissionProtocol:
             self._mission_ack(partner, MissionResult.INVALID_SEQUENCE, msg.mission_type)
             return
         it = items[msg.seq]
-        current = 1 if msg.seq == self.autopilot.mission_current and msg.mission_type == MissionType.MISSION else 0
+        current = (
+            1 if msg.seq == self.autopilot.mission_current and msg.mission_type == MissionType.MISSION else 0
+        )
         if as_int:
             out = self.mav.mission_item_int_encode(
-                partner[0], partner[1], it.seq, it.frame, it.command, current, it.autocontinue,
-                it.param1, it.param2, it.param3, it.param4, it.x, it.y, it.z, it.mission_type,
+                partner[0],
+                partner[1],
+                it.seq,
+                it.frame,
+                it.command,
+                current,
+                it.autocontinue,
+                it.param1,
+                it.param2,
+                it.param3,
+                it.param4,
+                it.x,
+                it.y,
+                it.z,
+                it.mission_type,
             )
         else:
             out = self.mav.mission_item_encode(
-                partner[0], partner[1], it.seq, it.frame, it.command, current, it.autocontinue,
-                it.param1, it.param2, it.param3, it.param4, it.x * 1e-7, it.y * 1e-7, it.z, it.mission_type,
+                partner[0],
+                partner[1],
+                it.seq,
+                it.frame,
+                it.command,
+                current,
+                it.autocontinue,
+                it.param1,
+                it.param2,
+                it.param3,
+                it.param4,
+                it.x * 1e-7,
+                it.y * 1e-7,
+                it.z,
+                it.mission_type,
             )
         self.send(out)
 

@@ -49,7 +49,7 @@ class FlightMode(Enum):
         return _LABELS[self]
 
     @classmethod
-    def from_px4(cls, main: int, sub: int) -> "FlightMode | None":
+    def from_px4(cls, main: int, sub: int) -> FlightMode | None:
         """The mode for a PX4 (main, sub) pair, or None if this autopilot lacks it."""
         if main == MainMode.AUTO and sub == AutoSubMode.READY:
             sub = AutoSubMode.LOITER
@@ -61,7 +61,7 @@ class FlightMode(Enum):
         return None
 
     @classmethod
-    def from_custom_mode(cls, custom_mode: int) -> "FlightMode | None":
+    def from_custom_mode(cls, custom_mode: int) -> FlightMode | None:
         return cls.from_px4((custom_mode >> 16) & 0xFF, (custom_mode >> 24) & 0xFF)
 
 

@@ -4,7 +4,6 @@ values encoded bytewise as PX4 does."""
 from __future__ import annotations
 
 from pymavlink.dialects.v20 import common as mavlink
-
 from skytrack.service.autopilot import Autopilot, Severity
 from skytrack.service.params import ParamError, ParamType, decode_bytewise, encode_bytewise
 
@@ -35,9 +34,15 @@ class ParamProtocol:
         params = self.autopilot.params
         name = params.names[index]
         spec = params.spec(name)
-        self.send(self.mav.param_value_encode(
-            name.encode(), encode_bytewise(params[name], spec.type), int(spec.type), len(params.names), index
-        ))
+        self.send(
+            self.mav.param_value_encode(
+                name.encode(),
+                encode_bytewise(params[name], spec.type),
+                int(spec.type),
+                len(params.names),
+                index,
+            )
+        )
 
     def _on_param_request_list(self, msg: mavlink.MAVLink_message) -> None:
         self._param_queue = list(range(len(self.autopilot.params.names)))
@@ -63,7 +68,9 @@ class ParamProtocol:
         spec = params.spec(name)
         index = params.names.index(name)
         if msg.param_type != spec.type:
-            self.autopilot.say(Severity.ERROR, f"[pm] {name}: type {msg.param_type}, expected {int(spec.type)}")
+            self.autopilot.say(
+                Severity.ERROR, f"[pm] {name}: type {msg.param_type}, expected {int(spec.type)}"
+            )
             self._send_param(index)  # the unchanged value tells the client it was refused
             return
         try:

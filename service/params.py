@@ -57,13 +57,23 @@ PARAMS: tuple[ParamSpec, ...] = (
     _f("RTL_DESCEND_ALT", 10.0, 2.0, 1000.0, "Altitude above home to descend to before landing, m."),
     _f("RTL_LAND_DELAY", 0.0, -1.0, 300.0, "Hover time above home before landing, s."),
     _f("COM_OF_LOSS_T", 1.0, 0.0, 60.0, "Offboard setpoint timeout before failsafe, s."),
-    _i("COM_OBL_RC_ACT", 5, 0, 7,
-       "Offboard-loss action: 0 Position, 1 Altitude, 2 Manual, 3 Return, 4 Land, 5 Hold, "
-       "6 Terminate, 7 Disarm (PX4: 0; Hold here, since no RC is attached)."),
+    _i(
+        "COM_OBL_RC_ACT",
+        5,
+        0,
+        7,
+        "Offboard-loss action: 0 Position, 1 Altitude, 2 Manual, 3 Return, 4 Land, 5 Hold, "
+        "6 Terminate, 7 Disarm (PX4: 0; Hold here, since no RC is attached).",
+    ),
     _f("COM_DISARM_LAND", 2.0, -1.0, 20.0, "Auto-disarm this long after landing, s (<0: never)."),
     _f("COM_DISARM_PRFLT", 10.0, -1.0, 60.0, "Auto-disarm if not taken off this long after arming, s."),
-    _i("COM_LOW_BAT_ACT", 3, 0, 3,
-       "Battery failsafe: 0 Warning, 2 Land, 3 Return at critical and land at emergency."),
+    _i(
+        "COM_LOW_BAT_ACT",
+        3,
+        0,
+        3,
+        "Battery failsafe: 0 Warning, 2 Land, 3 Return at critical and land at emergency.",
+    ),
     _f("BAT_LOW_THR", 0.15, 0.12, 0.5, "Low battery threshold (warning, no arming), 0..1."),
     _f("BAT_CRIT_THR", 0.07, 0.05, 0.5, "Critical battery threshold (failsafe action), 0..1."),
     _f("BAT_EMERGEN_THR", 0.05, 0.03, 0.5, "Emergency battery threshold (land now), 0..1."),
@@ -173,9 +183,7 @@ class ParamStore:
         if spec.type is ParamType.INT32 and value != int(value):
             raise ParamError(f"{spec.name}: {value} is not an integer")
         if not spec.minimum <= value <= spec.maximum:
-            raise ParamError(
-                f"{spec.name}: {value:g} is outside {spec.minimum:g}..{spec.maximum:g}"
-            )
+            raise ParamError(f"{spec.name}: {value:g} is outside {spec.minimum:g}..{spec.maximum:g}")
         return value
 
     def set(self, name: str, value: float) -> float:

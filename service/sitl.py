@@ -11,13 +11,11 @@ from __future__ import annotations
 import logging
 import signal
 import time
+from dataclasses import dataclass
 from datetime import datetime
 from pathlib import Path
 
-from dataclasses import dataclass
-
 import numpy as np
-
 from skytrack.service.autopilot import Autopilot
 from skytrack.service.config import SitlConfig
 from skytrack.service.endpoint import MavlinkEndpoint
@@ -71,14 +69,19 @@ class Sitl:
         self._frame_period_us = int(round(1e6 / self.scenario.camera.rate_hz))
         self._next_frame_us = 0
         if config.camera:
-            self.renderer = Renderer(self.world.city, self.scenario.lighting, self.scenario.camera, self.scenario.seed)
+            self.renderer = Renderer(
+                self.world.city, self.scenario.lighting, self.scenario.camera, self.scenario.seed
+            )
             if with_zenoh is None:
                 with_zenoh = with_mavlink
             if with_zenoh:
                 from skytrack.sim.publisher import FramePublisher
 
                 self.publisher = FramePublisher(
-                    config.zenoh, self.renderer.k, self.scenario.camera.rate_hz, config.vehicle_name,
+                    config.zenoh,
+                    self.renderer.k,
+                    self.scenario.camera.rate_hz,
+                    config.vehicle_name,
                     jpeg_quality=self.scenario.camera.jpeg_quality,
                 )
         self.params = ParamStore(config.params_file)
@@ -92,7 +95,11 @@ class Sitl:
                 tlog_path = config.run_dir / f"flight-{stamp}.tlog"
             self.tlog_path = tlog_path
             self.endpoint = MavlinkEndpoint(
-                self.autopilot, config.mavlink, config.telemetry, tlog_path, config.vehicle.battery.cells,
+                self.autopilot,
+                config.mavlink,
+                config.telemetry,
+                tlog_path,
+                config.vehicle.battery.cells,
                 gimbal=self.gimbal,
             )
         self.world_paused = False  # setup code (training resets) may hold the targets still
@@ -152,7 +159,9 @@ class Sitl:
 
     def run(self, duration_s: float | None = None) -> None:
         """Fly in real time (times `speed`) until stopped, a signal arrives, or duration_s of sim time."""
-        previous = {sig: signal.signal(sig, lambda *_: self.stop()) for sig in (signal.SIGINT, signal.SIGTERM)}
+        previous = {
+            sig: signal.signal(sig, lambda *_: self.stop()) for sig in (signal.SIGINT, signal.SIGTERM)
+        }
         try:
             self._run(duration_s)
         finally:

@@ -6,7 +6,6 @@ from __future__ import annotations
 import math
 
 from pymavlink.dialects.v20 import common as mavlink
-
 from skytrack.service.autopilot import Autopilot, CommandResult
 from skytrack.service.config import TelemetryConfig
 from skytrack.service.mission import MissionType
@@ -78,7 +77,9 @@ class TelemetryStreams:
             M.MAVLINK_MSG_ID_MISSION_CURRENT: interval_of(telemetry.mission_current_hz),
         }
         if gimbal is not None:
-            self._default_intervals[M.MAVLINK_MSG_ID_GIMBAL_DEVICE_ATTITUDE_STATUS] = interval_of(telemetry.gimbal_hz)
+            self._default_intervals[M.MAVLINK_MSG_ID_GIMBAL_DEVICE_ATTITUDE_STATUS] = interval_of(
+                telemetry.gimbal_hz
+            )
             self._default_intervals[M.MAVLINK_MSG_ID_GIMBAL_MANAGER_STATUS] = interval_of(1.0)
         self._builders = {
             M.MAVLINK_MSG_ID_HEARTBEAT: self._heartbeat,
@@ -104,7 +105,8 @@ class TelemetryStreams:
         self._last_mission_current: tuple[int, bool] | None = None
 
     def _send_due_streams(self, now_us: int) -> None:
-        """Each stream's message, where its interval has passed at sim time `now_us`; MISSION_CURRENT on change too."""
+        """Each stream's message, where its interval has passed at sim time `now_us`; MISSION_CURRENT
+        on change too."""
         ap = self.autopilot
         mc = (ap.mission_current, ap.mode is FlightMode.MISSION)
         if mc != self._last_mission_current:
@@ -116,7 +118,9 @@ class TelemetryStreams:
                 continue
             due = self._next_due.get(msgid, 0)
             if now_us >= due:
-                self._next_due[msgid] = max(due + int(interval * 1e6), now_us) if due else now_us + int(interval * 1e6)
+                self._next_due[msgid] = (
+                    max(due + int(interval * 1e6), now_us) if due else now_us + int(interval * 1e6)
+                )
                 self.send(self._builders[msgid]())
 
     def _set_interval(self, msgid_f: float, interval_us: float) -> CommandResult:
@@ -164,7 +168,13 @@ class TelemetryStreams:
             base |= M.MAV_MODE_FLAG_GUIDED_ENABLED | M.MAV_MODE_FLAG_AUTO_ENABLED
         else:
             base |= M.MAV_MODE_FLAG_MANUAL_INPUT_ENABLED
-        status = M.MAV_STATE_EMERGENCY if ap.terminated else M.MAV_STATE_ACTIVE if ap.armed else M.MAV_STATE_STANDBY
+        status = (
+            M.MAV_STATE_EMERGENCY
+            if ap.terminated
+            else M.MAV_STATE_ACTIVE
+            if ap.armed
+            else M.MAV_STATE_STANDBY
+        )
         return self.mav.heartbeat_encode(
             M.MAV_TYPE_QUADROTOR, M.MAV_AUTOPILOT_PX4, base, ap.mode.custom_mode, status, 3
         )
@@ -187,11 +197,18 @@ class TelemetryStreams:
             int(s.battery_voltage_v * 1000),
             int(s.battery_current_a * 100),
             int(round(s.battery_charge * 100)),
-            0, 0, 0, 0, 0, 0,
+            0,
+            0,
+            0,
+            0,
+            0,
+            0,
         )
 
     def _extended_sys_state(self) -> mavlink.MAVLink_message:
-        return self.mav.extended_sys_state_encode(M.MAV_VTOL_STATE_UNDEFINED, int(self.autopilot.landed_state))
+        return self.mav.extended_sys_state_encode(
+            M.MAV_VTOL_STATE_UNDEFINED, int(self.autopilot.landed_state)
+        )
 
     def _attitude(self) -> mavlink.MAVLink_message:
         s = self._s
@@ -230,7 +247,8 @@ class TelemetryStreams:
             int(round(s.lat_deg * 1e7)),
             int(round(s.lon_deg * 1e7)),
             int(round(s.alt_m * 1000)),
-            80, 120,
+            80,
+            120,
             int(round(speed * 100)),
             cog if speed > 0.1 else 65535,
             14,
@@ -239,8 +257,17 @@ class TelemetryStreams:
     def _home_position(self) -> mavlink.MAVLink_message:
         h = self.autopilot.home
         return self.mav.home_position_encode(
-            int(round(h.lat_deg * 1e7)), int(round(h.lon_deg * 1e7)), int(round(h.alt_m * 1000)),
-            0.0, 0.0, 0.0, [1.0, 0.0, 0.0, 0.0], 0.0, 0.0, 0.0, self.autopilot.time_us,
+            int(round(h.lat_deg * 1e7)),
+            int(round(h.lon_deg * 1e7)),
+            int(round(h.alt_m * 1000)),
+            0.0,
+            0.0,
+            0.0,
+            [1.0, 0.0, 0.0, 0.0],
+            0.0,
+            0.0,
+            0.0,
+            self.autopilot.time_us,
         )
 
     def _battery_status(self) -> mavlink.MAVLink_message:
@@ -249,8 +276,14 @@ class TelemetryStreams:
         cell_mv = int(s.battery_voltage_v * 1000 / cells)
         voltages = [cell_mv] * cells + [65535] * (10 - cells)
         return self.mav.battery_status_encode(
-            0, M.MAV_BATTERY_FUNCTION_ALL, M.MAV_BATTERY_TYPE_LIPO, 32767, voltages[:10],
-            int(s.battery_current_a * 100), int(s.battery_consumed_mah), -1,
+            0,
+            M.MAV_BATTERY_FUNCTION_ALL,
+            M.MAV_BATTERY_TYPE_LIPO,
+            32767,
+            voltages[:10],
+            int(s.battery_current_a * 100),
+            int(s.battery_consumed_mah),
+            -1,
             int(round(s.battery_charge * 100)),
         )
 
@@ -259,13 +292,24 @@ class TelemetryStreams:
         speed = math.hypot(s.velocity[0], s.velocity[1])
         heading = int(round(math.degrees(s.euler[2]) % 360.0)) % 360
         return self.mav.vfr_hud_encode(
-            speed, speed, heading, int(round(self.autopilot.controller.collective * 100)), s.alt_m, -s.velocity[2]
+            speed,
+            speed,
+            heading,
+            int(round(self.autopilot.controller.collective * 100)),
+            s.alt_m,
+            -s.velocity[2],
         )
 
     def _altitude(self) -> mavlink.MAVLink_message:
         s = self._s
         return self.mav.altitude_encode(
-            self.autopilot.time_us, s.alt_m, s.alt_m, -s.position[2], -s.position[2], float("nan"), float("nan")
+            self.autopilot.time_us,
+            s.alt_m,
+            s.alt_m,
+            -s.position[2],
+            -s.position[2],
+            float("nan"),
+            float("nan"),
         )
 
     def _mission_current(self) -> mavlink.MAVLink_message:
@@ -287,7 +331,16 @@ class TelemetryStreams:
 
     def _autopilot_version(self) -> mavlink.MAVLink_message:
         return self.mav.autopilot_version_encode(
-            CAPABILITIES, PX4_VERSION, PX4_VERSION, 0, 0, [0] * 8, [0] * 8, [0] * 8, 0x26AC, 0x0011,
+            CAPABILITIES,
+            PX4_VERSION,
+            PX4_VERSION,
+            0,
+            0,
+            [0] * 8,
+            [0] * 8,
+            [0] * 8,
+            0x26AC,
+            0x0011,
             0x5359_5452_4143_4B00 | self.sysid,
         )
 
@@ -311,8 +364,10 @@ class TelemetryStreams:
 
     def _gimbal_manager_information(self) -> mavlink.MAVLink_message:
         caps = (
-            M.GIMBAL_MANAGER_CAP_FLAGS_HAS_PITCH_AXIS | M.GIMBAL_MANAGER_CAP_FLAGS_HAS_YAW_AXIS
-            | M.GIMBAL_MANAGER_CAP_FLAGS_HAS_YAW_FOLLOW | M.GIMBAL_MANAGER_CAP_FLAGS_HAS_YAW_LOCK
+            M.GIMBAL_MANAGER_CAP_FLAGS_HAS_PITCH_AXIS
+            | M.GIMBAL_MANAGER_CAP_FLAGS_HAS_YAW_AXIS
+            | M.GIMBAL_MANAGER_CAP_FLAGS_HAS_YAW_FOLLOW
+            | M.GIMBAL_MANAGER_CAP_FLAGS_HAS_YAW_LOCK
             | M.GIMBAL_MANAGER_CAP_FLAGS_HAS_ROLL_LOCK
         )
         return self.mav.gimbal_manager_information_encode(

@@ -21,7 +21,6 @@ from dataclasses import dataclass
 
 import cv2
 import numpy as np
-
 from skytrack.sim.geometry import Quat
 from skytrack.sim.scenario import CameraConfig, LightingSpec
 from skytrack.sim.world import Box, City, TargetState
@@ -45,7 +44,7 @@ class Intrinsics:
     cy: float
 
     @classmethod
-    def from_config(cls, c: CameraConfig) -> "Intrinsics":
+    def from_config(cls, c: CameraConfig) -> Intrinsics:
         fx = (c.width / 2) / math.tan(math.radians(c.fov_deg) / 2)
         return cls(c.width, c.height, fx, fx, c.width / 2, c.height / 2)
 
@@ -111,7 +110,9 @@ class Gimbal:
     def pose(self, vehicle_position, vehicle_yaw: float) -> CameraPose:
         yaw = vehicle_yaw + self.yaw
         pos = np.array([vehicle_position[0], vehicle_position[1], vehicle_position[2] + CAMERA_BELOW_M])
-        return CameraPose(pos, camera_rotation(self.pitch, yaw), self.pitch, math.atan2(math.sin(yaw), math.cos(yaw)))
+        return CameraPose(
+            pos, camera_rotation(self.pitch, yaw), self.pitch, math.atan2(math.sin(yaw), math.cos(yaw))
+        )
 
 
 @dataclass(slots=True)
@@ -132,7 +133,13 @@ def sun_vector(time_of_day_h: float) -> np.ndarray:
     frac = (time_of_day_h - 6.0) / 12.0
     elevation = math.radians(max(4.0, 62.0 * math.sin(math.pi * min(max(frac, 0.0), 1.0))))
     azimuth = math.radians(90.0 + 180.0 * frac)
-    return np.array([math.cos(elevation) * math.cos(azimuth), math.cos(elevation) * math.sin(azimuth), -math.sin(elevation)])
+    return np.array(
+        [
+            math.cos(elevation) * math.cos(azimuth),
+            math.cos(elevation) * math.sin(azimuth),
+            -math.sin(elevation),
+        ]
+    )
 
 
 def _light(lighting: LightingSpec) -> tuple[np.ndarray, np.ndarray]:
@@ -181,7 +188,9 @@ class Renderer:
         self.k = Intrinsics.from_config(camera)
         self.lighting = lighting
         self.sun, self.tint = _light(lighting)
-        self.texture = cv2.multiply(city.texture, tuple(float(v) for v in self.tint) + (0.0,), dtype=cv2.CV_8U)
+        self.texture = cv2.multiply(
+            city.texture, tuple(float(v) for v in self.tint) + (0.0,), dtype=cv2.CV_8U
+        )
         self.sky = tuple(float(v) for v in np.clip(SKY * self.tint, 0, 255))
         self.haze_colour = np.clip(HAZE * self.tint, 0, 255)
         self._tint, self._haze = self.tint.tolist(), self.haze_colour.tolist()
@@ -192,8 +201,12 @@ class Renderer:
         self._tex_to_ned = np.array([[0.0, -res, half], [res, 0.0, -half], [0.0, 0.0, 0.0]])
         self._static = [("building", b, _box_corners(b)) for b in city.buildings]
         self._static += [("car", b, _box_corners(b)) for b in city.parked]
-        self._static_centres = np.array([[b.north, b.east, -b.height / 2] for _, b, _ in self._static]).reshape(-1, 3)
-        self._static_radius = np.array([0.5 * math.sqrt(b.length**2 + b.width**2 + b.height**2) for _, b, _ in self._static])
+        self._static_centres = np.array(
+            [[b.north, b.east, -b.height / 2] for _, b, _ in self._static]
+        ).reshape(-1, 3)
+        self._static_radius = np.array(
+            [0.5 * math.sqrt(b.length**2 + b.width**2 + b.height**2) for _, b, _ in self._static]
+        )
         self._trees = city.trees
         self._tree_centres = np.array([[t.north, t.east, -t.crown_height] for t in city.trees]).reshape(-1, 3)
         self._tree_radius = np.array([t.radius for t in city.trees])
@@ -203,7 +216,9 @@ class Renderer:
         if camera.noise_std > 0:
             for _ in range(NOISE_BANK):
                 n = rng.normal(0.0, camera.noise_std, (h, w, 3))
-                self._noise.append((np.clip(n, 0, 255).astype(np.uint8), np.clip(-n, 0, 255).astype(np.uint8)))
+                self._noise.append(
+                    (np.clip(n, 0, 255).astype(np.uint8), np.clip(-n, 0, 255).astype(np.uint8))
+                )
         self._noise_rng = np.random.default_rng([seed, 37])
         self._last_centre_ray: np.ndarray | None = None
         tan_h = (w / 2) / self.k.fx
@@ -272,8 +287,12 @@ class Renderer:
         a[:, 2] -= cam_pos  # ground point minus camera position, as a function of (col, row, 1)
         homography = kr @ a
         img = cv2.warpPerspective(
-            self.texture, homography, (k.width, k.height), flags=cv2.INTER_LINEAR,
-            borderMode=cv2.BORDER_CONSTANT, borderValue=self.border,
+            self.texture,
+            homography,
+            (k.width, k.height),
+            flags=cv2.INTER_LINEAR,
+            borderMode=cv2.BORDER_CONSTANT,
+            borderValue=self.border,
         )
         if self.lighting.haze_visibility_m > 0:
             self._ground_haze(img, pose)
@@ -289,7 +308,9 @@ class Renderer:
             centres = (self._tree_centres - cam_pos) @ rot
             for i in np.nonzero(self._visible(centres, self._tree_radius))[0]:
                 if centres[i, 2] > NEAR + self._tree_radius[i]:
-                    items.append((float(np.linalg.norm(self._tree_centres[i] - cam_pos)), "tree", (i, centres[i])))
+                    items.append(
+                        (float(np.linalg.norm(self._tree_centres[i] - cam_pos)), "tree", (i, centres[i]))
+                    )
         for t in targets:
             box = t.box
             centre = np.array([box.north, box.east, -box.height / 2])
@@ -377,8 +398,15 @@ class Renderer:
     def _truth(self, slot: int, state: TargetState, dist: float, drawn) -> TargetTruth:
         k = self.k
         polys = drawn[slot][1]
-        base = dict(id=state.id, kind=state.kind.value, distance_m=dist, north=state.north, east=state.east,
-                    yaw=state.yaw, speed_mps=state.speed)
+        base = dict(
+            id=state.id,
+            kind=state.kind.value,
+            distance_m=dist,
+            north=state.north,
+            east=state.east,
+            yaw=state.yaw,
+            speed_mps=state.speed,
+        )
         if not polys:
             return TargetTruth(box=None, visible_fraction=0.0, **base)
         pts = np.concatenate(polys) / SCALE
@@ -394,7 +422,7 @@ class Renderer:
         total = int(mask.sum())
         if total == 0:
             return TargetTruth(box=None, visible_fraction=0.0, **base)
-        for _, occ_polys, circle in drawn[slot + 1:]:
+        for _, occ_polys, circle in drawn[slot + 1 :]:
             for p in occ_polys:
                 cv2.fillConvexPoly(mask, p - offset, 0, cv2.LINE_8, SHIFT)
             if circle is not None:
@@ -425,8 +453,13 @@ class Renderer:
                         n = int(min(31, length)) | 1
                         kernel = np.zeros((n, n), np.float32)
                         c = n // 2
-                        cv2.line(kernel, (int(c - du / length * c), int(c - dv / length * c)),
-                                 (int(c + du / length * c), int(c + dv / length * c)), 1.0, 1)
+                        cv2.line(
+                            kernel,
+                            (int(c - du / length * c), int(c - dv / length * c)),
+                            (int(c + du / length * c), int(c + dv / length * c)),
+                            1.0,
+                            1,
+                        )
                         kernel /= max(kernel.sum(), 1.0)
                         img = cv2.filter2D(img, -1, kernel)
             self._last_centre_ray = ray.copy()

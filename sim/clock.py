@@ -15,9 +15,7 @@ class SimClock:
     def __init__(self, rate_hz: float) -> None:
         step_us = 1e6 / rate_hz
         if rate_hz <= 0 or abs(step_us - round(step_us)) > 1e-9:
-            raise ValueError(
-                f"physics rate {rate_hz} Hz must give a whole number of microseconds per step"
-            )
+            raise ValueError(f"physics rate {rate_hz} Hz must give a whole number of microseconds per step")
         self.rate_hz = rate_hz
         self.step_us = int(round(step_us))
         self.steps = 0

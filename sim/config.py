@@ -23,9 +23,7 @@ class WindConfig(_Model):
     gust_std_mps: float = Field(
         0.0, ge=0.0, description="Standard deviation of the gust speed on each axis, m/s."
     )
-    gust_time_constant_s: float = Field(
-        2.0, gt=0.0, description="Correlation time of the gusts, s."
-    )
+    gust_time_constant_s: float = Field(2.0, gt=0.0, description="Correlation time of the gusts, s.")
 
 
 class BatteryConfig(_Model):
@@ -33,9 +31,7 @@ class BatteryConfig(_Model):
 
     cells: int = Field(3, ge=1, le=12, description="Cells in series.")
     capacity_mah: float = Field(5000.0, gt=0.0, description="Capacity, mAh.")
-    initial_charge: float = Field(
-        1.0, ge=0.0, le=1.0, description="State of charge at start, 0..1."
-    )
+    initial_charge: float = Field(1.0, ge=0.0, le=1.0, description="State of charge at start, 0..1.")
     internal_resistance_ohm: float = Field(
         0.02, ge=0.0, description="Pack resistance that makes the voltage sag under load, ohm."
     )
@@ -62,19 +58,26 @@ class VehicleConfig(_Model):
     home_lon_deg: float = Field(8.545594, ge=-180.0, le=180.0, description="Home longitude, deg.")
     home_alt_m: float = Field(488.0, description="Ground elevation at home, m above MSL.")
     home_heading_deg: float = Field(0.0, description="Heading the vehicle starts with, deg.")
-    start_north_m: float = Field(0.0, ge=-5000.0, le=5000.0, description="Where it stands at start, m north of home.")
-    start_east_m: float = Field(0.0, ge=-5000.0, le=5000.0, description="Where it stands at start, m east of home.")
+    start_north_m: float = Field(
+        0.0, ge=-5000.0, le=5000.0, description="Where it stands at start, m north of home."
+    )
+    start_east_m: float = Field(
+        0.0, ge=-5000.0, le=5000.0, description="Where it stands at start, m east of home."
+    )
     start_altitude_m: float = Field(
-        0.0, ge=0.0, le=500.0,
-        description="Height above the ground it starts at, m. Above zero it starts in the air, motors spinning and the "
-                    "autopilot armed and holding (a simulation set-up, as a training reset's; PX4 always starts landed).",
+        0.0,
+        ge=0.0,
+        le=500.0,
+        description="Height above the ground it starts at, m. Above zero it starts in the air, motors "
+        "spinning and the "
+        "autopilot armed and holding (a simulation set-up, as a training reset's; PX4 always starts landed).",
     )
     wind: WindConfig = Field(default_factory=WindConfig)
     battery: BatteryConfig = Field(default_factory=BatteryConfig)
     noise: NoiseConfig = Field(default_factory=NoiseConfig)
 
     @model_validator(mode="after")
-    def _whole_microsecond_step(self) -> "VehicleConfig":
+    def _whole_microsecond_step(self) -> VehicleConfig:
         step_us = 1e6 / self.physics_rate_hz
         if abs(step_us - round(step_us)) > 1e-9:
             raise ValueError(

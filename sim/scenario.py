@@ -41,7 +41,6 @@ from pathlib import Path
 from typing import Literal
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
-
 from skytrack.sim.config import NoiseConfig, WindConfig
 
 BUILTIN_DIR = Path(__file__).with_name("scenarios")
@@ -72,15 +71,24 @@ class TargetSpec(_Model):
     start: tuple[float, float] = Field((0.0, 0.0), description="North, east of home, m.")
     route: list[tuple[float, float]] = Field(default_factory=list, description="Waypoints for 'route'.")
     loop: bool = Field(True, description="Route: start over at the end (else stop there).")
-    stop_probability: float = Field(0.3, ge=0.0, le=1.0, description="Road: chance of stopping at a junction.")
+    stop_probability: float = Field(
+        0.3, ge=0.0, le=1.0, description="Road: chance of stopping at a junction."
+    )
     stop_s: tuple[float, float] = Field((2.0, 6.0), description="Road: range of stop durations, s.")
-    size_m: tuple[float, float, float] | None = Field(None, description="Length, width, height; default by kind.")
+    size_m: tuple[float, float, float] | None = Field(
+        None, description="Length, width, height; default by kind."
+    )
     depart: Literal["start", "takeoff"] = Field(
-        "start", description="When the target sets off: at the simulation's start or when the vehicle first takes off.")
-    depart_delay_s: float = Field(0.0, ge=0.0, le=3600.0, description="Seconds after `depart` before it moves.")
+        "start",
+        description="When the target sets off: at the simulation's start or when the vehicle first takes "
+        "off.",
+    )
+    depart_delay_s: float = Field(
+        0.0, ge=0.0, le=3600.0, description="Seconds after `depart` before it moves."
+    )
 
     @model_validator(mode="after")
-    def _consistent(self) -> "TargetSpec":
+    def _consistent(self) -> TargetSpec:
         if self.behaviour is Behaviour.ROUTE and len(self.route) < 2:
             raise ValueError("behaviour 'route' needs at least two route points")
         if self.kind is TargetKind.PEDESTRIAN:
@@ -113,7 +121,9 @@ class WorldSpec(_Model):
 
 class LightingSpec(_Model):
     time_of_day_h: float = Field(12.0, ge=5.0, le=20.0, description="Local solar time, h.")
-    haze_visibility_m: float = Field(0.0, ge=0.0, description="Distance at which haze hides 63 %, m (0: clear).")
+    haze_visibility_m: float = Field(
+        0.0, ge=0.0, description="Distance at which haze hides 63 %, m (0: clear)."
+    )
 
 
 class CameraConfig(_Model):
@@ -122,7 +132,9 @@ class CameraConfig(_Model):
     fov_deg: float = Field(80.0, gt=10.0, lt=150.0, description="Horizontal field of view, deg.")
     rate_hz: float = Field(30.0, gt=0.0, le=240.0, description="Frame rate, Hz of sim time.")
     pitch_deg: float = Field(-60.0, ge=-90.0, le=30.0, description="Initial gimbal pitch, deg (-90: nadir).")
-    yaw_deg: float = Field(0.0, ge=-180.0, le=180.0, description="Initial gimbal yaw relative to the vehicle, deg.")
+    yaw_deg: float = Field(
+        0.0, ge=-180.0, le=180.0, description="Initial gimbal yaw relative to the vehicle, deg."
+    )
     slew_rate_dps: float = Field(90.0, gt=0.0, description="Gimbal slew rate limit, deg/s.")
     noise_std: float = Field(2.0, ge=0.0, le=50.0, description="Pixel noise, grey levels (one sigma).")
     motion_blur: bool = Field(False, description="Blur along the image motion between frames.")
@@ -143,7 +155,7 @@ class Scenario(_Model):
     targets: list[TargetSpec] = Field(default_factory=list)
 
     @model_validator(mode="after")
-    def _targets_known(self) -> "Scenario":
+    def _targets_known(self) -> Scenario:
         ids = [t.id for t in self.targets]
         if len(set(ids)) != len(ids):
             raise ValueError(f"target ids must be unique, got {ids}")
@@ -153,7 +165,9 @@ class Scenario(_Model):
         for t in self.targets:
             for n, e in [t.start, *t.route]:
                 if abs(n) > half or abs(e) > half:
-                    raise ValueError(f"target {t.id}: point ({n}, {e}) lies outside the {self.world.size_m:g} m city")
+                    raise ValueError(
+                        f"target {t.id}: point ({n}, {e}) lies outside the {self.world.size_m:g} m city"
+                    )
         return self
 
 

@@ -15,7 +15,6 @@ from dataclasses import dataclass
 
 import jsbsim
 import numpy as np
-
 from skytrack.sim.config import VehicleConfig
 from skytrack.sim.environment import HP_TO_W, Battery, Wind
 from skytrack.sim.geometry import LocalFrame, Quat, quat_from_euler, wrap_pi
@@ -185,9 +184,7 @@ class Multicopter:
             lon_deg=lon,
             alt_m=alt,
             on_ground=bool(
-                n["wow0"].get_double_value()
-                or n["wow1"].get_double_value()
-                or n["wow2"].get_double_value()
+                n["wow0"].get_double_value() or n["wow1"].get_double_value() or n["wow2"].get_double_value()
             ),
             battery_voltage_v=b.voltage_v,
             battery_current_a=b.current_a,
@@ -214,6 +211,12 @@ class Multicopter:
             quat_from_euler(roll, pitch, yaw),
             (roll, pitch, yaw),
             (r[0] + c.gyro_rps * w[9], r[1] + c.gyro_rps * w[10], r[2] + c.gyro_rps * w[11]),
-            lat, lon, alt, s.on_ground,
-            s.battery_voltage_v, s.battery_current_a, s.battery_charge, s.battery_consumed_mah,
+            lat,
+            lon,
+            alt,
+            s.on_ground,
+            s.battery_voltage_v,
+            s.battery_current_a,
+            s.battery_charge,
+            s.battery_consumed_mah,
         )

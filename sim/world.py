@@ -16,7 +16,6 @@ from dataclasses import dataclass, field, replace
 
 import cv2
 import numpy as np
-
 from skytrack.sim.scenario import Behaviour, Scenario, TargetKind, TargetSpec, WorldSpec
 
 ASPHALT = (72, 72, 76)  # BGR
@@ -88,8 +87,13 @@ def city_for(spec: WorldSpec, seed: int) -> City:
         while len(_CITIES) > CITY_CACHE:
             _CITIES.popitem(last=False)
     _CITIES.move_to_end(key)
-    return replace(city, buildings=list(city.buildings), trees=list(city.trees), parking=list(city.parking),
-                   parked=list(city.parked))
+    return replace(
+        city,
+        buildings=list(city.buildings),
+        trees=list(city.trees),
+        parking=list(city.parking),
+        parked=list(city.parked),
+    )
 
 
 def build_city(spec: WorldSpec, seed: int) -> City:
@@ -112,7 +116,9 @@ def build_city(spec: WorldSpec, seed: int) -> City:
         return int(round((e + half) / res)), int(round((half - n) / res))
 
     def rect(n0: float, e0: float, n1: float, e1: float, colour, thickness: int = -1) -> None:
-        cv2.rectangle(tex, to_px(max(n0, n1), min(e0, e1)), to_px(min(n0, n1), max(e0, e1)), colour, thickness)
+        cv2.rectangle(
+            tex, to_px(max(n0, n1), min(e0, e1)), to_px(min(n0, n1), max(e0, e1)), colour, thickness
+        )
 
     for c in lines:
         rect(c - kerb, -half, c + kerb, half, SIDEWALK)
@@ -153,8 +159,13 @@ def build_city(spec: WorldSpec, seed: int) -> City:
                         buildings.append(
                             Box(n0 + dn * (a + 0.5), e0 + de * (b + 0.5), ln, le, height, colour)
                         )
-                        rect(n0 + dn * a + setback, e0 + de * b + setback, n0 + dn * (a + 1) - setback,
-                             e0 + de * (b + 1) - setback, (90, 90, 90))
+                        rect(
+                            n0 + dn * a + setback,
+                            e0 + de * b + setback,
+                            n0 + dn * (a + 1) - setback,
+                            e0 + de * (b + 1) - setback,
+                            (90, 90, 90),
+                        )
             elif kind == "parking":
                 parking.append((n0, e0, n1, e1))
                 rect(n0, e0, n1, e1, PARKING)
@@ -354,7 +365,9 @@ class Target:
         for yaw in (0.0, math.pi / 2, math.pi, -math.pi / 2):
             if abs(((yaw - self.yaw + math.pi) % (2 * math.pi)) - math.pi) > 3.0:
                 continue
-            at, direction = (junction[0], math.cos(yaw)) if abs(math.cos(yaw)) > 0.5 else (junction[1], math.sin(yaw))
+            at, direction = (
+                (junction[0], math.cos(yaw)) if abs(math.cos(yaw)) > 0.5 else (junction[1], math.sin(yaw))
+            )
             if ((self.city.lines - at) * direction > 0.5).any():  # a road to another junction, not a stub
                 options.append(yaw)
         if not options:
@@ -459,13 +472,15 @@ class World:
             for i, spec in enumerate(scenario.targets)
         ]
         self.time_s = 0.0
-        self.takeoff_time_s: float | None = None  # set by the simulator when the vehicle first leaves the ground
+        self.takeoff_time_s: float | None = (
+            None  # set by the simulator when the vehicle first leaves the ground
+        )
 
     def vehicle_took_off(self) -> None:
         if self.takeoff_time_s is None:
             self.takeoff_time_s = self.time_s
 
-    def _departed(self, t: "Target") -> bool:
+    def _departed(self, t: Target) -> bool:
         spec = t.spec
         since = 0.0 if spec.depart == "start" else self.takeoff_time_s
         return since is not None and self.time_s >= since + spec.depart_delay_s

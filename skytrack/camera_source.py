@@ -23,9 +23,9 @@ from pathlib import Path
 
 import cv2
 
+from skytrack.ground.zenoh_io import ZenohConfig
 from skytrack.sim.camera import Intrinsics
 from skytrack.sim.publisher import FramePublisher
-from skytrack.ground.zenoh_io import ZenohConfig
 
 log = logging.getLogger("skytrack.camera")
 LIVE_PREFIXES = ("rtsp://", "rtsps://", "http://", "https://", "udp://", "tcp://")
@@ -61,13 +61,22 @@ class CameraSource:
         else:
             cap = cv2.VideoCapture(self.source, cv2.CAP_FFMPEG)
         if not cap.isOpened():
-            raise CameraSourceError(f"{self.source}: OpenCV cannot open it (not a camera, stream or video it can decode)")
+            raise CameraSourceError(
+                f"{self.source}: OpenCV cannot open it (not a camera, stream or video it can decode)"
+            )
         return cap
 
 
-def run(cam: CameraSource, zenoh: ZenohConfig, vehicle: str = "vehicle1", camera: str = "cam0",
-        duration_s: float | None = None, stop: threading.Event | None = None) -> dict:
-    """Publish until the file ends (unless looping), `duration_s` passes, or SIGINT/SIGTERM; returns counts."""
+def run(
+    cam: CameraSource,
+    zenoh: ZenohConfig,
+    vehicle: str = "vehicle1",
+    camera: str = "cam0",
+    duration_s: float | None = None,
+    stop: threading.Event | None = None,
+) -> dict:
+    """Publish until the file ends (unless looping), `duration_s` passes, or SIGINT/SIGTERM; returns
+    counts."""
     stop = stop or threading.Event()
     if threading.current_thread() is threading.main_thread():
         for sig in (signal.SIGINT, signal.SIGTERM):
@@ -122,8 +131,16 @@ def run(cam: CameraSource, zenoh: ZenohConfig, vehicle: str = "vehicle1", camera
         cap.release()
         pub.close()
     elapsed = time.monotonic() - start
-    return {"source": cam.source, "width": w, "height": h, "rate_hz": rate, "frames": published,
-            "seconds": elapsed, "fps": published / elapsed if elapsed > 0 else 0.0, "reopened": reopened}
+    return {
+        "source": cam.source,
+        "width": w,
+        "height": h,
+        "rate_hz": rate,
+        "frames": published,
+        "seconds": elapsed,
+        "fps": published / elapsed if elapsed > 0 else 0.0,
+        "reopened": reopened,
+    }
 
 
 def _resized(frame, width: int | None):

@@ -1,12 +1,12 @@
 """`skytrack`: the command-line entry point.
 
-    skytrack sitl    the simulated vehicle behind its PX4-compatible MAVLink endpoint
-    skytrack demo    start the SITL and fly the MAVSDK demonstration against it
-    skytrack view    the live camera in a browser, truth and track drawn on top
-    skytrack probe   subscribe to the camera and print what arrives
-    skytrack eval    evaluate trackers (OTB / UAV123 / VisDrone) and flight policies (closed loop)
-    skytrack train   deep Q-learning of the flight policy in the simulator
-    skytrack bench   benchmarks: lockstep, render, latency, cpu
+skytrack sitl    the simulated vehicle behind its PX4-compatible MAVLink endpoint
+skytrack demo    start the SITL and fly the MAVSDK demonstration against it
+skytrack view    the live camera in a browser, truth and track drawn on top
+skytrack probe   subscribe to the camera and print what arrives
+skytrack eval    evaluate trackers (OTB / UAV123 / VisDrone) and flight policies (closed loop)
+skytrack train   deep Q-learning of the flight policy in the simulator
+skytrack bench   benchmarks: lockstep, render, latency, cpu
 """
 
 from __future__ import annotations
@@ -19,7 +19,6 @@ import subprocess
 import sys
 import time
 from pathlib import Path
-from typing import Optional
 
 import typer
 from pydantic import ValidationError
@@ -52,9 +51,10 @@ def _require_tracker(name: str) -> None:
 
 
 def _require_training_env(scenarios: list[str], setup: str, expert: str | None = None) -> None:
-    """Refuse unknown scenarios (or ones without a primary target), set-ups and experts before any actor starts."""
-    from skytrack.training.env import EnvConfig, TrackingEnv
+    """Refuse unknown scenarios (or ones without a primary target), set-ups and experts before any actor
+    starts."""
     from skytrack.sim.scenario import ScenarioError
+    from skytrack.training.env import EnvConfig, TrackingEnv
 
     try:
         TrackingEnv(EnvConfig(scenario=tuple(scenarios), setup=setup, expert=expert)).close()
@@ -64,33 +64,51 @@ def _require_training_env(scenarios: list[str], setup: str, expert: str | None =
 
 @app.command()
 def sitl(
-    config: Optional[Path] = typer.Option(None, "--config", "-c", help="TOML file with any SitlConfig fields."),
-    speed: Optional[float] = typer.Option(None, help="Real-time factor (default 1)."),
-    seed: Optional[int] = typer.Option(None, help="Seed for gusts, sensor noise and the targets' choices (default 0)."),
-    wind_north: Optional[float] = typer.Option(None, help="Steady wind towards north, m/s."),
-    wind_east: Optional[float] = typer.Option(None, help="Steady wind towards east, m/s."),
-    gust: Optional[float] = typer.Option(None, help="Gust standard deviation per axis, m/s."),
-    target_host: Optional[str] = typer.Option(None, help="Host the UDP links send to (default 127.0.0.1)."),
-    gcs_port: Optional[int] = typer.Option(None, help="Ground-station UDP port to send to (default 14550)."),
-    api_port: Optional[int] = typer.Option(None, help="Offboard-API UDP port to send to (default 14540)."),
-    gcs_local_port: Optional[int] = typer.Option(None, help="Local port of the ground-station link (default 18570)."),
-    api_local_port: Optional[int] = typer.Option(None, help="Local port of the offboard-API link (default 14580)."),
-    onboard_port: Optional[int] = typer.Option(None, help="Onboard-payload UDP port to send to, the agent's (default 14030)."),
-    onboard_local_port: Optional[int] = typer.Option(None, help="Local port of the onboard-payload link (default 14280)."),
-    tcp_port: Optional[int] = typer.Option(None, help="TCP server port, 0 for none (default 5760)."),
-    physics_rate: Optional[float] = typer.Option(None, help="Physics rate, Hz (default 250)."),
-    autopilot_rate: Optional[float] = typer.Option(None, help="Autopilot rate, Hz (default 250)."),
-    run_dir: Optional[Path] = typer.Option(None, help="Folder for .tlog flight logs (default runs/)."),
-    params_file: Optional[Path] = typer.Option(None, help="Parameter storage (default runs/params.json)."),
-    scenario: Optional[str] = typer.Option(None, help="Built-in scenario name or scenario TOML file (default car-turns)."),
-    camera: Optional[bool] = typer.Option(None, "--camera/--no-camera", help="Render and publish the gimbal camera."),
-    zenoh_mode: Optional[str] = typer.Option(None, help="Zenoh mode: peer, client or router (default peer)."),
-    zenoh_connect: Optional[list[str]] = typer.Option(None, help="Zenoh endpoint to connect to (repeatable)."),
-    zenoh_listen: Optional[list[str]] = typer.Option(None, help="Zenoh endpoint to listen on (default tcp/127.0.0.1:7447)."),
-    multicast_scouting: Optional[bool] = typer.Option(
-        None, "--multicast-scouting/--no-multicast-scouting", help="Look for Zenoh peers by multicast (default off)."
+    config: Path | None = typer.Option(None, "--config", "-c", help="TOML file with any SitlConfig fields."),
+    speed: float | None = typer.Option(None, help="Real-time factor (default 1)."),
+    seed: int | None = typer.Option(
+        None, help="Seed for gusts, sensor noise and the targets' choices (default 0)."
     ),
-    duration: Optional[float] = typer.Option(None, help="Stop after this many simulated seconds."),
+    wind_north: float | None = typer.Option(None, help="Steady wind towards north, m/s."),
+    wind_east: float | None = typer.Option(None, help="Steady wind towards east, m/s."),
+    gust: float | None = typer.Option(None, help="Gust standard deviation per axis, m/s."),
+    target_host: str | None = typer.Option(None, help="Host the UDP links send to (default 127.0.0.1)."),
+    gcs_port: int | None = typer.Option(None, help="Ground-station UDP port to send to (default 14550)."),
+    api_port: int | None = typer.Option(None, help="Offboard-API UDP port to send to (default 14540)."),
+    gcs_local_port: int | None = typer.Option(
+        None, help="Local port of the ground-station link (default 18570)."
+    ),
+    api_local_port: int | None = typer.Option(
+        None, help="Local port of the offboard-API link (default 14580)."
+    ),
+    onboard_port: int | None = typer.Option(
+        None, help="Onboard-payload UDP port to send to, the agent's (default 14030)."
+    ),
+    onboard_local_port: int | None = typer.Option(
+        None, help="Local port of the onboard-payload link (default 14280)."
+    ),
+    tcp_port: int | None = typer.Option(None, help="TCP server port, 0 for none (default 5760)."),
+    physics_rate: float | None = typer.Option(None, help="Physics rate, Hz (default 250)."),
+    autopilot_rate: float | None = typer.Option(None, help="Autopilot rate, Hz (default 250)."),
+    run_dir: Path | None = typer.Option(None, help="Folder for .tlog flight logs (default runs/)."),
+    params_file: Path | None = typer.Option(None, help="Parameter storage (default runs/params.json)."),
+    scenario: str | None = typer.Option(
+        None, help="Built-in scenario name or scenario TOML file (default car-turns)."
+    ),
+    camera: bool | None = typer.Option(
+        None, "--camera/--no-camera", help="Render and publish the gimbal camera."
+    ),
+    zenoh_mode: str | None = typer.Option(None, help="Zenoh mode: peer, client or router (default peer)."),
+    zenoh_connect: list[str] | None = typer.Option(None, help="Zenoh endpoint to connect to (repeatable)."),
+    zenoh_listen: list[str] | None = typer.Option(
+        None, help="Zenoh endpoint to listen on (default tcp/127.0.0.1:7447)."
+    ),
+    multicast_scouting: bool | None = typer.Option(
+        None,
+        "--multicast-scouting/--no-multicast-scouting",
+        help="Look for Zenoh peers by multicast (default off).",
+    ),
+    duration: float | None = typer.Option(None, help="Stop after this many simulated seconds."),
     verbose: bool = typer.Option(False, "--verbose", "-v", help="Log MAVLink handling details."),
 ) -> None:
     """Run the simulated F450 behind its PX4-compatible MAVLink endpoint until Ctrl-C.
@@ -144,7 +162,8 @@ def sitl(
     m = cfg.mavlink
     console.print(
         f"skytrack sitl: UDP {m.gcs_local_port}->{m.target_host}:{m.gcs_port}, "
-        f"{m.api_local_port}->{m.target_host}:{m.api_port}, {m.onboard_local_port}->{m.target_host}:{m.onboard_port}, TCP {m.tcp_port or 'off'}; "
+        f"{m.api_local_port}->{m.target_host}:{m.api_port}, "
+        f"{m.onboard_local_port}->{m.target_host}:{m.onboard_port}, TCP {m.tcp_port or 'off'}; "
         f"speed x{cfg.speed}, seed {cfg.seed}; scenario {sim.scenario.name}; "
         f"camera {'on' if sim.renderer else 'off'}; log {sim.tlog_path}"
     )
@@ -154,27 +173,38 @@ def sitl(
 
 @app.command()
 def demo(
-    flight: str = typer.Option("track", help="track: follow a car for a minute with the agent; square: the offboard square."),
+    flight: str = typer.Option(
+        "track", help="track: follow a car for a minute with the agent; square: the offboard square."
+    ),
     seconds: float = typer.Option(60.0, help="track: how long the agent follows the car."),
-    tracker: Optional[str] = typer.Option(None, help="track: the agent's tracking unit (default: dqn; with --policy dqn, dqn-norefine, which its weights were trained through)."),
+    tracker: str | None = typer.Option(
+        None,
+        help="track: the agent's tracking unit (default: dqn; with --policy dqn, dqn-norefine, which its "
+        "weights were trained through).",
+    ),
     policy: str = typer.Option("pid", help=f"track: the agent's flight policy: {LIVE_POLICIES}."),
     viewer_port: int = typer.Option(8080, help="track: HTTP port of the live viewer while it flies."),
-    run_dir: Path = typer.Option(Path("runs/demo"), help="Folder for the flight log, the video, logs and metrics.json."),
+    run_dir: Path = typer.Option(
+        Path("runs/demo"), help="Folder for the flight log, the video, logs and metrics.json."
+    ),
 ) -> None:
-    """The whole stack natively: the SITL, the agent and the viewer; take off, follow a car, land; print the metrics."""
+    """The whole stack natively: the SITL, the agent and the viewer; take off, follow a car, land; print
+    the metrics."""
     run_dir.mkdir(parents=True, exist_ok=True)
     if flight == "square":
         figures = _demo_square(run_dir)
     elif flight == "track":
-        from skytrack.demo import run as run_demo
-
         from skytrack.agent.policies import POLICIES, default_tracker
+        from skytrack.demo import run as run_demo
 
         if policy not in POLICIES or not POLICIES[policy].live:
             _fail(f"unknown policy {policy!r}; known: {', '.join(n for n, e in POLICIES.items() if e.live)}")
         tracker = tracker or default_tracker(policy)
-        console.print(f"skytrack demo: SITL (car-follow), agent ({tracker}, {policy}) and viewer (http://127.0.0.1:{viewer_port}/); "
-                      f"take off, follow the car for {seconds:.0f} s, land")
+        console.print(
+            f"skytrack demo: SITL (car-follow), agent ({tracker}, {policy}) and viewer "
+            f"(http://127.0.0.1:{viewer_port}/); "
+            f"take off, follow the car for {seconds:.0f} s, land"
+        )
         try:
             figures = run_demo(run_dir, seconds, tracker, policy, viewer_port=viewer_port)
         except (RuntimeError, TimeoutError) as exc:
@@ -189,7 +219,16 @@ def demo(
 def _demo_square(run_dir: Path) -> dict:
     from skytrack.scripts.offboard_square import run as fly_square
 
-    cmd = [sys.executable, "-m", "skytrack", "sitl", "--run-dir", str(run_dir), "--params-file", str(run_dir / "params.json")]
+    cmd = [
+        sys.executable,
+        "-m",
+        "skytrack",
+        "sitl",
+        "--run-dir",
+        str(run_dir),
+        "--params-file",
+        str(run_dir / "params.json"),
+    ]
     proc = subprocess.Popen(cmd, env={**os.environ, "PYTHONUNBUFFERED": "1"})
     try:
         time.sleep(1.0)
@@ -207,11 +246,17 @@ def _demo_square(run_dir: Path) -> dict:
 
 # The Zenoh flags of every client command (view, probe, agent), declared once.
 ZENOH_MODE = typer.Option("peer", envvar="SKYTRACK_ZENOH_MODE", help="Zenoh mode: peer, client or router.")
-ZENOH_CONNECT = typer.Option(None, envvar="SKYTRACK_ZENOH_CONNECT",
-                             help="Zenoh endpoint to connect to, repeatable (default tcp/127.0.0.1:7447).")
+ZENOH_CONNECT = typer.Option(
+    None,
+    envvar="SKYTRACK_ZENOH_CONNECT",
+    help="Zenoh endpoint to connect to, repeatable (default tcp/127.0.0.1:7447).",
+)
 ZENOH_LISTEN = typer.Option(None, help="Zenoh endpoint to listen on (repeatable).")
-ZENOH_MULTICAST = typer.Option(False, "--multicast-scouting/--no-multicast-scouting",
-                               help="Look for Zenoh peers by multicast (default off).")
+ZENOH_MULTICAST = typer.Option(
+    False,
+    "--multicast-scouting/--no-multicast-scouting",
+    help="Look for Zenoh peers by multicast (default off).",
+)
 
 
 def _zenoh(mode, connect, listen, multicast_scouting):
@@ -220,7 +265,9 @@ def _zenoh(mode, connect, listen, multicast_scouting):
     if not connect and not listen and not multicast_scouting:
         connect = [DEFAULT_ENDPOINT]  # where `skytrack sitl` listens by default
     try:
-        return ZenohConfig(mode=mode, connect=connect or [], listen=listen or [], multicast_scouting=multicast_scouting)
+        return ZenohConfig(
+            mode=mode, connect=connect or [], listen=listen or [], multicast_scouting=multicast_scouting
+        )
     except ValidationError as exc:
         _fail(f"bad Zenoh configuration: {exc}")
 
@@ -230,12 +277,14 @@ def view(
     port: int = typer.Option(8080, help="HTTP port of the viewer page."),
     host: str = typer.Option("0.0.0.0", help="Address the HTTP server binds to."),
     vehicle: str = typer.Option("vehicle1", help="<vehicle> in the Zenoh keys."),
-    record: Optional[Path] = typer.Option(None, envvar="SKYTRACK_VIEWER_RECORD", help="Also write the annotated frames to this MP4 file."),
+    record: Path | None = typer.Option(
+        None, envvar="SKYTRACK_VIEWER_RECORD", help="Also write the annotated frames to this MP4 file."
+    ),
     zenoh_mode: str = ZENOH_MODE,
-    zenoh_connect: Optional[list[str]] = ZENOH_CONNECT,
-    zenoh_listen: Optional[list[str]] = ZENOH_LISTEN,
+    zenoh_connect: list[str] | None = ZENOH_CONNECT,
+    zenoh_listen: list[str] | None = ZENOH_LISTEN,
     multicast_scouting: bool = ZENOH_MULTICAST,
-    duration: Optional[float] = typer.Option(None, help="Stop after this many seconds."),
+    duration: float | None = typer.Option(None, help="Stop after this many seconds."),
 ) -> None:
     """Serve the live camera (MJPEG over HTTP) with truth and agent boxes drawn on top."""
     from skytrack.viewer import run
@@ -243,32 +292,48 @@ def view(
     zc = _zenoh(zenoh_mode, zenoh_connect, zenoh_listen, multicast_scouting)
     console.print(f"skytrack view: http://{host}:{port}/ (Ctrl-C stops)")
     stats = run(zc, host, port, vehicle, record, duration)
-    console.print(f"skytrack view: {stats['frames_received']} frames received, {stats['frames_served']} served"
-                  + (f", {stats['frames_recorded']} recorded to {record}" if record else ""))
+    console.print(
+        f"skytrack view: {stats['frames_received']} frames received, {stats['frames_served']} served"
+        + (f", {stats['frames_recorded']} recorded to {record}" if record else "")
+    )
 
 
 @app.command()
 def camera(
-    source: str = typer.Option(..., "--source", envvar="SKYTRACK_CAMERA_SOURCE",
-                               help="V4L2 device (/dev/video0 or 0), stream URL (rtsp://...) or video file."),
+    source: str = typer.Option(
+        ...,
+        "--source",
+        envvar="SKYTRACK_CAMERA_SOURCE",
+        help="V4L2 device (/dev/video0 or 0), stream URL (rtsp://...) or video file.",
+    ),
     vehicle: str = typer.Option("vehicle1", help="<vehicle> in the Zenoh keys."),
     name: str = typer.Option("cam0", "--camera", help="<camera> in the Zenoh keys."),
-    width: Optional[int] = typer.Option(None, help="Resize frames to this width (keeping the aspect)."),
-    fov: float = typer.Option(80.0, help="Horizontal field of view of the lens, degrees (for the intrinsics)."),
-    rate: Optional[float] = typer.Option(None, help="Playback rate of a video file, Hz (default: the file's)."),
+    width: int | None = typer.Option(None, help="Resize frames to this width (keeping the aspect)."),
+    fov: float = typer.Option(
+        80.0, help="Horizontal field of view of the lens, degrees (for the intrinsics)."
+    ),
+    rate: float | None = typer.Option(None, help="Playback rate of a video file, Hz (default: the file's)."),
     loop: bool = typer.Option(False, help="Start a video file over at its end."),
     zenoh_mode: str = ZENOH_MODE,
-    zenoh_connect: Optional[list[str]] = typer.Option(None, help="Zenoh endpoint to connect to (repeatable)."),
-    zenoh_listen: Optional[list[str]] = typer.Option(None, help="Zenoh endpoint to listen on (default tcp/127.0.0.1:7447)."),
+    zenoh_connect: list[str] | None = typer.Option(None, help="Zenoh endpoint to connect to (repeatable)."),
+    zenoh_listen: list[str] | None = typer.Option(
+        None, help="Zenoh endpoint to listen on (default tcp/127.0.0.1:7447)."
+    ),
     multicast_scouting: bool = ZENOH_MULTICAST,
-    duration: Optional[float] = typer.Option(None, help="Stop after this many seconds."),
+    duration: float | None = typer.Option(None, help="Stop after this many seconds."),
 ) -> None:
-    """Publish a real camera's frames on the simulator's Zenoh keys (the agent and viewer take them unchanged)."""
+    """Publish a real camera's frames on the simulator's Zenoh keys (the agent and viewer take them
+    unchanged)."""
     from skytrack.camera_source import CameraSource, CameraSourceError, run
     from skytrack.ground.zenoh_io import DEFAULT_ENDPOINT
 
     logging.basicConfig(level=logging.INFO, format="%(name)s: %(message)s")
-    zc = _zenoh(zenoh_mode, zenoh_connect, zenoh_listen or ([] if zenoh_connect else [DEFAULT_ENDPOINT]), multicast_scouting)
+    zc = _zenoh(
+        zenoh_mode,
+        zenoh_connect,
+        zenoh_listen or ([] if zenoh_connect else [DEFAULT_ENDPOINT]),
+        multicast_scouting,
+    )
     try:
         stats = run(CameraSource(source, width, fov, rate, loop), zc, vehicle, name, duration)
     except (CameraSourceError, RuntimeError) as exc:
@@ -282,8 +347,8 @@ def probe(
     vehicle: str = typer.Option("vehicle1", help="<vehicle> in the Zenoh keys."),
     stall: float = typer.Option(0.0, help="Sleep this long in the callback per frame (a slow subscriber)."),
     zenoh_mode: str = ZENOH_MODE,
-    zenoh_connect: Optional[list[str]] = ZENOH_CONNECT,
-    zenoh_listen: Optional[list[str]] = ZENOH_LISTEN,
+    zenoh_connect: list[str] | None = ZENOH_CONNECT,
+    zenoh_listen: list[str] | None = ZENOH_LISTEN,
     multicast_scouting: bool = ZENOH_MULTICAST,
 ) -> None:
     """Subscribe to the camera and print one JSON line: frames, rate, header checks, latency."""
@@ -300,12 +365,13 @@ app.add_typer(eval_app, name="eval")
 @eval_app.command("tracker")
 def eval_tracker(
     data: Path = typer.Option(..., help="Benchmark folder in OTB, UAV123 or VisDrone-SOT layout."),
-    tracker: list[str] = typer.Option(["dqn"], help=f"Tracker to run (repeatable): {TRACKER_NAMES} "
-                                      "(agent/trackers.py says what each is)."),
-    sequence: Optional[list[str]] = typer.Option(None, help="Only these sequences (repeatable)."),
-    json_out: Optional[Path] = typer.Option(None, "--json", help="Write the results here as JSON."),
-    plots: Optional[Path] = typer.Option(None, help="Write success and precision plots (PNG) into this folder."),
-    nanotrack_dir: Optional[Path] = typer.Option(None, help="Folder with NanoTrack's two ONNX files."),
+    tracker: list[str] = typer.Option(
+        ["dqn"], help=f"Tracker to run (repeatable): {TRACKER_NAMES} (agent/trackers.py says what each is)."
+    ),
+    sequence: list[str] | None = typer.Option(None, help="Only these sequences (repeatable)."),
+    json_out: Path | None = typer.Option(None, "--json", help="Write the results here as JSON."),
+    plots: Path | None = typer.Option(None, help="Write success and precision plots (PNG) into this folder."),
+    nanotrack_dir: Path | None = typer.Option(None, help="Folder with NanoTrack's two ONNX files."),
 ) -> None:
     """One-pass evaluation with got10k's OTB metrics: AUC, precision at 20 px, mean IoU, FPS."""
     from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
@@ -320,10 +386,20 @@ def eval_tracker(
         trackers = [make_tracker(name, nanotrack_dir) for name in tracker]
     except (DatasetError, TrackerError) as exc:
         _fail(str(exc))
-    report = {"data": str(data), "machine": machine(), "sequences": [s.name for s in sequences], "trackers": {}}
+    report = {
+        "data": str(data),
+        "machine": machine(),
+        "sequences": [s.name for s in sequences],
+        "trackers": {},
+    }
     total = sum(len(s.frames) - 1 for s in sequences) * len(trackers)
-    with Progress(TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(), TimeRemainingColumn(),
-                  console=console) as progress:
+    with Progress(
+        TextColumn("{task.description}"),
+        BarColumn(),
+        MofNCompleteColumn(),
+        TimeRemainingColumn(),
+        console=console,
+    ) as progress:
         task = progress.add_task("tracking", total=total)
         for t in trackers:
             results = []
@@ -338,7 +414,9 @@ def eval_tracker(
     for col in ("tracker", "AUC", "P@20", "mean IoU", "FPS"):
         table.add_column(col, justify="right")
     for name, r in sorted(report["trackers"].items(), key=lambda kv: -kv[1]["auc"]):
-        table.add_row(name, f"{r['auc']:.3f}", f"{r['precision20']:.3f}", f"{r['mean_iou']:.3f}", f"{r['fps']:.0f}")
+        table.add_row(
+            name, f"{r['auc']:.3f}", f"{r['precision20']:.3f}", f"{r['mean_iou']:.3f}", f"{r['fps']:.0f}"
+        )
     Console(soft_wrap=True).print(table)
     if json_out:
         write_json(report, json_out)
@@ -351,10 +429,12 @@ def eval_tracker(
 @eval_app.command("detector")
 def eval_detector(
     weights: Path = typer.Option(WEIGHTS_DIR / "detector.pt", help="The project's detector weights."),
-    onnx: Optional[Path] = typer.Option(None, help="Evaluate an ONNX detector (YOLOv8 layout) instead."),
-    scenes: int = typer.Option(200, help="Held-out simulator scenes (those `train-detector --seed` holds out)."),
+    onnx: Path | None = typer.Option(None, help="Evaluate an ONNX detector (YOLOv8 layout) instead."),
+    scenes: int = typer.Option(
+        200, help="Held-out simulator scenes (those `train-detector --seed` holds out)."
+    ),
     seed: int = typer.Option(0, help="The training seed whose held-out scenes to use."),
-    json_out: Optional[Path] = typer.Option(None, "--json", help="Write the figures here."),
+    json_out: Path | None = typer.Option(None, "--json", help="Write the figures here."),
 ) -> None:
     """AP50, recall and precision per class of a detector on held-out simulator scenes."""
     import time as _time
@@ -371,38 +451,58 @@ def eval_detector(
     report = evaluate(det.detect, views)
     ms = (_time.perf_counter() - t0) / len(views) * 1000
     for kind, r in report.items():
-        console.print(f"{kind:>10}: AP50 {r['ap50']:.3f}; at score {r['operating_threshold']}: recall {r['recall']:.3f}, "
-                      f"precision {r['precision']:.3f} ({r['objects']} objects in {len(views)} scenes)")
+        console.print(
+            f"{kind:>10}: AP50 {r['ap50']:.3f}; at score {r['operating_threshold']}: recall "
+            f"{r['recall']:.3f}, "
+            f"precision {r['precision']:.3f} ({r['objects']} objects in {len(views)} scenes)"
+        )
     console.print(f"{ms:.1f} ms a frame on {_machine()}")
     if json_out:
-        json_out.write_text(json.dumps({"classes": report, "ms_per_frame": ms, "scenes": len(views), "machine": _machine()},
-                                       indent=1))
+        json_out.write_text(
+            json.dumps(
+                {"classes": report, "ms_per_frame": ms, "scenes": len(views), "machine": _machine()}, indent=1
+            )
+        )
 
 
 @eval_app.command("closed-loop")
 def eval_closed_loop(
-    scenario: list[str] = typer.Option(["car-turns"], help="Scenario (repeatable); 'all' for every built-in one."),
+    scenario: list[str] = typer.Option(
+        ["car-turns"], help="Scenario (repeatable); 'all' for every built-in one."
+    ),
     seed: list[int] = typer.Option([0], help="World seed (repeatable)."),
-    policy: str = typer.Option("pid", help=f"Policy: {', '.join(POLICIES)}, or oracle (follows the true target)."),
-    weights: Path = typer.Option(WEIGHTS_DIR / "flight_dqn.pt", help="dqn: the flight weights (from skytrack train)."),
+    policy: str = typer.Option(
+        "pid", help=f"Policy: {', '.join(POLICIES)}, or oracle (follows the true target)."
+    ),
+    weights: Path = typer.Option(
+        WEIGHTS_DIR / "flight_dqn.pt", help="dqn: the flight weights (from skytrack train)."
+    ),
     duration: float = typer.Option(60.0, help="Seconds of sim time per run."),
-    tracker: Optional[str] = typer.Option(None, help="Tracking unit the policy sees through (any `eval tracker` name; "
-                                          "default: dqn; with --policy dqn, dqn-norefine, which its weights were trained through)."),
-    json_out: Optional[Path] = typer.Option(None, "--json", help="Write the metrics here as JSON."),
-    plots: Optional[Path] = typer.Option(None, help="Top-down trajectory and error plots into this folder."),
-    jobs: int = typer.Option(1, min=1, help="Runs flown at once, one process each (the runs are independent)."),
+    tracker: str | None = typer.Option(
+        None,
+        help="Tracking unit the policy sees through (any `eval tracker` name; "
+        "default: dqn; with --policy dqn, dqn-norefine, which its weights were trained through).",
+    ),
+    json_out: Path | None = typer.Option(None, "--json", help="Write the metrics here as JSON."),
+    plots: Path | None = typer.Option(None, help="Top-down trajectory and error plots into this folder."),
+    jobs: int = typer.Option(
+        1, min=1, help="Runs flown at once, one process each (the runs are independent)."
+    ),
 ) -> None:
     """Fly a policy in closed loop (lockstep, in process) and measure how well it keeps the target in view."""
     from rich.progress import Progress
 
     from skytrack.sim.scenario import ScenarioError, builtin_names, load_scenario
-    from skytrack.training.closed_loop import POLICIES as FLOWN, plot_traces, run_episode, summarise
+    from skytrack.training.closed_loop import POLICIES as FLOWN
+    from skytrack.training.closed_loop import plot_traces, run_episode, summarise
 
     if policy not in FLOWN:
         _fail(f"unknown policy {policy!r}; known: {', '.join(FLOWN)}")
     from skytrack.agent.policies import default_tracker
 
-    tracker = tracker or (default_tracker(policy) if policy in POLICIES else "dqn")  # the oracle sees the truth
+    tracker = tracker or (
+        default_tracker(policy) if policy in POLICIES else "dqn"
+    )  # the oracle sees the truth
     _require_tracker(tracker)
     if POLICIES.get(policy) and POLICIES[policy].weights is not None:
         from skytrack.agent.policies import require_weights
@@ -434,13 +534,17 @@ def eval_closed_loop(
             with ProcessPoolExecutor(jobs, mp_context=multiprocessing.get_context("spawn")) as pool:
                 traces = []
                 for f in [pool.submit(run_episode, *run) for run in runs]:
-                    traces.append(f.result())  # in order; the first failure stops the evaluation with its error
+                    traces.append(
+                        f.result()
+                    )  # in order; the first failure stops the evaluation with its error
                     progress.advance(task)
     report = {"policy": policy, "tracker": tracker, "duration_s": duration, **summarise(traces)}
     o = report["overall"]
-    print(f"{policy}: in view {o['in_view_fraction']:.1%}, centre error {o['mean_center_error']}, "
-          f"box-size error {o['box_size_error']}, first loss {o['time_to_first_loss_s']} s, "
-          f"crashes {o['crashes']}, geofence breaches {o['geofence_breaches']} ({len(traces)} runs)")
+    print(
+        f"{policy}: in view {o['in_view_fraction']:.1%}, centre error {o['mean_center_error']}, "
+        f"box-size error {o['box_size_error']}, first loss {o['time_to_first_loss_s']} s, "
+        f"crashes {o['crashes']}, geofence breaches {o['geofence_breaches']} ({len(traces)} runs)"
+    )
     if json_out:
         json_out.parent.mkdir(parents=True, exist_ok=True)
         json_out.write_text(json.dumps(report, indent=1))
@@ -451,30 +555,51 @@ def eval_closed_loop(
 
 @app.command()
 def agent(
-    mavlink: str = typer.Option("udpin:0.0.0.0:14030", envvar="SKYTRACK_AGENT_MAVLINK",
-                                help="Autopilot link: udpin:HOST:PORT, udpout:HOST:PORT, tcp:HOST:PORT or a serial device,baud "
-                                     "(default: PX4 SITL's onboard-payload link)."),
-    vehicle: str = typer.Option("vehicle1", envvar="SKYTRACK_AGENT_VEHICLE", help="<vehicle> in the Zenoh keys."),
-    tracker: Optional[str] = typer.Option(None, envvar="SKYTRACK_AGENT_TRACKER",
-                                          help=f"Tracking unit: {TRACKER_NAMES} (default: the policy's own; dqn, and for "
-                                               "--policy dqn, dqn-norefine, which its weights were trained through)."),
-    policy: str = typer.Option("pid", envvar="SKYTRACK_AGENT_POLICY",
-                               help=f"Flight policy: {LIVE_POLICIES}."),
-    altitude: float = typer.Option(25.0, envvar="SKYTRACK_AGENT_ALTITUDE",
-                                   help="Altitude the pid policy holds, m (the dqn holds the 25 m it was trained at)."),
-    status_file: Optional[Path] = typer.Option(None, envvar="SKYTRACK_AGENT_STATUS_FILE",
-                                               help="Write the agent's status (JSON) here once a second, for healthchecks."),
-    detector: str = typer.Option("sim", envvar="SKYTRACK_AGENT_DETECTOR",
-                                 help="Target detector: sim (the project's, trained on simulator frames), none, "
-                                      "or a path to your ONNX detector (YOLOv8 export layout, COCO classes)."),
-    auto_acquire: Optional[str] = typer.Option(None, envvar="SKYTRACK_AGENT_AUTO_ACQUIRE",
-                                               help="car or pedestrian: once the vehicle hovers (Hold), track the "
-                                                    "nearest one to the image centre without a command."),
+    mavlink: str = typer.Option(
+        "udpin:0.0.0.0:14030",
+        envvar="SKYTRACK_AGENT_MAVLINK",
+        help="Autopilot link: udpin:HOST:PORT, udpout:HOST:PORT, tcp:HOST:PORT or a serial device,baud "
+        "(default: PX4 SITL's onboard-payload link).",
+    ),
+    vehicle: str = typer.Option(
+        "vehicle1", envvar="SKYTRACK_AGENT_VEHICLE", help="<vehicle> in the Zenoh keys."
+    ),
+    tracker: str | None = typer.Option(
+        None,
+        envvar="SKYTRACK_AGENT_TRACKER",
+        help=f"Tracking unit: {TRACKER_NAMES} (default: the policy's own; dqn, and for "
+        "--policy dqn, dqn-norefine, which its weights were trained through).",
+    ),
+    policy: str = typer.Option(
+        "pid", envvar="SKYTRACK_AGENT_POLICY", help=f"Flight policy: {LIVE_POLICIES}."
+    ),
+    altitude: float = typer.Option(
+        25.0,
+        envvar="SKYTRACK_AGENT_ALTITUDE",
+        help="Altitude the pid policy holds, m (the dqn holds the 25 m it was trained at).",
+    ),
+    status_file: Path | None = typer.Option(
+        None,
+        envvar="SKYTRACK_AGENT_STATUS_FILE",
+        help="Write the agent's status (JSON) here once a second, for healthchecks.",
+    ),
+    detector: str = typer.Option(
+        "sim",
+        envvar="SKYTRACK_AGENT_DETECTOR",
+        help="Target detector: sim (the project's, trained on simulator frames), none, "
+        "or a path to your ONNX detector (YOLOv8 export layout, COCO classes).",
+    ),
+    auto_acquire: str | None = typer.Option(
+        None,
+        envvar="SKYTRACK_AGENT_AUTO_ACQUIRE",
+        help="car or pedestrian: once the vehicle hovers (Hold), track the "
+        "nearest one to the image centre without a command.",
+    ),
     zenoh_mode: str = ZENOH_MODE,
-    zenoh_connect: Optional[list[str]] = ZENOH_CONNECT,
-    zenoh_listen: Optional[list[str]] = ZENOH_LISTEN,
+    zenoh_connect: list[str] | None = ZENOH_CONNECT,
+    zenoh_listen: list[str] | None = ZENOH_LISTEN,
     multicast_scouting: bool = ZENOH_MULTICAST,
-    duration: Optional[float] = typer.Option(None, help="Stop after this many seconds."),
+    duration: float | None = typer.Option(None, help="Stop after this many seconds."),
 ) -> None:
     """The companion computer: track what a ground station selects and fly to keep it in view."""
     from skytrack.agent.live import AgentConfig, LiveAgent
@@ -487,9 +612,19 @@ def agent(
         tracker = tracker or default_tracker(policy)
         if auto_acquire not in (None, "car", "pedestrian"):
             raise ValueError(f"--auto-acquire {auto_acquire!r}: car or pedestrian")
-        live = LiveAgent(AgentConfig(mavlink=mavlink, zenoh=zc, vehicle=vehicle, tracker=tracker, policy=policy,
-                                     altitude_m=altitude, status_file=status_file, detector=detector,
-                                     auto_acquire=auto_acquire))
+        live = LiveAgent(
+            AgentConfig(
+                mavlink=mavlink,
+                zenoh=zc,
+                vehicle=vehicle,
+                tracker=tracker,
+                policy=policy,
+                altitude_m=altitude,
+                status_file=status_file,
+                detector=detector,
+                auto_acquire=auto_acquire,
+            )
+        )
     except (ValueError, RuntimeError) as exc:
         _fail(str(exc))
     console.print(f"skytrack agent: MAVLink {mavlink}, camera {vehicle}; waiting for a track command")
@@ -516,8 +651,11 @@ def health_sitl(
 
 @health_app.command("agent")
 def health_agent(
-    status_file: Path = typer.Option(Path("/runs/agent-status.json"), envvar="SKYTRACK_AGENT_STATUS_FILE",
-                                     help="The status file the agent writes."),
+    status_file: Path = typer.Option(
+        Path("/runs/agent-status.json"),
+        envvar="SKYTRACK_AGENT_STATUS_FILE",
+        help="The status file the agent writes.",
+    ),
     max_age: float = typer.Option(3.0, help="Frames must have arrived within this many seconds."),
 ) -> None:
     """Healthy when the agent receives camera frames (read from the status file it writes)."""
@@ -534,7 +672,9 @@ def train_detector(
     epochs: int = typer.Option(14, help="Passes over them."),
     eval_images: int = typer.Option(200, help="Held-out scenes (other seeds) for the AP figures."),
     seed: int = typer.Option(0, help="Seed of the scenes and of the network's initialisation."),
-    out: Path = typer.Option(WEIGHTS_DIR / "detector.pt", help="Where the weights go (a .json report beside)."),
+    out: Path = typer.Option(
+        WEIGHTS_DIR / "detector.pt", help="Where the weights go (a .json report beside)."
+    ),
 ) -> None:
     """Train the acquisition detector (cars, pedestrians) on simulator frames; prints held-out AP50.
 
@@ -542,12 +682,22 @@ def train_detector(
     """
     from skytrack.training.detector import train as train_det
 
-    report = train_det(images=images, epochs=epochs, eval_images=eval_images, seed=seed, out=out,
-                       progress=lambda line: console.print(line))
+    report = train_det(
+        images=images,
+        epochs=epochs,
+        eval_images=eval_images,
+        seed=seed,
+        out=out,
+        progress=lambda line: console.print(line),
+    )
     for kind, r in report["held_out"].items():
-        console.print(f"{kind:>10}: AP50 {r['ap50']:.3f}, recall {r['recall']:.3f}, precision {r['precision']:.3f} "
-                      f"({r['objects']} objects)")
-    console.print(f"weights: {report['weights']} ({report['parameters']} parameters, {report['seconds']:.0f} s)")
+        console.print(
+            f"{kind:>10}: AP50 {r['ap50']:.3f}, recall {r['recall']:.3f}, precision {r['precision']:.3f} "
+            f"({r['objects']} objects)"
+        )
+    console.print(
+        f"weights: {report['weights']} ({report['parameters']} parameters, {report['seconds']:.0f} s)"
+    )
 
 
 @app.command("train-tracker")
@@ -557,38 +707,65 @@ def train_tracker(
     test_sequences: int = typer.Option(40, help="Held-out sequences (other seeds) for the AUC figures."),
     frames: int = typer.Option(60, help="Frames per sequence (10 a second)."),
     epochs: int = typer.Option(30, help="Pretraining passes (the best on held-out states is kept)."),
-    seed: int = typer.Option(0, help="Seed of the sequences, the exploration and the network's initialisation."),
-    out: Path = typer.Option(WEIGHTS_DIR / "tracker_dqn.npz", help="Where the weights go (the pretrained-only "
-                             "weights and a .json report beside)."),
-    pretrained: Optional[Path] = typer.Option(None, help="Skip pretraining: Q-learning from these weights (e.g. a "
-                                              "run's tracker_dqn_pretrained.npz)."),
-    loose: float = typer.Option(1.0, min=1.0, help="Grow each training sequence's boxes by its own factor, 1 to this, per axis "
-                                "(benchmark annotators' looser boxes; 1: the renderer's tight truth)."),
+    seed: int = typer.Option(
+        0, help="Seed of the sequences, the exploration and the network's initialisation."
+    ),
+    out: Path = typer.Option(
+        WEIGHTS_DIR / "tracker_dqn.npz",
+        help="Where the weights go (the pretrained-only weights and a .json report beside).",
+    ),
+    pretrained: Path | None = typer.Option(
+        None,
+        help="Skip pretraining: Q-learning from these weights (e.g. a run's tracker_dqn_pretrained.npz).",
+    ),
+    loose: float = typer.Option(
+        1.0,
+        min=1.0,
+        help="Grow each training sequence's boxes by its own factor, 1 to this, per axis "
+        "(benchmark annotators' looser boxes; 1: the renderer's tight truth).",
+    ),
 ) -> None:
-    """Train the box-action DQN tracker on simulator sequences: pretraining on expert actions, then Q-learning.
+    """Train the box-action DQN tracker on simulator sequences: pretraining on expert actions, then
+    Q-learning.
 
     See the README for how the shipped agent/weights/tracker_dqn.npz was made.
     """
     from skytrack.training.tracker import TrackerArgs
     from skytrack.training.tracker import train as train_trk
 
-    report = train_trk(TrackerArgs(pretrain_sequences=pretrain_sequences, rl_sequences=rl_sequences,
-                                   test_sequences=test_sequences, frames=frames, epochs=epochs, seed=seed, out=out,
-                                   pretrained=pretrained, loose=loose),
-                       progress=lambda line: console.print(line))
+    report = train_trk(
+        TrackerArgs(
+            pretrain_sequences=pretrain_sequences,
+            rl_sequences=rl_sequences,
+            test_sequences=test_sequences,
+            frames=frames,
+            epochs=epochs,
+            seed=seed,
+            out=out,
+            pretrained=pretrained,
+            loose=loose,
+        ),
+        progress=lambda line: console.print(line),
+    )
     for name, r in report["held_out"].items():
-        console.print(f"{name:>15}: held-out AUC {r['auc']:.3f}, P@20 {r['precision20']:.3f}, {r['fps']:.0f} FPS")
+        console.print(
+            f"{name:>15}: held-out AUC {r['auc']:.3f}, P@20 {r['precision20']:.3f}, {r['fps']:.0f} FPS"
+        )
     console.print(f"weights: {out} ({report['parameters']} parameters, {report['seconds']:.0f} s)")
 
 
 @app.command("train-refiner")
 def train_refiner(
     sequences: int = typer.Option(360, min=1, help="Rendered sequences for the training crops."),
-    test_sequences: int = typer.Option(40, min=1, help="Held-out sequences (other seeds) for the IoU figures."),
+    test_sequences: int = typer.Option(
+        40, min=1, help="Held-out sequences (other seeds) for the IoU figures."
+    ),
     frames: int = typer.Option(60, min=1, help="Frames per sequence (10 a second)."),
     epochs: int = typer.Option(12, min=1, help="Passes over the training crops."),
     seed: int = typer.Option(0, help="Seed of the sequences, the boxes and the network's initialisation."),
-    out: Path = typer.Option(WEIGHTS_DIR / "refiner.npz", help="Where the weights go (a .json report beside)."),
+    out: Path = typer.Option(
+        WEIGHTS_DIR / "refiner.npz", help="Where the weights go (a .json report beside)."
+    ),
 ) -> None:
     """Train the box refiner the DQN tracker reads its box's edges with, on simulator crops.
 
@@ -596,21 +773,36 @@ def train_refiner(
     """
     from skytrack.training.refiner import train as train_ref
 
-    report = train_ref(sequences=sequences, test_sequences=test_sequences, frames=frames, epochs=epochs, seed=seed,
-                       out=out, progress=lambda line: console.print(line))
+    report = train_ref(
+        sequences=sequences,
+        test_sequences=test_sequences,
+        frames=frames,
+        epochs=epochs,
+        seed=seed,
+        out=out,
+        progress=lambda line: console.print(line),
+    )
     r = report["held_out"]
-    console.print(f"held-out IoU of perturbed boxes {r['iou_before']:.3f} -> {r['iou_after']:.3f}; weights: {out} "
-                  f"({report['parameters']} parameters, {report['seconds']:.0f} s)")
+    console.print(
+        f"held-out IoU of perturbed boxes {r['iou_before']:.3f} -> {r['iou_after']:.3f}; weights: {out} "
+        f"({report['parameters']} parameters, {report['seconds']:.0f} s)"
+    )
 
 
 @app.command("make-sequences")
 def make_sequences(
-    out: Path = typer.Argument(..., help="Folder to write, in OTB layout (SEQ/img/0001.jpg, SEQ/groundtruth_rect.txt)."),
+    out: Path = typer.Argument(
+        ..., help="Folder to write, in OTB layout (SEQ/img/0001.jpg, SEQ/groundtruth_rect.txt)."
+    ),
     count: int = typer.Option(40, help="How many sequences."),
     frames: int = typer.Option(60, help="Frames per sequence (10 a second)."),
     seed: int = typer.Option(10_000, help="Seed; 10000 gives the held-out set of `train-tracker --seed 0`."),
-    loose: float = typer.Option(1.4, min=1.0, help="Grow each sequence's boxes by its own factor, 1 to this, per axis "
-                                "(benchmark annotators' looser boxes; 1: the renderer's tight truth)."),
+    loose: float = typer.Option(
+        1.4,
+        min=1.0,
+        help="Grow each sequence's boxes by its own factor, 1 to this, per axis "
+        "(benchmark annotators' looser boxes; 1: the renderer's tight truth).",
+    ),
 ) -> None:
     """Render labelled tracking sequences from the simulator, for `skytrack eval tracker --data`."""
     import cv2
@@ -631,15 +823,31 @@ def make_sequences(
 
 @app.command()
 def train(
-    run_dir: Path = typer.Option(Path("runs/train"), help="TensorBoard events, episodes.csv, checkpoints, plots, weights."),
-    scenario: list[str] = typer.Option(["car-straight", "car-turns"], help="Scenario (repeatable); each episode draws one of them."),
+    run_dir: Path = typer.Option(
+        Path("runs/train"), help="TensorBoard events, episodes.csv, checkpoints, plots, weights."
+    ),
+    scenario: list[str] = typer.Option(
+        ["car-straight", "car-turns"], help="Scenario (repeatable); each episode draws one of them."
+    ),
     tracker: str = typer.Option("kcf", help="Tracking unit the agent sees through."),
-    total_timesteps: int = typer.Option(200_000, help="Environment steps (camera frames) over all environments."),
-    num_envs: int = typer.Option(2, min=1, help="Environments in parallel (one actor process each when more than one)."),
-    actor_steps: int = typer.Option(128, min=1, help="Steps each actor flies per round with the weights of the round's start."),
+    total_timesteps: int = typer.Option(
+        200_000, help="Environment steps (camera frames) over all environments."
+    ),
+    num_envs: int = typer.Option(
+        2, min=1, help="Environments in parallel (one actor process each when more than one)."
+    ),
+    actor_steps: int = typer.Option(
+        128, min=1, help="Steps each actor flies per round with the weights of the round's start."
+    ),
     episode_s: float = typer.Option(60.0, help="Episode time limit, s of sim time."),
-    image_scale: float = typer.Option(0.5, help="Render and track at this fraction of 640x480 (observations are normalised)."),
-    setup: str = typer.Option("hot", help="How each reset reaches its set-up point: hot (starts there in the air, armed and holding) or fly (takes off and flies there, as a pilot would)."),
+    image_scale: float = typer.Option(
+        0.5, help="Render and track at this fraction of 640x480 (observations are normalised)."
+    ),
+    setup: str = typer.Option(
+        "hot",
+        help="How each reset reaches its set-up point: hot (starts there in the air, armed and holding) or "
+        "fly (takes off and flies there, as a pilot would).",
+    ),
     seed: int = typer.Option(1, help="Seeds Python, NumPy, torch and the worlds."),
     learning_rate: float = typer.Option(5e-4, help="Adam learning rate."),
     buffer_size: int = typer.Option(100_000, help="Replay memory capacity, steps."),
@@ -647,19 +855,31 @@ def train(
     batch_size: int = typer.Option(32, help="Sequences per gradient step."),
     learning_starts: int = typer.Option(5_000, help="Steps before learning starts."),
     target_network_frequency: int = typer.Option(2_000, help="Steps between target-network syncs."),
-    exploration_fraction: float = typer.Option(0.5, help="Fraction of the run over which epsilon falls to its end value."),
+    exploration_fraction: float = typer.Option(
+        0.5, help="Fraction of the run over which epsilon falls to its end value."
+    ),
     double_dqn: bool = typer.Option(False, help="Double DQN targets."),
     checkpoint_every: int = typer.Option(20_000, help="Steps between checkpoints."),
-    resume: Optional[Path] = typer.Option(None, help="Checkpoint to resume from."),
-    init: Optional[Path] = typer.Option(None, help="Flight weights to start from (fine-tuning) instead of random ones."),
-    expert: Optional[str] = typer.Option(None, help="pid: the PID visual servo demonstrates (it sees what the agent sees); follow: a privileged teacher that follows the true target (simulation only). DQfD's margin loss keeps the demonstrator's action ahead."),
-    expert_margin_weight: float = typer.Option(1.0, help="Weight of the expert's margin loss against the TD loss."),
+    resume: Path | None = typer.Option(None, help="Checkpoint to resume from."),
+    init: Path | None = typer.Option(
+        None, help="Flight weights to start from (fine-tuning) instead of random ones."
+    ),
+    expert: str | None = typer.Option(
+        None,
+        help="pid: the PID visual servo demonstrates (it sees what the agent sees); follow: a privileged "
+        "teacher that follows the true target (simulation only). DQfD's margin loss keeps the "
+        "demonstrator's action ahead.",
+    ),
+    expert_margin_weight: float = typer.Option(
+        1.0, help="Weight of the expert's margin loss against the TD loss."
+    ),
     expert_steps: int = typer.Option(0, help="For this many first steps the expert flies (demonstrations)."),
     start_e: float = typer.Option(1.0, min=0.0, max=1.0, help="Epsilon at the start."),
     end_e: float = typer.Option(0.05, min=0.0, max=1.0, help="Epsilon at the end of the schedule."),
 ) -> None:
     """Train the flight policy with deep Q-learning in the lockstep simulator (see agent/training/dqn.py)."""
-    from skytrack.training.dqn import Args, train as run_training
+    from skytrack.training.dqn import Args
+    from skytrack.training.dqn import train as run_training
 
     if resume is not None and not resume.is_file():
         _fail(f"checkpoint {resume} does not exist")
@@ -667,17 +887,39 @@ def train(
     _require_tracker(tracker)
     if init is not None and not init.is_file():
         _fail(f"weights {init} do not exist")
-    args = Args(run_dir=run_dir, scenarios=tuple(scenario), tracker=tracker, total_timesteps=total_timesteps,
-                num_envs=num_envs, actor_steps=actor_steps, episode_s=episode_s, image_scale=image_scale, setup=setup, seed=seed,
-                learning_rate=learning_rate,
-                buffer_size=buffer_size, seq_len=seq_len, batch_size=batch_size, learning_starts=learning_starts,
-                target_network_frequency=target_network_frequency, exploration_fraction=exploration_fraction,
-                double_dqn=double_dqn, checkpoint_every=checkpoint_every, resume=resume, init=init,
-                start_e=start_e, end_e=end_e, expert=expert, expert_margin_weight=expert_margin_weight,
-                expert_steps=expert_steps)
+    args = Args(
+        run_dir=run_dir,
+        scenarios=tuple(scenario),
+        tracker=tracker,
+        total_timesteps=total_timesteps,
+        num_envs=num_envs,
+        actor_steps=actor_steps,
+        episode_s=episode_s,
+        image_scale=image_scale,
+        setup=setup,
+        seed=seed,
+        learning_rate=learning_rate,
+        buffer_size=buffer_size,
+        seq_len=seq_len,
+        batch_size=batch_size,
+        learning_starts=learning_starts,
+        target_network_frequency=target_network_frequency,
+        exploration_fraction=exploration_fraction,
+        double_dqn=double_dqn,
+        checkpoint_every=checkpoint_every,
+        resume=resume,
+        init=init,
+        start_e=start_e,
+        end_e=end_e,
+        expert=expert,
+        expert_margin_weight=expert_margin_weight,
+        expert_steps=expert_steps,
+    )
     result = run_training(args)
-    print(f"trained {result['global_step']} steps, {result['episodes']} episodes, {result['sps']:.0f} steps/s; "
-          f"weights {result['weights']}")
+    print(
+        f"trained {result['global_step']} steps, {result['episodes']} episodes, {result['sps']:.0f} steps/s; "
+        f"weights {result['weights']}"
+    )
 
 
 bench_app = typer.Typer(help="Benchmarks that print figures (see README: Benchmarks).", no_args_is_help=True)
@@ -701,7 +943,9 @@ def bench_lockstep(
     results = [realtime_factor(seconds) for _ in range(repeats)]
     best = max(results, key=lambda r: r["realtime_factor"])
     for r in results:
-        console.print(f"  run: {r['realtime_factor']:.1f}x real time ({r['us_per_step']:.1f} us per physics step)")
+        console.print(
+            f"  run: {r['realtime_factor']:.1f}x real time ({r['us_per_step']:.1f} us per physics step)"
+        )
     print(
         f"lockstep physics+autopilot: {best['realtime_factor']:.1f}x real time "
         f"({best['us_per_step']:.1f} us per 250 Hz physics step, {seconds:.0f} s simulated) [{_machine()}]"
@@ -710,31 +954,52 @@ def bench_lockstep(
 
 @bench_app.command("train")
 def bench_train(
-    steps: int = typer.Option(6_000, min=1_000, help="Environment steps to time, over all environments (learning starts at 500)."),
-    num_envs: list[int] = typer.Option([2], min=1, help="Environments in parallel (repeatable: one measurement each)."),
+    steps: int = typer.Option(
+        6_000, min=1_000, help="Environment steps to time, over all environments (learning starts at 500)."
+    ),
+    num_envs: list[int] = typer.Option(
+        [2], min=1, help="Environments in parallel (repeatable: one measurement each)."
+    ),
     tracker: str = typer.Option("kcf", help="Tracking unit the agent sees through."),
     image_scale: float = typer.Option(0.5, help="Render and track at this fraction of 640x480."),
     scenario: list[str] = typer.Option(["car-straight", "car-turns"], help="Scenario (repeatable)."),
-    setup: str = typer.Option("hot", help="How each reset reaches its set-up point: hot or fly (as skytrack train)."),
+    setup: str = typer.Option(
+        "hot", help="How each reset reaches its set-up point: hot or fly (as skytrack train)."
+    ),
 ) -> None:
     """Training throughput, environment steps per second: `skytrack train`'s own loop (epsilon-greedy from a
     fresh network, so episodes are as short as a run's first ones), with learning from the first steps and
     without any."""
     import tempfile
 
-    from skytrack.training.dqn import Args, train as run_training
+    from skytrack.training.dqn import Args
+    from skytrack.training.dqn import train as run_training
 
     _require_tracker(tracker)
     _require_training_env(scenario, setup)
     for n in num_envs:
         for learn in (True, False):
             with tempfile.TemporaryDirectory() as tmp:
-                r = run_training(Args(run_dir=Path(tmp), scenarios=tuple(scenario), tracker=tracker, image_scale=image_scale,
-                                      setup=setup,
-                                      total_timesteps=steps, num_envs=n, learning_starts=500 if learn else steps + 1,
-                                      checkpoint_every=10 * steps, progress=False))
-            print(f"train: {r['sps']:.0f} environment steps/s, {n} environments, {tracker} at {image_scale:g} scale, {setup} set-up, "
-                  f"learning {'on' if learn else 'off'}, {r['episodes']} episodes in {steps} steps [{_machine()}]")
+                r = run_training(
+                    Args(
+                        run_dir=Path(tmp),
+                        scenarios=tuple(scenario),
+                        tracker=tracker,
+                        image_scale=image_scale,
+                        setup=setup,
+                        total_timesteps=steps,
+                        num_envs=n,
+                        learning_starts=500 if learn else steps + 1,
+                        checkpoint_every=10 * steps,
+                        progress=False,
+                    )
+                )
+            print(
+                f"train: {r['sps']:.0f} environment steps/s, {n} environments, {tracker} at {image_scale:g} "
+                f"scale, {setup} set-up, "
+                f"learning {'on' if learn else 'off'}, {r['episodes']} episodes in {steps} steps "
+                f"[{_machine()}]"
+            )
 
 
 @bench_app.command("render")
@@ -747,8 +1012,10 @@ def bench_render(
 
     for noise in (True, False):
         r = render_rate(frames, scenario, noise)
-        print(f"render {r['width']}x{r['height']} ({scenario}, noise {'on' if noise else 'off'}): "
-              f"{r['fps']:.0f} frames/s on one core ({r['ms_per_frame']:.2f} ms per frame) [{_machine()}]")
+        print(
+            f"render {r['width']}x{r['height']} ({scenario}, noise {'on' if noise else 'off'}): "
+            f"{r['fps']:.0f} frames/s on one core ({r['ms_per_frame']:.2f} ms per frame) [{_machine()}]"
+        )
 
 
 @bench_app.command("latency")
@@ -757,9 +1024,11 @@ def bench_latency(seconds: float = typer.Option(20.0, help="Seconds to measure."
     from skytrack.service.bench import zenoh_latency
 
     r = zenoh_latency(seconds)
-    print(f"zenoh 640x480 BGR frames, SITL -> probe process: p50 {r['latency_ms_p50']:.2f} ms, "
-          f"p99 {r['latency_ms_p99']:.2f} ms, max {r['latency_ms_max']:.2f} ms over {r['frames']} frames "
-          f"({r['rate_wall_hz']:.1f} Hz, {r['dropped']} dropped) [{_machine()}]")
+    print(
+        f"zenoh 640x480 BGR frames, SITL -> probe process: p50 {r['latency_ms_p50']:.2f} ms, "
+        f"p99 {r['latency_ms_p99']:.2f} ms, max {r['latency_ms_max']:.2f} ms over {r['frames']} frames "
+        f"({r['rate_wall_hz']:.1f} Hz, {r['dropped']} dropped) [{_machine()}]"
+    )
 
 
 @bench_app.command("cpu")
@@ -787,6 +1056,8 @@ def main() -> None:
     except ModuleNotFoundError as exc:
         if (exc.name or "").split(".")[0] not in TRAIN_EXTRA:
             raise
-        console.print(f"[bold red]error:[/] this command needs {exc.name}, part of the training extra: "
-                      "pip install 'skytrack[train]'")
+        console.print(
+            f"[bold red]error:[/] this command needs {exc.name}, part of the training extra: "
+            "pip install 'skytrack[train]'"
+        )
         raise SystemExit(2) from None

@@ -22,11 +22,10 @@ import time
 from pathlib import Path
 
 from skytrack.agent.policies import policy_entry
+from skytrack.ground.zenoh_io import DEFAULT_ENDPOINT
 from skytrack.scripts.takeoff_hover import run as takeoff_hover
 from skytrack.scripts.track import run as track
 from skytrack.truth import TruthWatch
-from skytrack.ground.zenoh_io import DEFAULT_ENDPOINT
-
 
 
 class _Proc:
@@ -36,8 +35,13 @@ class _Proc:
         self.name = name
         self.lines: list[str] = []
         self.log = open(log, "w")
-        self.proc = subprocess.Popen([sys.executable, "-m", "skytrack", *args], stdout=subprocess.PIPE,
-                                     stderr=subprocess.STDOUT, text=True, env={**os.environ, "PYTHONUNBUFFERED": "1"})
+        self.proc = subprocess.Popen(
+            [sys.executable, "-m", "skytrack", *args],
+            stdout=subprocess.PIPE,
+            stderr=subprocess.STDOUT,
+            text=True,
+            env={**os.environ, "PYTHONUNBUFFERED": "1"},
+        )
         self._reader = threading.Thread(target=self._read, daemon=True)
         self._reader.start()
 
@@ -63,22 +67,56 @@ class _Proc:
         return self.proc.returncode
 
 
-def run(run_dir: Path, seconds: float = 60.0, tracker: str = "dqn", policy: str = "pid", viewer_port: int = 8080,
-        scenario: str = "car-follow") -> dict:
-    altitude_m = policy_entry(policy).altitude_m  # where the policy flies best (the DQN: the 25 m it was trained at)
+def run(
+    run_dir: Path,
+    seconds: float = 60.0,
+    tracker: str = "dqn",
+    policy: str = "pid",
+    viewer_port: int = 8080,
+    scenario: str = "car-follow",
+) -> dict:
+    altitude_m = policy_entry(
+        policy
+    ).altitude_m  # where the policy flies best (the DQN: the 25 m it was trained at)
     run_dir.mkdir(parents=True, exist_ok=True)
     video = run_dir / "demo.mp4"
     procs: list[_Proc] = []
     try:
-        sitl = _Proc("sitl", ["sitl", "--scenario", scenario, "--run-dir", str(run_dir),
-                              "--params-file", str(run_dir / "params.json")], run_dir / "sitl.log")
+        sitl = _Proc(
+            "sitl",
+            [
+                "sitl",
+                "--scenario",
+                scenario,
+                "--run-dir",
+                str(run_dir),
+                "--params-file",
+                str(run_dir / "params.json"),
+            ],
+            run_dir / "sitl.log",
+        )
         procs.append(sitl)
         time.sleep(2.0)
         if not sitl.alive():
             raise RuntimeError("the SITL exited at start:\n" + "\n".join(sitl.lines[-10:]))
-        agent = _Proc("agent", ["agent", "--tracker", tracker, "--policy", policy, "--altitude", str(altitude_m),
-                                "--status-file", str(run_dir / "agent-status.json")], run_dir / "agent.log")
-        viewer = _Proc("viewer", ["view", "--port", str(viewer_port), "--record", str(video)], run_dir / "viewer.log")
+        agent = _Proc(
+            "agent",
+            [
+                "agent",
+                "--tracker",
+                tracker,
+                "--policy",
+                policy,
+                "--altitude",
+                str(altitude_m),
+                "--status-file",
+                str(run_dir / "agent-status.json"),
+            ],
+            run_dir / "agent.log",
+        )
+        viewer = _Proc(
+            "viewer", ["view", "--port", str(viewer_port), "--record", str(video)], run_dir / "viewer.log"
+        )
         procs += [agent, viewer]
         truth = TruthWatch(DEFAULT_ENDPOINT)
         try:

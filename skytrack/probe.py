@@ -18,8 +18,13 @@ from skytrack.ground import wire
 from skytrack.ground.zenoh_io import ZenohConfig, open_session
 
 
-def probe(zenoh: ZenohConfig, seconds: float, vehicle: str = "vehicle1", stall_s: float = 0.0,
-          wait_first_s: float = 20.0) -> dict:
+def probe(
+    zenoh: ZenohConfig,
+    seconds: float,
+    vehicle: str = "vehicle1",
+    stall_s: float = 0.0,
+    wait_first_s: float = 20.0,
+) -> dict:
     session = open_session(zenoh)
     lock = threading.Lock()
     rows: list[tuple[int, int, int, int]] = []  # seq, sim time, publish ns, receive ns
@@ -30,14 +35,21 @@ def probe(zenoh: ZenohConfig, seconds: float, vehicle: str = "vehicle1", stall_s
     def on_frame(sample) -> None:
         now = time.time_ns()
         try:
-            header, image = wire.decode_frame(sample.payload.to_bytes(), sample.attachment.to_bytes() if sample.attachment else b"")
+            header, image = wire.decode_frame(
+                sample.payload.to_bytes(), sample.attachment.to_bytes() if sample.attachment else b""
+            )
         except wire.WireError as exc:
             errors.append(str(exc))
             return
         with lock:
             rows.append((header.seq, header.time_us, header.publish_ns, now))
-            shape.update(width=header.width, height=header.height, fx=header.fx, encoding=header.encoding.name,
-                         mean_pixel=float(image.mean()))
+            shape.update(
+                width=header.width,
+                height=header.height,
+                fx=header.fx,
+                encoding=header.encoding.name,
+                mean_pixel=float(image.mean()),
+            )
         first.set()
         if stall_s:
             time.sleep(stall_s)
@@ -54,7 +66,12 @@ def probe(zenoh: ZenohConfig, seconds: float, vehicle: str = "vehicle1", stall_s
         pass
     with lock:
         data = list(rows)
-    result: dict[str, object] = {"frames": len(data), "errors": errors[:5], **shape, "waited_for_first": got_first}
+    result: dict[str, object] = {
+        "frames": len(data),
+        "errors": errors[:5],
+        **shape,
+        "waited_for_first": got_first,
+    }
     if len(data) >= 2:
         seqs = [r[0] for r in data]
         sim = [r[1] for r in data]

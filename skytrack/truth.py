@@ -25,7 +25,9 @@ class TruthWatch:
         self.width, self.height = width, height
         self.session = zenoh.open(ZenohConfig(connect=[endpoint]).to_zenoh())
         self.latest: dict | None = None
-        self.log: list[tuple[float, float, float]] = []  # wall time, visible fraction, normalised centre error (NaN: out)
+        self.log: list[
+            tuple[float, float, float]
+        ] = []  # wall time, visible fraction, normalised centre error (NaN: out)
         self._lock = threading.Lock()
         self._sub = self.session.declare_subscriber(wire.truth_key(vehicle), self._on)
 
@@ -38,7 +40,9 @@ class TruthWatch:
         error = float("nan")
         if t["box"]:
             x, y, w, h = t["box"]
-            error = math.hypot((x + w / 2) / (self.width / 2) - 1, (y + h / 2) / (self.height / 2) - 1) / math.sqrt(2)
+            error = math.hypot(
+                (x + w / 2) / (self.width / 2) - 1, (y + h / 2) / (self.height / 2) - 1
+            ) / math.sqrt(2)
         with self._lock:
             self.latest = t
             self.log.append((time.monotonic(), visible, error))
@@ -62,7 +66,9 @@ class TruthWatch:
         with self._lock:
             return [row for row in self.log if start <= row[0] < until]
 
-    def in_view_since(self, start: float, threshold: float = IN_VIEW, until: float = float("inf")) -> tuple[float, int]:
+    def in_view_since(
+        self, start: float, threshold: float = IN_VIEW, until: float = float("inf")
+    ) -> tuple[float, int]:
         rows = self.window(start, until)
         return (sum(v > threshold for _, v, _ in rows) / len(rows) if rows else 0.0), len(rows)
 
@@ -71,6 +77,9 @@ class TruthWatch:
         rows = self.window(start, until)
         inside = [e for _, v, e in rows if v > IN_VIEW and not math.isnan(e)]
         first_loss = next((t - start for t, v, _ in rows if v <= IN_VIEW), None)
-        return {"in_view_fraction": (len(inside) / len(rows)) if rows else 0.0,
-                "mean_center_error": sum(inside) / len(inside) if inside else None,
-                "time_to_first_loss_s": first_loss, "frames": len(rows)}
+        return {
+            "in_view_fraction": (len(inside) / len(rows)) if rows else 0.0,
+            "mean_center_error": sum(inside) / len(inside) if inside else None,
+            "time_to_first_loss_s": first_loss,
+            "frames": len(rows),
+        }

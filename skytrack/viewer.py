@@ -11,8 +11,8 @@ from __future__ import annotations
 import json
 import signal
 import threading
-from collections import OrderedDict
 import time
+from collections import OrderedDict
 from http import HTTPStatus
 from http.server import BaseHTTPRequestHandler, ThreadingHTTPServer
 from pathlib import Path
@@ -25,7 +25,8 @@ from skytrack.ground.zenoh_io import ZenohConfig, open_session
 
 PAGE = """<!doctype html>
 <html><head><meta charset="utf-8"><title>skytrack view</title>
-<style>body{{background:#111;color:#ddd;font-family:sans-serif;margin:1em}}img{{border:1px solid #444}}</style>
+<style>body{{background:#111;color:#ddd;font-family:sans-serif;margin:1em}}
+img{{border:1px solid #444}}</style>
 </head><body>
 <h3>skytrack &mdash; <span id="key">{key}</span></h3>
 <img id="live" src="/stream.mjpg" width="{w}" height="{h}" alt="live camera">
@@ -47,7 +48,9 @@ TRUTH_COLOUR = (0, 255, 0)
 TRACK_COLOUR = (0, 200, 255)
 
 
-def annotate(image: np.ndarray, header: wire.FrameHeader, truth: dict | None, track: dict | None) -> np.ndarray:
+def annotate(
+    image: np.ndarray, header: wire.FrameHeader, truth: dict | None, track: dict | None
+) -> np.ndarray:
     """Draw truth boxes (green, with id and visible fraction) and the agent's box (orange)."""
     out = image.copy()
     if truth:
@@ -55,23 +58,45 @@ def annotate(image: np.ndarray, header: wire.FrameHeader, truth: dict | None, tr
             if t.get("box"):
                 x, y, w, h = (int(round(v)) for v in t["box"])
                 cv2.rectangle(out, (x, y), (x + w, y + h), TRUTH_COLOUR, 1)
-                cv2.putText(out, f"{t['id']} {t['visible_fraction']:.0%}", (x, max(10, y - 3)),
-                            cv2.FONT_HERSHEY_SIMPLEX, 0.4, TRUTH_COLOUR, 1, cv2.LINE_AA)
+                cv2.putText(
+                    out,
+                    f"{t['id']} {t['visible_fraction']:.0%}",
+                    (x, max(10, y - 3)),
+                    cv2.FONT_HERSHEY_SIMPLEX,
+                    0.4,
+                    TRUTH_COLOUR,
+                    1,
+                    cv2.LINE_AA,
+                )
     if track and track.get("box"):
         x, y, w, h = (int(round(v)) for v in track["box"])
         cv2.rectangle(out, (x, y), (x + w, y + h), TRACK_COLOUR, 2)
         label = f"agent {track.get('confidence', 0):.2f} {track.get('action', '')}"
         cv2.putText(out, label, (x, y + h + 12), cv2.FONT_HERSHEY_SIMPLEX, 0.4, TRACK_COLOUR, 1, cv2.LINE_AA)
-    cv2.putText(out, f"t={header.time_us / 1e6:7.2f}s #{header.seq}", (6, out.shape[0] - 8),
-                cv2.FONT_HERSHEY_SIMPLEX, 0.45, (255, 255, 255), 1, cv2.LINE_AA)
+    cv2.putText(
+        out,
+        f"t={header.time_us / 1e6:7.2f}s #{header.seq}",
+        (6, out.shape[0] - 8),
+        cv2.FONT_HERSHEY_SIMPLEX,
+        0.45,
+        (255, 255, 255),
+        1,
+        cv2.LINE_AA,
+    )
     return out
 
 
 class Viewer:
     """Zenoh in, annotated JPEG frames out (to HTTP clients and an optional MP4)."""
 
-    def __init__(self, zenoh: ZenohConfig, vehicle: str = "vehicle1", camera: str = "cam0",
-                 record: Path | None = None, record_fps: float = 30.0) -> None:
+    def __init__(
+        self,
+        zenoh: ZenohConfig,
+        vehicle: str = "vehicle1",
+        camera: str = "cam0",
+        record: Path | None = None,
+        record_fps: float = 30.0,
+    ) -> None:
         self.key = wire.jpeg_key(vehicle, camera)
         self._cond = threading.Condition()
         self.jpeg: bytes | None = None
@@ -122,7 +147,9 @@ class Viewer:
         except wire.WireError:
             self.bad_frames += 1
             return
-        truth = self._truths.get(header.seq) or (next(reversed(self._truths.values())) if self._truths else None)
+        truth = self._truths.get(header.seq) or (
+            next(reversed(self._truths.values())) if self._truths else None
+        )
         out = annotate(image, header, truth, self._track)
         ok, jpg = cv2.imencode(".jpg", out, [cv2.IMWRITE_JPEG_QUALITY, 80])
         if not ok:
@@ -146,7 +173,9 @@ class Viewer:
         if self._writer is None:
             self._record_path.parent.mkdir(parents=True, exist_ok=True)
             h, w = frame.shape[:2]
-            self._writer = cv2.VideoWriter(str(self._record_path), cv2.VideoWriter_fourcc(*"mp4v"), self._record_fps, (w, h))
+            self._writer = cv2.VideoWriter(
+                str(self._record_path), cv2.VideoWriter_fourcc(*"mp4v"), self._record_fps, (w, h)
+            )
             if not self._writer.isOpened():
                 raise RuntimeError(f"cannot write video {self._record_path}")
         self._writer.write(frame)
@@ -159,8 +188,12 @@ class Viewer:
 
     def stats(self) -> dict:
         return {
-            "key": self.key, "frames_received": self.frames_received, "frames_served": self.frames_served,
-            "bad_frames": self.bad_frames, "last_time_us": self.last_time_us, "frames_recorded": self.frames_recorded,
+            "key": self.key,
+            "frames_received": self.frames_received,
+            "frames_served": self.frames_served,
+            "bad_frames": self.bad_frames,
+            "last_time_us": self.last_time_us,
+            "frames_recorded": self.frames_recorded,
         }
 
     def close(self) -> None:
@@ -216,8 +249,13 @@ def make_handler(viewer: Viewer):
                     last, jpg = viewer.next_jpeg(last)
                     if jpg is None:
                         continue
-                    self.wfile.write(b"--frame\r\nContent-Type: image/jpeg\r\nContent-Length: "
-                                     + str(len(jpg)).encode() + b"\r\n\r\n" + jpg + b"\r\n")
+                    self.wfile.write(
+                        b"--frame\r\nContent-Type: image/jpeg\r\nContent-Length: "
+                        + str(len(jpg)).encode()
+                        + b"\r\n\r\n"
+                        + jpg
+                        + b"\r\n"
+                    )
                     viewer.frames_served += 1
             except (BrokenPipeError, ConnectionResetError):
                 return
@@ -232,7 +270,9 @@ def serve(viewer: Viewer, host: str, port: int) -> ThreadingHTTPServer:
     return server
 
 
-def run(zenoh: ZenohConfig, host: str, port: int, vehicle: str, record: Path | None, duration: float | None) -> dict:
+def run(
+    zenoh: ZenohConfig, host: str, port: int, vehicle: str, record: Path | None, duration: float | None
+) -> dict:
     viewer = Viewer(zenoh, vehicle, record=record)
     server = serve(viewer, host, port)
     start = time.monotonic()

@@ -16,12 +16,63 @@ import pytest
 
 os.environ.setdefault("MAVLINK20", "1")  # pymavlink clients speak MAVLink 2, as the SITL does
 from pymavlink import mavutil  # noqa: E402
-
 from skytrack.service.config import SitlConfig
 from skytrack.service.sitl import Sitl
+
 from skytrack.truth import TruthWatch  # noqa: F401  (tests import it from here)
 
 REPO = Path(__file__).resolve().parents[1]
+
+# Each test module's tier (pytest markers, registered in pyproject.toml): unit runs no sockets or processes;
+# integration runs the project's processes and real peers on loopback; e2e the containers on the Docker engine
+# or the browser; slow the long runs. `pytest -m unit` runs a tier; tests/run.sh runs all but slow.
+TIERS = {
+    "test_boxdqn": "unit",
+    "test_camera": "unit",
+    "test_control_quality": "unit",
+    "test_detector": "unit",
+    "test_determinism": "unit",
+    "test_flight_agent": "unit",
+    "test_layers": "unit",
+    "test_metrics": "unit",
+    "test_refiner": "unit",
+    "test_tracker_eval": "unit",
+    "test_wire_enums": "unit",
+    "test_camera_source": "integration",
+    "test_cli": "integration",
+    "test_demo": "integration",
+    "test_dqn": "integration",
+    "test_fuzz": "integration",
+    "test_live_agent": "integration",
+    "test_mavlink_pymavlink": "integration",
+    "test_mavproxy": "integration",
+    "test_mavsdk": "integration",
+    "test_zenoh_camera": "integration",
+    "test_compose": "e2e",
+}
+
+
+def pytest_collection_modifyitems(config, items):
+    for item in items:
+        module = item.module.__name__.rsplit(".", 1)[-1]
+        tier = TIERS.get(module)
+        assert tier is not None, f"{module}: give it a tier in tests/conftest.py TIERS"
+        if not any(item.iter_markers(name=t) for t in ("unit", "integration", "e2e", "slow")):
+            item.add_marker(getattr(pytest.mark, tier))
+
+
+def wait_until(predicate, deadline_s: float, what: str, every_s: float = 0.05):
+    """Poll `predicate` until it returns something truthy (returned) or `deadline_s` passes (the test fails
+    saying what it waited for, and the last value seen). The one way tests wait for something to happen."""
+    end = time.monotonic() + deadline_s
+    value = None
+    while True:
+        value = predicate()
+        if value:
+            return value
+        if time.monotonic() >= end:
+            raise AssertionError(f"timed out after {deadline_s:g} s waiting for {what} (last: {value!r})")
+        time.sleep(every_s)
 
 
 def free_udp_port() -> int:
@@ -39,13 +90,25 @@ def free_tcp_port() -> int:
 class SitlProcess:
     """`python -m skytrack sitl` on its own ports; stopped with SIGTERM like a user's Ctrl-C."""
 
-    def __init__(self, tmp: Path, speed: float = 1.0, env: dict[str, str] | None = None, default_ports: bool = False,
-                 args: list[str] | None = None) -> None:
+    def __init__(
+        self,
+        tmp: Path,
+        speed: float = 1.0,
+        env: dict[str, str] | None = None,
+        default_ports: bool = False,
+        args: list[str] | None = None,
+    ) -> None:
         self.tmp = tmp
         self.run_dir = tmp / "runs"
         self.params_file = tmp / "params.json"
         if default_ports:
-            self.gcs_port, self.api_port, self.gcs_local, self.api_local, self.tcp_port = 14550, 14540, 18570, 14580, 5760
+            self.gcs_port, self.api_port, self.gcs_local, self.api_local, self.tcp_port = (
+                14550,
+                14540,
+                18570,
+                14580,
+                5760,
+            )
             self.onboard_port, self.onboard_local = 14030, 14280
         else:
             self.gcs_port, self.api_port = free_udp_port(), free_udp_port()
@@ -60,18 +123,40 @@ class SitlProcess:
         self.proc: subprocess.Popen | None = None
         self.log = tmp / "sitl.log"
 
-    def start(self) -> "SitlProcess":
+    def start(self) -> SitlProcess:
         cmd = [
-            sys.executable, "-m", "skytrack", "sitl",
-            "--speed", str(self.speed),
-            "--run-dir", str(self.run_dir), "--params-file", str(self.params_file),
-            "--gcs-port", str(self.gcs_port), "--api-port", str(self.api_port),
-            "--gcs-local-port", str(self.gcs_local), "--api-local-port", str(self.api_local),
-            "--onboard-port", str(self.onboard_port), "--onboard-local-port", str(self.onboard_local),
-            "--tcp-port", str(self.tcp_port),
-            "--zenoh-listen", self.zenoh, "--no-multicast-scouting", *self.args,
+            sys.executable,
+            "-m",
+            "skytrack",
+            "sitl",
+            "--speed",
+            str(self.speed),
+            "--run-dir",
+            str(self.run_dir),
+            "--params-file",
+            str(self.params_file),
+            "--gcs-port",
+            str(self.gcs_port),
+            "--api-port",
+            str(self.api_port),
+            "--gcs-local-port",
+            str(self.gcs_local),
+            "--api-local-port",
+            str(self.api_local),
+            "--onboard-port",
+            str(self.onboard_port),
+            "--onboard-local-port",
+            str(self.onboard_local),
+            "--tcp-port",
+            str(self.tcp_port),
+            "--zenoh-listen",
+            self.zenoh,
+            "--no-multicast-scouting",
+            *self.args,
         ]
-        self.proc = subprocess.Popen(cmd, cwd=REPO, env=self.env, stdout=open(self.log, "ab"), stderr=subprocess.STDOUT)
+        self.proc = subprocess.Popen(
+            cmd, cwd=REPO, env=self.env, stdout=open(self.log, "ab"), stderr=subprocess.STDOUT
+        )
         return self
 
     def stop(self) -> int:
@@ -92,10 +177,22 @@ class SitlProcess:
 
     def probe(self, seconds: float = 3.0, *extra: str, background: bool = False):
         """`skytrack probe` in its own process, connected to this SITL's Zenoh endpoint."""
-        cmd = [sys.executable, "-m", "skytrack", "probe", "--seconds", str(seconds), "--zenoh-connect", self.zenoh,
-               "--no-multicast-scouting", *extra]
+        cmd = [
+            sys.executable,
+            "-m",
+            "skytrack",
+            "probe",
+            "--seconds",
+            str(seconds),
+            "--zenoh-connect",
+            self.zenoh,
+            "--no-multicast-scouting",
+            *extra,
+        ]
         if background:
-            return subprocess.Popen(cmd, cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True)
+            return subprocess.Popen(
+                cmd, cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True
+            )
         out = subprocess.run(cmd, cwd=REPO, capture_output=True, text=True, timeout=seconds + 60)
         assert out.returncode == 0, out.stderr
         return json.loads(out.stdout.strip().splitlines()[-1])
@@ -108,7 +205,9 @@ class MavClient:
     """A pymavlink ground station with the few helpers the tests need."""
 
     def __init__(self, url: str, source_system: int = 255) -> None:
-        self.conn = mavutil.mavlink_connection(url, source_system=source_system, source_component=190, dialect="common")
+        self.conn = mavutil.mavlink_connection(
+            url, source_system=source_system, source_component=190, dialect="common"
+        )
         self.mav = self.conn.mav
         self.statustexts: list[str] = []
         self.last: dict[str, object] = {}  # the latest message of each type seen, skipped or not
@@ -134,7 +233,8 @@ class MavClient:
         return None
 
     def drain(self) -> None:
-        """Read away what queued up while nobody read (it is stale; a full socket buffer drops new replies)."""
+        """Read away what queued up while nobody read (it is stale; a full socket buffer drops new
+        replies)."""
         while (msg := self.conn.recv_match(blocking=False)) is not None:
             self.last[msg.get_type()] = msg
             if msg.get_type() == "STATUSTEXT":
@@ -174,17 +274,25 @@ class MavClient:
         assert msg is not None, f"timed out waiting for {what}; statustexts: {self.statustexts[-5:]}"
         return msg
 
-    def velocity_setpoint(self, vn: float, ve: float, vd: float, frame: int = 1, yaw_rate: float = 0.0) -> None:
+    def velocity_setpoint(
+        self, vn: float, ve: float, vd: float, frame: int = 1, yaw_rate: float = 0.0
+    ) -> None:
         mask = 0b0000_1101_1100_0111  # ignore position, acceleration and yaw; use velocity and yaw rate
-        self.mav.set_position_target_local_ned_send(0, 1, 1, frame, mask, 0, 0, 0, vn, ve, vd, 0, 0, 0, 0, yaw_rate)
+        self.mav.set_position_target_local_ned_send(
+            0, 1, 1, frame, mask, 0, 0, 0, vn, ve, vd, 0, 0, 0, 0, yaw_rate
+        )
 
 
 @pytest.fixture
 def sitl_process(tmp_path):
     procs: list[SitlProcess] = []
 
-    def start(speed: float = 1.0, env: dict[str, str] | None = None, default_ports: bool = False,
-              args: list[str] | None = None) -> SitlProcess:
+    def start(
+        speed: float = 1.0,
+        env: dict[str, str] | None = None,
+        default_ports: bool = False,
+        args: list[str] | None = None,
+    ) -> SitlProcess:
         p = SitlProcess(tmp_path, speed, env, default_ports, args).start()
         procs.append(p)
         return p

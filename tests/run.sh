@@ -7,7 +7,10 @@ if ! command -v chromium >/dev/null 2>&1 && [ "$(id -u)" = 0 ] && command -v apt
     apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq chromium >/dev/null
 fi
 python3 -m venv .venv
-.venv/bin/pip install -q -e '.[test]'
+.venv/bin/pip install -q -e '.[dev]'
+# lint and format first: a style slip fails in seconds, not after the whole run
+.venv/bin/ruff check .
+.venv/bin/ruff format --check .
 # MAVProxy, the ground station the tests drive, lives in a venv of its own: it
 # requires opencv-python, which would shadow our opencv-contrib-python-headless.
 python3 -m venv .venv-mavproxy
@@ -18,4 +21,6 @@ export MAVPROXY="$PWD/.venv-mavproxy/bin/mavproxy.py"
 if base=$(bash tests/docker_engine.sh | tail -1); then
     export SKYTRACK_TEST_BASE_IMAGE="$base"
 fi
+# every tier but slow (training, long evaluations): `bash tests/run.sh -m slow` runs those
+if [ $# -eq 0 ]; then set -- -m "not slow"; fi
 exec .venv/bin/pytest "$@"

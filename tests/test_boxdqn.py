@@ -4,19 +4,18 @@ from __future__ import annotations
 
 import json
 import math
-from pathlib import Path
 
 import cv2
 import numpy as np
 import pytest
 import torch
-
 from skytrack.agent import boxdqn
+from skytrack.agent.boxdqn import expert_action
 from skytrack.agent.datasets import load_sequences
 from skytrack.agent.evaluation import run_sequence
 from skytrack.agent.qnet import RecurrentQNetwork
 from skytrack.agent.trackers import make_tracker
-from skytrack.agent.boxdqn import expert_action
+
 from skytrack.training.tracker import TrackerArgs, train
 
 
@@ -33,13 +32,16 @@ def test_actions_move_by_fractions_of_the_box_and_scale_about_its_centre():
     assert boxdqn.N_ACTIONS == 11
 
 
-@pytest.mark.parametrize("gt, expected", [
-    ((100, 50, 40, 20), "stop"),
-    ((106, 50, 40, 20), "right2"),
-    ((101.5, 50, 40, 20), "right"),
-    ((100, 46, 40, 20), "up2"),
-    ((99, 49.5, 42, 21), "bigger"),
-])
+@pytest.mark.parametrize(
+    "gt, expected",
+    [
+        ((100, 50, 40, 20), "stop"),
+        ((106, 50, 40, 20), "right2"),
+        ((101.5, 50, 40, 20), "right"),
+        ((100, 46, 40, 20), "up2"),
+        ((99, 49.5, 42, 21), "bigger"),
+    ],
+)
 def test_expert_picks_the_action_with_the_best_overlap(gt, expected):
     assert boxdqn.ACTIONS[expert_action(np.array([100.0, 50.0, 40.0, 20.0]), np.array(gt, float))] == expected
 
@@ -58,7 +60,8 @@ def test_numpy_inference_matches_the_torch_network():
 
 
 def _moving_target_frames(n=40, hide=()):
-    """A textured 30x40 target moving on a noisy textured background; hidden (covered) in the frames `hide`."""
+    """A textured 30x40 target moving on a noisy textured background; hidden (covered) in the frames
+    `hide`."""
     rng = np.random.default_rng(0)
     background = cv2.GaussianBlur(rng.integers(0, 255, (240, 320, 3), dtype=np.uint8), (7, 7), 2)
     target = rng.integers(0, 255, (40, 30, 3), dtype=np.uint8)
@@ -69,7 +72,7 @@ def _moving_target_frames(n=40, hide=()):
         img = background.copy()
         if i not in hide:
             xi, yi = int(round(x)), int(round(y))
-            img[yi:yi + 40, xi:xi + 30] = target
+            img[yi : yi + 40, xi : xi + 30] = target
         frames.append(img)
         boxes.append((round(x), round(y), 30, 40))
     return frames, np.array(boxes, float)
@@ -121,10 +124,12 @@ def _stretching_target_frames(n=25, grow=1.04):
     cv2.rectangle(texture, (7, 8), (22, 17), (90, 60, 30), -1)
     frames, boxes = [], []
     for i in range(n):
-        w = 30 * grow ** i
+        w = 30 * grow**i
         img = background.copy()
         x0 = int(round(160 - w / 2))
-        img[100:140, x0:x0 + int(round(w))] = cv2.resize(texture, (int(round(w)), 40), interpolation=cv2.INTER_LINEAR)
+        img[100:140, x0 : x0 + int(round(w))] = cv2.resize(
+            texture, (int(round(w)), 40), interpolation=cv2.INTER_LINEAR
+        )
         frames.append(img)
         boxes.append((x0, 100, round(w), 40))
     return frames, np.array(boxes, float)
@@ -153,7 +158,9 @@ def test_box_follows_a_target_whose_aspect_changes(name):
         box, conf = tracker.update(img)
     assert conf > 0.0
     assert boxdqn_iou(box, boxes[-1]) > 0.7, (box, boxes[-1])
-    assert box[2] / box[3] > 1.2 * boxes[0][2] / boxes[0][3]  # the first aspect was 0.75; the target ends at 1.2
+    assert (
+        box[2] / box[3] > 1.2 * boxes[0][2] / boxes[0][3]
+    )  # the first aspect was 0.75; the target ends at 1.2
 
 
 def test_lost_target_is_reported_and_found_again():
@@ -185,13 +192,23 @@ def test_missing_weights_say_how_to_make_them(tmp_path):
         boxdqn.load_weights(tmp_path / "none.npz")
 
 
-TINY = dict(pretrain_sequences=2, rl_sequences=2, test_sequences=1, frames=20, epochs=2, learning_starts=4,
-            train_frequency=2, batch=4, window=8, threads=1)
+TINY = dict(
+    pretrain_sequences=2,
+    rl_sequences=2,
+    test_sequences=1,
+    frames=20,
+    epochs=2,
+    learning_starts=4,
+    train_frequency=2,
+    batch=4,
+    window=8,
+    threads=1,
+)
 
 
 def test_training_smoke_and_determinism(tmp_path):
     a = train(TrackerArgs(**TINY, out=tmp_path / "a" / "tracker_dqn.npz"), progress=lambda _: None)
-    b = train(TrackerArgs(**TINY, out=tmp_path / "b" / "tracker_dqn.npz"), progress=lambda _: None)
+    train(TrackerArgs(**TINY, out=tmp_path / "b" / "tracker_dqn.npz"), progress=lambda _: None)
     assert a["dqn"]["updates"] > 0
     for name in ("tracker_dqn.npz", "tracker_dqn_pretrained.npz"):
         wa, wb = boxdqn.load_weights(tmp_path / "a" / name), boxdqn.load_weights(tmp_path / "b" / name)
@@ -209,7 +226,9 @@ def test_make_sequences_writes_an_otb_folder_that_evaluates(tmp_path):
 
     from skytrack.cli import app
 
-    result = CliRunner().invoke(app, ["make-sequences", str(tmp_path / "sim"), "--count", "2", "--frames", "8"])
+    result = CliRunner().invoke(
+        app, ["make-sequences", str(tmp_path / "sim"), "--count", "2", "--frames", "8"]
+    )
     assert result.exit_code == 0, result.output
     seqs = load_sequences(tmp_path / "sim")
     assert len(seqs) == 2 and all(len(s.frames) == 8 for s in seqs)
@@ -232,7 +251,11 @@ def test_margin_loss_is_zero_only_when_the_expert_leads_by_the_margin():
     q = torch.zeros(1, 2, boxdqn.N_ACTIONS)
     q[0, 0, 3] = MARGIN  # expert 3 leads by exactly the margin: no loss
     q[0, 1, 5] = 0.3  # expert 0 trails action 5 by 0.3: loss 0.3 + margin
-    batch = {"obs": np.zeros((1, 2, 1), np.float32), "labels": np.array([[3, 0]]), "mask": np.ones((1, 2), np.float32)}
+    batch = {
+        "obs": np.zeros((1, 2, 1), np.float32),
+        "labels": np.array([[3, 0]]),
+        "mask": np.ones((1, 2), np.float32),
+    }
     assert float(margin_loss(Fixed(q), batch)) == pytest.approx((0.0 + 0.3 + MARGIN) / 2)
     batch["labels"] = np.array([[3, -1]])  # unknown expert: left out
     assert float(margin_loss(Fixed(q), batch)) == pytest.approx(0.0)
@@ -242,8 +265,10 @@ def test_q_learning_from_pretrained_weights(tmp_path):
     first = tmp_path / "a" / "tracker_dqn.npz"
     train(TrackerArgs(**TINY, out=first), progress=lambda _: None)
     again = tmp_path / "b" / "tracker_dqn.npz"
-    report = train(TrackerArgs(**TINY, out=again, pretrained=first.with_name("tracker_dqn_pretrained.npz")),
-                   progress=lambda _: None)
+    report = train(
+        TrackerArgs(**TINY, out=again, pretrained=first.with_name("tracker_dqn_pretrained.npz")),
+        progress=lambda _: None,
+    )
     assert report["pretrain"]["from"].endswith("tracker_dqn_pretrained.npz")
     wa, wb = boxdqn.load_weights(first), boxdqn.load_weights(again)
     assert all(np.array_equal(wa[k], wb[k]) for k in wa)  # the Q-learning phase repeats exactly
@@ -256,7 +281,9 @@ def test_rendered_sequences_are_labelled_distinct_and_seeded():
     first, second = a.sequence(4), a.sequence(4)
     again = b.sequence(4)
     assert first.name != second.name and not np.array_equal(first.images[0], second.images[0])
-    assert np.array_equal(first.images[3], again.images[3]) and np.array_equal(first.groundtruth, again.groundtruth, equal_nan=True)
+    assert np.array_equal(first.images[3], again.images[3]) and np.array_equal(
+        first.groundtruth, again.groundtruth, equal_nan=True
+    )
     x, y, w, h = first.groundtruth[0]
     assert w >= 8 and h >= 8 and 0 <= x + w / 2 <= 640 and 0 <= y + h / 2 <= 480
 
@@ -270,10 +297,14 @@ def test_loose_annotation_grows_boxes_about_the_same_centre():
     ok = np.isfinite(t).all(1)
     assert np.allclose(t[ok, :2] + t[ok, 2:] / 2, g[ok, :2] + g[ok, 2:] / 2)
     factor = g[ok, 2:] / t[ok, 2:]
-    assert (factor >= 1.0).all() and (factor <= 1.4).all() and np.allclose(factor, factor[0])  # one style a sequence
+    assert (
+        (factor >= 1.0).all() and (factor <= 1.4).all() and np.allclose(factor, factor[0])
+    )  # one style a sequence
 
 
-@pytest.mark.parametrize("box", [(float("nan"), 10, 20, 20), (10, 10, 0, 20), (10, 10, 20, float("inf")), (1, 2, 3)])
+@pytest.mark.parametrize(
+    "box", [(float("nan"), 10, 20, 20), (10, 10, 0, 20), (10, 10, 20, float("inf")), (1, 2, 3)]
+)
 def test_bad_first_box_is_refused_clearly(box):
     tracker = make_tracker("dqn")
     with pytest.raises(ValueError, match="first box"):

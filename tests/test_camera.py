@@ -1,4 +1,5 @@
-"""The world and the gimbal camera: truth against pixels, occlusion, determinism, bad scenarios, gimbal control."""
+"""The world and the gimbal camera: truth against pixels, occlusion, determinism, bad scenarios, gimbal
+control."""
 
 from __future__ import annotations
 
@@ -7,9 +8,16 @@ import math
 import cv2
 import numpy as np
 import pytest
-
 from skytrack.sim.camera import Gimbal, Renderer
-from skytrack.sim.scenario import CameraConfig, LightingSpec, Scenario, ScenarioError, TargetSpec, WorldSpec, load_scenario
+from skytrack.sim.scenario import (
+    CameraConfig,
+    LightingSpec,
+    Scenario,
+    ScenarioError,
+    TargetSpec,
+    WorldSpec,
+    load_scenario,
+)
 from skytrack.sim.world import World
 
 
@@ -84,7 +92,9 @@ def test_target_out_of_view_has_no_box():
     assert truth.box is None and truth.visible_fraction == 0.0
 
 
-@pytest.mark.parametrize("name", ["car-turns", "look-alikes", "pedestrian-walk", "under-trees", "car-straight"])
+@pytest.mark.parametrize(
+    "name", ["car-turns", "look-alikes", "pedestrian-walk", "under-trees", "car-straight"]
+)
 def test_same_seed_same_frames(name):
     def frames(seed_offset=0):
         sc = load_scenario(name)
@@ -108,7 +118,14 @@ def test_builtin_scenarios_load_and_move():
     from skytrack.sim.scenario import builtin_names
 
     names = builtin_names()
-    assert {"car-straight", "car-turns", "pedestrian-walk", "under-trees", "look-alikes", "car-follow"} <= set(names)
+    assert {
+        "car-straight",
+        "car-turns",
+        "pedestrian-walk",
+        "under-trees",
+        "look-alikes",
+        "car-follow",
+    } <= set(names)
     for name in names:
         world = World(load_scenario(name))
         start = [(t.north, t.east) for t in world.target_states()]
@@ -132,7 +149,8 @@ def test_builtin_scenarios_load_and_move():
 
 def test_targets_move_continuously_and_cars_keep_to_their_lanes():
     """No target jumps between world steps (cars once teleported across a junction when they turned), and a
-    road car's centre is always on a right-hand lane line, or crossing a junction between two (or turning round at
+    road car's centre is always on a right-hand lane line, or crossing a junction between two (or turning
+    round at
     the end of a road to the city's edge)."""
     from skytrack.sim.scenario import builtin_names
     from skytrack.sim.world import LANE_OFFSET
@@ -150,13 +168,30 @@ def test_targets_move_continuously_and_cars_keep_to_their_lanes():
                 for t in world.target_states():
                     spec = next(s for s in world.scenario.targets if s.id == t.id)
                     n0, e0 = prev[t.id]
-                    assert math.hypot(t.north - n0, t.east - e0) <= spec.speed_mps * dt + 1e-6, (name, episode, t.id)
+                    assert math.hypot(t.north - n0, t.east - e0) <= spec.speed_mps * dt + 1e-6, (
+                        name,
+                        episode,
+                        t.id,
+                    )
                     prev[t.id] = (t.north, t.east)
                     if spec.behaviour.value == "road":
-                        on_line = [min(abs(abs(v - line) - LANE_OFFSET) for line in lines) for v in (t.north, t.east)]
-                        in_junction = [min(abs(v - line) for line in lines) <= LANE_OFFSET + 1e-6 for v in (t.north, t.east)]
-                        at_edge = max(abs(t.north), abs(t.east)) > lines.max() + LANE_OFFSET  # a stub's turning place
-                        assert min(on_line) < 1e-6 or all(in_junction) or at_edge, (name, episode, t.id, t.north, t.east)
+                        on_line = [
+                            min(abs(abs(v - line) - LANE_OFFSET) for line in lines) for v in (t.north, t.east)
+                        ]
+                        in_junction = [
+                            min(abs(v - line) for line in lines) <= LANE_OFFSET + 1e-6
+                            for v in (t.north, t.east)
+                        ]
+                        at_edge = (
+                            max(abs(t.north), abs(t.east)) > lines.max() + LANE_OFFSET
+                        )  # a stub's turning place
+                        assert min(on_line) < 1e-6 or all(in_junction) or at_edge, (
+                            name,
+                            episode,
+                            t.id,
+                            t.north,
+                            t.east,
+                        )
                         turned += abs(math.sin(t.yaw * 2)) > 0.5  # mid-way through a turn's drawn heading
             if name == "car-turns":
                 assert turned > 0, episode
@@ -166,8 +201,16 @@ def test_targets_move_continuously_and_cars_keep_to_their_lanes():
     "text, field, reason",
     [
         ("seed = 'x'", "seed", "valid integer"),
-        ("[[targets]]\nid='p'\nkind='pedestrian'\nbehaviour='walk'\nspeed_mps=5", "targets.0", "pedestrian speed 5.0 m/s is outside 0.5..2"),
-        ("[[targets]]\nid='c'\nkind='car'\nbehaviour='route'\nroute=[[0,0]]", "targets.0", "at least two route points"),
+        (
+            "[[targets]]\nid='p'\nkind='pedestrian'\nbehaviour='walk'\nspeed_mps=5",
+            "targets.0",
+            "pedestrian speed 5.0 m/s is outside 0.5..2",
+        ),
+        (
+            "[[targets]]\nid='c'\nkind='car'\nbehaviour='route'\nroute=[[0,0]]",
+            "targets.0",
+            "at least two route points",
+        ),
         ("[camera]\nfov_deg = 400", "camera.fov_deg", "less than 150"),
         ("[world]\nbogus = 1", "world.bogus", "Extra inputs"),
         ("primary_target = 'nobody'", "(top level)", "not one of the targets"),
@@ -202,5 +245,7 @@ def test_motion_blur_smears_a_turning_view_and_noise_is_seeded():
         r.render(g.pose((0.0, 0.0, -20.0), 0.0), world.target_states())
         frames.append(r.render(g.pose((0.0, 0.0, -20.0), math.radians(8)), world.target_states())[0])
     # blur lowers the image's high-frequency energy
-    lap = [float(np.abs(cv2.Laplacian(cv2.cvtColor(f, cv2.COLOR_BGR2GRAY), cv2.CV_32F)).mean()) for f in frames]
+    lap = [
+        float(np.abs(cv2.Laplacian(cv2.cvtColor(f, cv2.COLOR_BGR2GRAY), cv2.CV_32F)).mean()) for f in frames
+    ]
     assert lap[1] < 0.8 * lap[0]

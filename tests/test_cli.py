@@ -5,9 +5,9 @@ from __future__ import annotations
 import subprocess
 import sys
 
+from skytrack.service.config import SitlConfig
 from typer.testing import CliRunner
 
-from skytrack.service.config import SitlConfig
 from skytrack.cli import app
 
 runner = CliRunner()
@@ -16,19 +16,42 @@ runner = CliRunner()
 def test_sitl_help_documents_flags():
     result = runner.invoke(app, ["sitl", "--help"], env={"COLUMNS": "200"})
     assert result.exit_code == 0
-    for flag in ("--speed", "--seed", "--wind-north", "--gust", "--gcs-port", "--api-port", "--tcp-port", "--config"):
+    for flag in (
+        "--speed",
+        "--seed",
+        "--wind-north",
+        "--gust",
+        "--gcs-port",
+        "--api-port",
+        "--tcp-port",
+        "--config",
+    ):
         assert flag in result.output
 
 
 def test_bad_configuration_fails_at_start_with_field_and_reason(tmp_path):
     bad = tmp_path / "bad.toml"
     bad.write_text("speed = -3\n")
-    out = subprocess.run([sys.executable, "-m", "skytrack", "sitl", "--config", str(bad)], capture_output=True, text=True, timeout=60)
+    out = subprocess.run(
+        [sys.executable, "-m", "skytrack", "sitl", "--config", str(bad)],
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
     assert out.returncode == 2 and "speed" in out.stderr and "greater than 0" in out.stderr
-    out = subprocess.run([sys.executable, "-m", "skytrack", "sitl", "--physics-rate", "300"], capture_output=True, text=True, timeout=60)
+    out = subprocess.run(
+        [sys.executable, "-m", "skytrack", "sitl", "--physics-rate", "300"],
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
     assert out.returncode == 2 and "physics_rate_hz" in out.stderr
-    out = subprocess.run([sys.executable, "-m", "skytrack", "sitl", "--config", str(tmp_path / "missing.toml")],
-                         capture_output=True, text=True, timeout=60)
+    out = subprocess.run(
+        [sys.executable, "-m", "skytrack", "sitl", "--config", str(tmp_path / "missing.toml")],
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
     assert out.returncode == 2 and "does not exist" in out.stderr
 
 

@@ -21,9 +21,9 @@ import time
 
 import pytest
 from pymavlink import mavutil
-
 from skytrack.scripts.takeoff_hover import run as takeoff_hover
 from skytrack.scripts.track import run as track
+
 from tests.conftest import REPO, TruthWatch
 
 PROJECT = "skytrack-test"
@@ -35,12 +35,15 @@ OFFBOARD = (6, 0)
 
 def compose(env: dict[str, str], *args: str, timeout: float = 900) -> subprocess.CompletedProcess:
     r = subprocess.run([*COMPOSE, *args], cwd=REPO, env=env, capture_output=True, text=True, timeout=timeout)
-    assert r.returncode == 0, f"docker compose {' '.join(args)} failed:\n{r.stdout[-3000:]}\n{r.stderr[-3000:]}"
+    assert r.returncode == 0, (
+        f"docker compose {' '.join(args)} failed:\n{r.stdout[-3000:]}\n{r.stderr[-3000:]}"
+    )
     return r
 
 
 class ModeWatch:
-    """A ground station on the host's 14550 (the SITL sends there through host-gateway): the vehicle's mode over time."""
+    """A ground station on the host's 14550 (the SITL sends there through host-gateway): the vehicle's
+    mode over time."""
 
     def __init__(self) -> None:
         self.conn = mavutil.mavlink_connection("udpin:0.0.0.0:14550", source_system=254, dialect="common")
@@ -52,8 +55,14 @@ class ModeWatch:
     def _run(self) -> None:
         while not self._stop.is_set():
             msg = self.conn.recv_match(type="HEARTBEAT", blocking=True, timeout=0.2)
-            if msg is not None and msg.get_srcComponent() == 1 and msg.autopilot != mavutil.mavlink.MAV_AUTOPILOT_INVALID:
-                self.log.append((time.monotonic(), ((msg.custom_mode >> 16) & 0xFF, (msg.custom_mode >> 24) & 0xFF)))
+            if (
+                msg is not None
+                and msg.get_srcComponent() == 1
+                and msg.autopilot != mavutil.mavlink.MAV_AUTOPILOT_INVALID
+            ):
+                self.log.append(
+                    (time.monotonic(), ((msg.custom_mode >> 16) & 0xFF, (msg.custom_mode >> 24) & 0xFF))
+                )
 
     def first(self, mode: tuple[int, int], after: float) -> float | None:
         return next((t for t, m in self.log if t >= after and m == mode), None)
@@ -68,21 +77,30 @@ class ModeWatch:
 def stack(tmp_path_factory):
     base = os.environ.get("SKYTRACK_TEST_BASE_IMAGE")
     if not base:
-        pytest.fail("no local base image: run the tests with `bash tests/run.sh`, which sets up the Docker engine, "
-                    "Compose and the base image (tests/docker_engine.sh)")
+        pytest.fail(
+            "no local base image: run the tests with `bash tests/run.sh`, which sets up the Docker engine, "
+            "Compose and the base image (tests/docker_engine.sh)"
+        )
     env = {**os.environ, "BASE_IMAGE": base, "SKYTRACK_TAG": "test"}
     t0 = time.monotonic()
     compose(env, "build")
     built = time.monotonic()
     compose(env, "up", "-d", "--wait", "--wait-timeout", "300")
     figures = {"build_s": built - t0, "time_to_healthy_s": time.monotonic() - built}
-    print(f"\nimages built in {figures['build_s']:.0f} s; stack healthy {figures['time_to_healthy_s']:.1f} s after `up`")
+    print(
+        f"\nimages built in {figures['build_s']:.0f} s; stack healthy {figures['time_to_healthy_s']:.1f} s "
+        "after `up`"
+    )
     try:
         yield env, figures
     finally:
-        logs = subprocess.run([*COMPOSE, "logs", "--no-color"], cwd=REPO, env=env, capture_output=True, text=True)
+        logs = subprocess.run(
+            [*COMPOSE, "logs", "--no-color"], cwd=REPO, env=env, capture_output=True, text=True
+        )
         (tmp_path_factory.getbasetemp() / "compose.log").write_text(logs.stdout + logs.stderr)
-        subprocess.run([*COMPOSE, "down", "-v", "--timeout", "20"], cwd=REPO, env=env, capture_output=True, timeout=300)
+        subprocess.run(
+            [*COMPOSE, "down", "-v", "--timeout", "20"], cwd=REPO, env=env, capture_output=True, timeout=300
+        )
 
 
 def test_compose_stack_tracks_from_the_host_survives_an_agent_crash_and_comes_down_clean(stack):
@@ -102,13 +120,22 @@ def test_compose_stack_tracks_from_the_host_survives_an_agent_crash_and_comes_do
             start = time.monotonic()
             await asyncio.sleep(25.0)
             killed = time.monotonic()
-            await asyncio.get_running_loop().run_in_executor(None, lambda: compose(env, "kill", "-s", "KILL", "agent"))
-            return await asyncio.wait_for(task, 60), start, killed  # the script sees the mode change and stops
+            await asyncio.get_running_loop().run_in_executor(
+                None, lambda: compose(env, "kill", "-s", "KILL", "agent")
+            )
+            return (
+                await asyncio.wait_for(task, 60),
+                start,
+                killed,
+            )  # the script sees the mode change and stops
 
         flown, start, killed = asyncio.run(track_then_kill())
         in_view, frames = truth.in_view_since(start, until=killed)
         figures["in_view_fraction"] = in_view
-        print(f"car in view {in_view:.1%} of {frames} frames; the agent reported tracking {flown['tracked_fraction']:.0%}")
+        print(
+            f"car in view {in_view:.1%} of {frames} frames; the agent reported tracking "
+            f"{flown['tracked_fraction']:.0%}"
+        )
         assert frames > 300 and in_view > 0.9
         assert flown["tracked_fraction"] > 0.9 and flown["tracked_s"] < 60
         held = modes.first(HOLD, killed)
@@ -125,8 +152,13 @@ def test_compose_stack_tracks_from_the_host_survives_an_agent_crash_and_comes_do
         assert modes.log[-1][1] == HOLD, "a restarted agent must not take control before it is asked"
         start = time.monotonic()
         again = asyncio.run(track(ADDRESS, rect=truth.wait_box(20), seconds=15.0, land=True))
-        in_view, frames = truth.in_view_since(start, until=start + again["offboard_s"] + again["tracked_s"])  # not the landing
-        print(f"after the restart: car in view {in_view:.1%} of {frames} frames; landed in {again['land_s']:.1f} s")
+        in_view, frames = truth.in_view_since(
+            start, until=start + again["offboard_s"] + again["tracked_s"]
+        )  # not the landing
+        print(
+            f"after the restart: car in view {in_view:.1%} of {frames} frames; landed in "
+            f"{again['land_s']:.1f} s"
+        )
         assert in_view > 0.8 and again["tracked_fraction"] > 0.8
 
         # the run folder on the volume has the flight log
@@ -136,9 +168,15 @@ def test_compose_stack_tracks_from_the_host_survives_an_agent_crash_and_comes_do
         truth.close()
         modes.close()
     compose(env, "down", "-v", "--timeout", "20")
-    left = subprocess.run(["docker", "ps", "-a", "-q", "--filter", f"label=com.docker.compose.project={PROJECT}"],
-                          capture_output=True, text=True)
-    nets = subprocess.run(["docker", "network", "ls", "-q", "--filter", f"label=com.docker.compose.project={PROJECT}"],
-                          capture_output=True, text=True)
+    left = subprocess.run(
+        ["docker", "ps", "-a", "-q", "--filter", f"label=com.docker.compose.project={PROJECT}"],
+        capture_output=True,
+        text=True,
+    )
+    nets = subprocess.run(
+        ["docker", "network", "ls", "-q", "--filter", f"label=com.docker.compose.project={PROJECT}"],
+        capture_output=True,
+        text=True,
+    )
     assert left.stdout.strip() == "" and nets.stdout.strip() == ""
     print("figures: " + ", ".join(f"{k}={v:.2f}" for k, v in figures.items()))

@@ -10,6 +10,7 @@ import math
 
 from skytrack.service.autopilot import OffboardFrame, OffboardSetpoint
 from skytrack.service.modes import FlightMode
+
 from tests.conftest import lockstep_sitl
 
 
@@ -67,7 +68,10 @@ def test_velocity_step_response():
     late = [v for t, v in trace if t > 5.0]
     ss_error = abs(2.0 - sum(late) / len(late))
     overshoot = max(v for _, v in trace) - 2.0
-    print(f"0->2 m/s step: 90 % after {t90:.2f} s, steady-state error {ss_error:.3f} m/s, overshoot {overshoot:.3f} m/s")
+    print(
+        f"0->2 m/s step: 90 % after {t90:.2f} s, steady-state error {ss_error:.3f} m/s, overshoot "
+        f"{overshoot:.3f} m/s"
+    )
     assert t90 < 1.5 * 0.8
     assert ss_error < 0.1 * 0.5
 
@@ -76,7 +80,9 @@ def test_offboard_position_and_offset_frames():
     sim = lockstep_sitl()
     _takeoff(sim, 10.0)
     ap = sim.autopilot
-    ap.set_offboard_setpoint(OffboardSetpoint(OffboardFrame.LOCAL_NED, position=(5.0, -3.0, -8.0), yaw=math.pi / 2))
+    ap.set_offboard_setpoint(
+        OffboardSetpoint(OffboardFrame.LOCAL_NED, position=(5.0, -3.0, -8.0), yaw=math.pi / 2)
+    )
     assert ap.set_mode(FlightMode.OFFBOARD) == 0
     for i in range(12 * 250):
         if i % 12 == 0:
@@ -86,7 +92,9 @@ def test_offboard_position_and_offset_frames():
     assert math.dist(s.position, (5.0, -3.0, -8.0)) < 0.2
     assert abs(s.euler[2] - math.pi / 2) < 0.05
     # body offset: 4 m forward while facing east is 4 m east of here
-    ap.set_offboard_setpoint(OffboardSetpoint(OffboardFrame.BODY_OFFSET_NED, position=(4.0, 0.0, 0.0), yaw=0.0))
+    ap.set_offboard_setpoint(
+        OffboardSetpoint(OffboardFrame.BODY_OFFSET_NED, position=(4.0, 0.0, 0.0), yaw=0.0)
+    )
     for i in range(10 * 250):
         if i % 12 == 0:
             ap.set_offboard_setpoint(ap.offboard)
@@ -97,10 +105,13 @@ def test_offboard_position_and_offset_frames():
 
 
 def test_a_vehicle_started_in_the_air_holds_there_armed():
-    """VehicleConfig.start_altitude_m (training resets): armed, flying, holding its start point from the first step."""
+    """VehicleConfig.start_altitude_m (training resets): armed, flying, holding its start point from the
+    first step."""
     from skytrack.sim.config import VehicleConfig
 
-    sim = lockstep_sitl(vehicle=VehicleConfig(start_altitude_m=25.0, start_north_m=12.0, home_heading_deg=40.0))
+    sim = lockstep_sitl(
+        vehicle=VehicleConfig(start_altitude_m=25.0, start_north_m=12.0, home_heading_deg=40.0)
+    )
     ap = sim.autopilot
     assert ap.armed and not ap.landed and ap.mode is FlightMode.HOLD
     worst, heading = 0.0, []

@@ -13,8 +13,24 @@ from tests.conftest import REPO, free_tcp_port
 
 def test_demo_follows_the_car_and_writes_metrics_video_and_log(tmp_path):
     run_dir = tmp_path / "demo"
-    r = subprocess.run([sys.executable, "-m", "skytrack", "demo", "--seconds", "12", "--run-dir", str(run_dir),
-                        "--viewer-port", str(free_tcp_port())], cwd=REPO, capture_output=True, text=True, timeout=280)
+    r = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "skytrack",
+            "demo",
+            "--seconds",
+            "12",
+            "--run-dir",
+            str(run_dir),
+            "--viewer-port",
+            str(free_tcp_port()),
+        ],
+        cwd=REPO,
+        capture_output=True,
+        text=True,
+        timeout=280,
+    )
     assert r.returncode == 0, (r.stdout + r.stderr)[-3000:]
     assert "in_view_fraction" in r.stdout
     m = json.loads((run_dir / "metrics.json").read_text())

@@ -4,9 +4,21 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from skytrack.agent.detector import (
+    CLASSES,
+    INPUT_H,
+    INPUT_W,
+    STRIDE,
+    WEIGHTS,
+    Detection,
+    DetectorError,
+    OnnxDetector,
+    SimDetector,
+    decode,
+    export_onnx,
+    nearest,
+)
 
-from skytrack.agent.detector import (CLASSES, INPUT_H, INPUT_W, STRIDE, WEIGHTS, Detection, DetectorError, OnnxDetector,
-                            SimDetector, decode, export_onnx, nearest)
 from skytrack.training.detector import SceneMaker, evaluate, targets_for, train
 
 
@@ -55,7 +67,9 @@ def test_shipped_weights_find_cars_and_pedestrians_in_unseen_scenes():
 
 
 def test_training_smoke_writes_loadable_weights(tmp_path):
-    report = train(images=24, epochs=1, eval_images=4, out=tmp_path / "det.pt", batch=8, progress=lambda _: None)
+    report = train(
+        images=24, epochs=1, eval_images=4, out=tmp_path / "det.pt", batch=8, progress=lambda _: None
+    )
     assert (tmp_path / "det.pt").is_file() and (tmp_path / "det.json").is_file()
     assert set(report["held_out"]) == set(CLASSES)
     SimDetector(tmp_path / "det.pt").detect(np.zeros((480, 640, 3), np.uint8))
@@ -64,7 +78,9 @@ def test_training_smoke_writes_loadable_weights(tmp_path):
 def test_onnx_detector_reads_the_yolov8_layout_the_project_exports(tmp_path):
     pytest.importorskip("onnx")
     path = export_onnx(WEIGHTS, tmp_path / "detector.onnx")
-    onnx_det = OnnxDetector(path, classes={0: "car", 1: "pedestrian"}, input_size=(INPUT_W, INPUT_H), threshold=0.05)
+    onnx_det = OnnxDetector(
+        path, classes={0: "car", 1: "pedestrian"}, input_size=(INPUT_W, INPUT_H), threshold=0.05
+    )
     sim_det = SimDetector(WEIGHTS, threshold=0.05)
     maker = SceneMaker(55)
     scenes = [maker.scene() for _ in range(30)]

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from skytrack.sim import VehicleConfig, WindConfig
+
 from tests.conftest import lockstep_sitl
 
 

@@ -1,4 +1,5 @@
-"""The flight DQN: network shape, sequence replay memory, and a tiny training run with checkpoint and resume."""
+"""The flight DQN: network shape, sequence replay memory, and a tiny training run with checkpoint and
+resume."""
 
 from __future__ import annotations
 
@@ -8,13 +9,13 @@ import math
 import numpy as np
 import pytest
 import torch
-from typer.testing import CliRunner
-
 from skytrack.agent.flight import N_FLIGHT_ACTIONS, ObservationBuilder
 from skytrack.agent.qnet import RecurrentQNetwork
 from skytrack.agent.replay import SequenceReplayMemory
-from skytrack.training.dqn import linear_schedule
+from typer.testing import CliRunner
+
 from skytrack.cli import app
+from skytrack.training.dqn import linear_schedule
 
 
 def test_network_is_lstm64_dense32_q():
@@ -67,16 +68,45 @@ def test_epsilon_schedule():
 
 
 def test_training_smoke_checkpoint_and_resume(tmp_path):
-    common = ["train", "--run-dir", str(tmp_path), "--scenario", "car-straight", "--num-envs", "1", "--episode-s", "3",
-              "--learning-starts", "60", "--buffer-size", "500", "--seq-len", "8", "--batch-size", "4",
-              "--target-network-frequency", "50", "--checkpoint-every", "100"]
+    common = [
+        "train",
+        "--run-dir",
+        str(tmp_path),
+        "--scenario",
+        "car-straight",
+        "--num-envs",
+        "1",
+        "--episode-s",
+        "3",
+        "--learning-starts",
+        "60",
+        "--buffer-size",
+        "500",
+        "--seq-len",
+        "8",
+        "--batch-size",
+        "4",
+        "--target-network-frequency",
+        "50",
+        "--checkpoint-every",
+        "100",
+    ]
     r = CliRunner().invoke(app, common + ["--total-timesteps", "205"])
     assert r.exit_code == 0, r.output
     assert (tmp_path / "flight_dqn.pt").exists()
     for fig in ("figure6_lr_loss.png", "figure7_q_values.png", "figure8_epsilon_memory.png"):
         assert (tmp_path / "plots" / fig).stat().st_size > 1000
     rows = list(csv.DictReader(open(tmp_path / "episodes.csv")))
-    assert rows and set(rows[0]) == {"episode", "time_step", "duration_s", "epsilon", "total_reward", "avg_max_q", "avg_loss", "mode"}
+    assert rows and set(rows[0]) == {
+        "episode",
+        "time_step",
+        "duration_s",
+        "epsilon",
+        "total_reward",
+        "avg_max_q",
+        "avg_loss",
+        "mode",
+    }
     assert list((tmp_path / "tensorboard").iterdir())
     ckpts = sorted((tmp_path / "checkpoints").glob("*.pt"))
     assert ckpts
@@ -87,25 +117,62 @@ def test_training_smoke_checkpoint_and_resume(tmp_path):
     assert "trained 300 steps" in r.output and "starts empty" not in r.output
     rows = list(csv.DictReader(open(tmp_path / "episodes.csv")))
     numbers = [int(row["episode"]) for row in rows]
-    assert numbers == list(range(1, len(numbers) + 1)) and len(numbers) > before  # the count goes on after resume
+    assert (
+        numbers == list(range(1, len(numbers) + 1)) and len(numbers) > before
+    )  # the count goes on after resume
 
 
 def test_training_can_start_from_given_weights(tmp_path):
     """--init fine-tunes: the run starts from those weights (with no learning steps, it ends on them)."""
     import torch
 
-    common = ["train", "--scenario", "car-straight", "--num-envs", "1", "--episode-s", "2", "--buffer-size", "500",
-              "--seq-len", "8", "--batch-size", "4", "--checkpoint-every", "1000", "--total-timesteps", "40"]
+    common = [
+        "train",
+        "--scenario",
+        "car-straight",
+        "--num-envs",
+        "1",
+        "--episode-s",
+        "2",
+        "--buffer-size",
+        "500",
+        "--seq-len",
+        "8",
+        "--batch-size",
+        "4",
+        "--checkpoint-every",
+        "1000",
+        "--total-timesteps",
+        "40",
+    ]
     first = tmp_path / "a"
-    r = CliRunner().invoke(app, common + ["--run-dir", str(first), "--learning-starts", "1000", "--seed", "3"])
+    r = CliRunner().invoke(
+        app, common + ["--run-dir", str(first), "--learning-starts", "1000", "--seed", "3"]
+    )
     assert r.exit_code == 0, r.output
     second = tmp_path / "b"
-    r = CliRunner().invoke(app, common + ["--run-dir", str(second), "--learning-starts", "1000", "--seed", "4",
-                                          "--init", str(first / "flight_dqn.pt"), "--start-e", "0.0"])
+    r = CliRunner().invoke(
+        app,
+        common
+        + [
+            "--run-dir",
+            str(second),
+            "--learning-starts",
+            "1000",
+            "--seed",
+            "4",
+            "--init",
+            str(first / "flight_dqn.pt"),
+            "--start-e",
+            "0.0",
+        ],
+    )
     assert r.exit_code == 0, r.output
     a, b = torch.load(first / "flight_dqn.pt"), torch.load(second / "flight_dqn.pt")
     assert all(torch.equal(a[k], b[k]) for k in a)
-    r = CliRunner().invoke(app, common + ["--run-dir", str(tmp_path / "c"), "--init", str(tmp_path / "missing.pt")])
+    r = CliRunner().invoke(
+        app, common + ["--run-dir", str(tmp_path / "c"), "--init", str(tmp_path / "missing.pt")]
+    )
     assert r.exit_code != 0 and "missing.pt" in r.output
 
 
@@ -113,7 +180,9 @@ def test_training_with_the_pid_demonstrating(tmp_path):
     """--expert pid: every stored step carries the PID's action, and the margin loss trains on them."""
     from skytrack.training.env import EnvConfig, TrackingEnv
 
-    env = TrackingEnv(EnvConfig(scenario="car-straight", tracker="kcf", episode_s=2.0, image_scale=0.5, expert="pid"))
+    env = TrackingEnv(
+        EnvConfig(scenario="car-straight", tracker="kcf", episode_s=2.0, image_scale=0.5, expert="pid")
+    )
     try:
         _, info = env.reset(seed=0)
         seen = {info["expert_action"]}
@@ -123,10 +192,38 @@ def test_training_with_the_pid_demonstrating(tmp_path):
         assert seen <= set(range(N_FLIGHT_ACTIONS)) and len(seen) > 1
     finally:
         env.close()
-    r = CliRunner().invoke(app, ["train", "--run-dir", str(tmp_path), "--scenario", "car-straight", "--num-envs", "1",
-                                 "--episode-s", "2", "--learning-starts", "40", "--buffer-size", "500", "--seq-len", "8",
-                                 "--batch-size", "4", "--total-timesteps", "250", "--expert", "pid", "--expert-steps", "100",
-                                 "--start-e", "0.0", "--end-e", "0.0"])
+    r = CliRunner().invoke(
+        app,
+        [
+            "train",
+            "--run-dir",
+            str(tmp_path),
+            "--scenario",
+            "car-straight",
+            "--num-envs",
+            "1",
+            "--episode-s",
+            "2",
+            "--learning-starts",
+            "40",
+            "--buffer-size",
+            "500",
+            "--seq-len",
+            "8",
+            "--batch-size",
+            "4",
+            "--total-timesteps",
+            "250",
+            "--expert",
+            "pid",
+            "--expert-steps",
+            "100",
+            "--start-e",
+            "0.0",
+            "--end-e",
+            "0.0",
+        ],
+    )
     assert r.exit_code == 0, r.output
     modes = [row["mode"] for row in csv.DictReader(open(tmp_path / "episodes.csv"))]
     assert modes[0] == "expert" and modes[-1] == "greedy", modes
@@ -135,11 +232,14 @@ def test_training_with_the_pid_demonstrating(tmp_path):
 
 
 def test_the_privileged_teacher_keeps_the_target_centred_through_its_own_labels():
-    """--expert follow: one discrete action a frame towards the teacher's command follows a car that drives off,
+    """--expert follow: one discrete action a frame towards the teacher's command follows a car that
+    drives off,
     keeping it in view and near the frame centre (it knows the true target; the student never sees that)."""
     from skytrack.training.env import EnvConfig, TrackingEnv
 
-    env = TrackingEnv(EnvConfig(scenario="car-straight", tracker="kcf", episode_s=8.0, image_scale=0.5, expert="follow"))
+    env = TrackingEnv(
+        EnvConfig(scenario="car-straight", tracker="kcf", episode_s=8.0, image_scale=0.5, expert="follow")
+    )
     try:
         _, info = env.reset(seed=0)
         errors = []
@@ -148,7 +248,10 @@ def test_the_privileged_teacher_keeps_the_target_centred_through_its_own_labels(
             _, _, terminated, truncated, info = env.step(info["expert_action"])
             assert info["in_view"] and not terminated
             x, y, w, h = info["truth_box"]
-            errors.append(math.hypot((x + w / 2) / (env.width / 2) - 1, (y + h / 2) / (env.height / 2) - 1) / math.sqrt(2))
+            errors.append(
+                math.hypot((x + w / 2) / (env.width / 2) - 1, (y + h / 2) / (env.height / 2) - 1)
+                / math.sqrt(2)
+            )
             if truncated:
                 break
         moved = math.dist(start[:2], info["drone"][:2])
@@ -174,10 +277,10 @@ def test_the_shipped_flight_weights_follow_a_car_through_the_project_tracker():
 
 def test_dqn_policy_flies_its_weights_in_closed_loop(tmp_path):
     import torch
-
     from skytrack.agent.flight import N_FLIGHT_ACTIONS, ObservationBuilder, Telemetry
     from skytrack.agent.policies import DqnPolicy
     from skytrack.agent.qnet import RecurrentQNetwork
+
     from skytrack.training.closed_loop import run_episode
 
     weights = tmp_path / "flight.pt"
@@ -194,11 +297,34 @@ def test_dqn_policy_flies_its_weights_in_closed_loop(tmp_path):
 
 
 def test_training_with_actor_processes_is_the_same_for_a_seed(tmp_path):
-    """Two actors in their own processes fly rounds while the learner learns; weights change at set steps, so two
+    """Two actors in their own processes fly rounds while the learner learns; weights change at set steps,
+    so two
     runs of a seed end on the same weights and episodes whatever the timing."""
-    common = ["train", "--scenario", "car-straight", "--num-envs", "2", "--episode-s", "2", "--learning-starts", "40",
-              "--buffer-size", "600", "--seq-len", "8", "--batch-size", "4", "--total-timesteps", "300",
-              "--target-network-frequency", "60", "--checkpoint-every", "1000", "--tracker", "kcf"]
+    common = [
+        "train",
+        "--scenario",
+        "car-straight",
+        "--num-envs",
+        "2",
+        "--episode-s",
+        "2",
+        "--learning-starts",
+        "40",
+        "--buffer-size",
+        "600",
+        "--seq-len",
+        "8",
+        "--batch-size",
+        "4",
+        "--total-timesteps",
+        "300",
+        "--target-network-frequency",
+        "60",
+        "--checkpoint-every",
+        "1000",
+        "--tracker",
+        "kcf",
+    ]
     runs = []
     for name in ("a", "b"):
         r = CliRunner().invoke(app, common + ["--run-dir", str(tmp_path / name)])
@@ -218,4 +344,12 @@ def test_an_actor_that_fails_stops_the_run_with_its_traceback(tmp_path):
     from skytrack.training.dqn import Args, train
 
     with pytest.raises(RuntimeError, match="actor process failed(.|\n)*no-such-scenario"):
-        train(Args(run_dir=tmp_path, scenarios=("no-such-scenario",), num_envs=2, total_timesteps=100, progress=False))
+        train(
+            Args(
+                run_dir=tmp_path,
+                scenarios=("no-such-scenario",),
+                num_envs=2,
+                total_timesteps=100,
+                progress=False,
+            )
+        )

@@ -7,8 +7,6 @@ import math
 
 import pytest
 from gymnasium.utils.env_checker import check_env
-from typer.testing import CliRunner
-
 from skytrack.agent.flight import (
     HISTORY,
     FlightAction,
@@ -19,6 +17,8 @@ from skytrack.agent.flight import (
     box_features,
     reward,
 )
+from typer.testing import CliRunner
+
 from skytrack.cli import app
 
 W, H = 640, 480
@@ -40,7 +40,12 @@ def test_reward_on_hand_made_cases():
 
 def test_velocity_actions_change_by_a_quarter_and_clip():
     c = VelocityCommand()
-    c = c.apply(FlightAction.FORWARD).apply(FlightAction.FORWARD).apply(FlightAction.LEFT).apply(FlightAction.UP)
+    c = (
+        c.apply(FlightAction.FORWARD)
+        .apply(FlightAction.FORWARD)
+        .apply(FlightAction.LEFT)
+        .apply(FlightAction.UP)
+    )
     assert (c.forward, c.right, c.down) == (0.5, -0.25, -0.25)
     for _ in range(200):
         c = c.apply(FlightAction.FORWARD)
@@ -110,8 +115,9 @@ def test_episode_steps_and_truncates(env):
 def test_an_environment_over_several_scenarios_draws_one_per_episode():
     from skytrack.training.env import EnvConfig, TrackingEnv
 
-    env = TrackingEnv(EnvConfig(scenario=("car-straight", "pedestrian-walk"), tracker="kcf", episode_s=1.0,
-                                image_scale=0.5))
+    env = TrackingEnv(
+        EnvConfig(scenario=("car-straight", "pedestrian-walk"), tracker="kcf", episode_s=1.0, image_scale=0.5)
+    )
     try:
         seen = set()
         for seed in range(6):
@@ -124,12 +130,36 @@ def test_an_environment_over_several_scenarios_draws_one_per_episode():
 
 def test_closed_loop_command_writes_json_and_plots(tmp_path):
     out = tmp_path / "cl.json"
-    r = CliRunner().invoke(app, ["eval", "closed-loop", "--scenario", "car-straight", "--seed", "1", "--policy", "oracle",
-                                 "--duration", "4", "--json", str(out), "--plots", str(tmp_path / "plots")])
+    r = CliRunner().invoke(
+        app,
+        [
+            "eval",
+            "closed-loop",
+            "--scenario",
+            "car-straight",
+            "--seed",
+            "1",
+            "--policy",
+            "oracle",
+            "--duration",
+            "4",
+            "--json",
+            str(out),
+            "--plots",
+            str(tmp_path / "plots"),
+        ],
+    )
     assert r.exit_code == 0, r.output
     report = json.loads(out.read_text())
     o = report["overall"]
-    for key in ("in_view_fraction", "mean_center_error", "box_size_error", "time_to_first_loss_s", "crashes", "geofence_breaches"):
+    for key in (
+        "in_view_fraction",
+        "mean_center_error",
+        "box_size_error",
+        "time_to_first_loss_s",
+        "crashes",
+        "geofence_breaches",
+    ):
         assert key in o
     assert o["in_view_fraction"] > 0.9 and o["crashes"] == 0
     assert "car-straight/seed1" in report["runs"]
@@ -141,9 +171,29 @@ def test_closed_loop_runs_in_parallel_processes_measure_the_same(tmp_path):
     reports = []
     for jobs in ("1", "2"):
         out = tmp_path / f"cl{jobs}.json"
-        r = CliRunner().invoke(app, ["eval", "closed-loop", "--scenario", "car-straight", "--seed", "1", "--seed", "2",
-                                     "--policy", "pid", "--tracker", "kcf", "--duration", "3", "--jobs", jobs,
-                                     "--json", str(out)])
+        r = CliRunner().invoke(
+            app,
+            [
+                "eval",
+                "closed-loop",
+                "--scenario",
+                "car-straight",
+                "--seed",
+                "1",
+                "--seed",
+                "2",
+                "--policy",
+                "pid",
+                "--tracker",
+                "kcf",
+                "--duration",
+                "3",
+                "--jobs",
+                jobs,
+                "--json",
+                str(out),
+            ],
+        )
         assert r.exit_code == 0, r.output
         reports.append(json.loads(out.read_text()))
     assert reports[0]["runs"] == reports[1]["runs"] and len(reports[0]["runs"]) == 2
@@ -154,11 +204,20 @@ def test_closed_loop_refuses_unknown_policy():
     assert r.exit_code == 2 and "unknown policy" in r.output
 
 
-@pytest.mark.parametrize("args", [["eval", "closed-loop", "--tracker", "bogus"], ["train", "--tracker", "bogus"],
-                                  ["bench", "train", "--tracker", "bogus"], ["train", "--num-envs", "0"],
-                                  ["bench", "train", "--num-envs", "0"], ["eval", "closed-loop", "--jobs", "0"],
-                                  ["train", "--setup", "bogus"], ["train", "--scenario", "bogus"],
-                                  ["bench", "train", "--setup", "bogus"]])
+@pytest.mark.parametrize(
+    "args",
+    [
+        ["eval", "closed-loop", "--tracker", "bogus"],
+        ["train", "--tracker", "bogus"],
+        ["bench", "train", "--tracker", "bogus"],
+        ["train", "--num-envs", "0"],
+        ["bench", "train", "--num-envs", "0"],
+        ["eval", "closed-loop", "--jobs", "0"],
+        ["train", "--setup", "bogus"],
+        ["train", "--scenario", "bogus"],
+        ["bench", "train", "--setup", "bogus"],
+    ],
+)
 def test_training_and_evaluation_refuse_bad_options_before_they_start(args, tmp_path):
     r = CliRunner().invoke(app, args + (["--run-dir", str(tmp_path / "run")] if args[0] == "train" else []))
     assert r.exit_code == 2, r.output
@@ -167,12 +226,15 @@ def test_training_and_evaluation_refuse_bad_options_before_they_start(args, tmp_
 
 
 def test_a_hot_reset_starts_where_the_flown_set_up_ends():
-    """setup="hot" (training's default): in the air behind the target, still, the target in view; same standoff."""
+    """setup="hot" (training's default): in the air behind the target, still, the target in view; same
+    standoff."""
     from skytrack.training.env import EnvConfig, TrackingEnv
 
     ends = {}
     for setup in ("fly", "hot"):
-        env = TrackingEnv(EnvConfig(scenario="car-turns", tracker="kcf", episode_s=1.0, image_scale=0.5, setup=setup))
+        env = TrackingEnv(
+            EnvConfig(scenario="car-turns", tracker="kcf", episode_s=1.0, image_scale=0.5, setup=setup)
+        )
         try:
             _, info = env.reset(seed=4)
             s = env.sim.vehicle.state()
@@ -195,8 +257,11 @@ def test_the_environment_vectorises_with_gymnasium():
 
     from skytrack.training.env import EnvConfig, TrackingEnv
 
-    make = lambda: TrackingEnv(EnvConfig(scenario="car-straight", tracker="kcf", episode_s=0.5, image_scale=0.5,  # noqa: E731
-                                         setup="hot"))
+    def make():
+        return TrackingEnv(
+            EnvConfig(scenario="car-straight", tracker="kcf", episode_s=0.5, image_scale=0.5, setup="hot")
+        )
+
     envs = gym.vector.SyncVectorEnv([make, make], autoreset_mode=gym.vector.AutoresetMode.SAME_STEP)
     try:
         obs, _ = envs.reset(seed=[0, 1])

@@ -16,17 +16,23 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 from pymavlink.dialects.v20 import common as M
-
 from skytrack.service.config import MavlinkConfig, SitlConfig
 from skytrack.service.modes import FlightMode
 from skytrack.service.params import PARAMS, ParamType
 from skytrack.service.sitl import Sitl
+
 from tests.conftest import free_udp_port
 
 DESTRUCTIVE = {
-    M.MAV_CMD_COMPONENT_ARM_DISARM, M.MAV_CMD_NAV_LAND, M.MAV_CMD_NAV_RETURN_TO_LAUNCH,
-    M.MAV_CMD_DO_FLIGHTTERMINATION, M.MAV_CMD_DO_SET_MODE, M.MAV_CMD_DO_REPOSITION,
-    M.MAV_CMD_MISSION_START, M.MAV_CMD_PREFLIGHT_STORAGE, M.MAV_CMD_DO_CHANGE_SPEED,
+    M.MAV_CMD_COMPONENT_ARM_DISARM,
+    M.MAV_CMD_NAV_LAND,
+    M.MAV_CMD_NAV_RETURN_TO_LAUNCH,
+    M.MAV_CMD_DO_FLIGHTTERMINATION,
+    M.MAV_CMD_DO_SET_MODE,
+    M.MAV_CMD_DO_REPOSITION,
+    M.MAV_CMD_MISSION_START,
+    M.MAV_CMD_PREFLIGHT_STORAGE,
+    M.MAV_CMD_DO_CHANGE_SPEED,
 }
 FUZZ = settings(max_examples=120, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
 
@@ -37,9 +43,15 @@ class Rig:
         cfg = SitlConfig(
             params_file=None,
             camera=False,  # this test is about MAVLink input
-            mavlink=MavlinkConfig(gcs_port=free_udp_port(), gcs_local_port=free_udp_port(),
-                                  api_port=free_udp_port(), api_local_port=self.api_local, tcp_port=0,
-                                  onboard_port=free_udp_port(), onboard_local_port=free_udp_port()),
+            mavlink=MavlinkConfig(
+                gcs_port=free_udp_port(),
+                gcs_local_port=free_udp_port(),
+                api_port=free_udp_port(),
+                api_local_port=self.api_local,
+                tcp_port=0,
+                onboard_port=free_udp_port(),
+                onboard_local_port=free_udp_port(),
+            ),
         )
         self.sim = Sitl(cfg, tlog_path=tmp / "fuzz.tlog")
         self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
@@ -98,12 +110,16 @@ def test_random_bytes(rig, data):
 
 
 def _valid_frames():
-    return st.sampled_from([
-        M.MAVLink_heartbeat_message(6, 8, 0, 0, 0, 3),
-        M.MAVLink_command_long_message(1, 1, M.MAV_CMD_REQUEST_MESSAGE, 0, 148, 0, 0, 0, 0, 0, 0),
-        M.MAVLink_param_request_read_message(1, 1, b"MIS_TAKEOFF_ALT", -1),
-        M.MAVLink_set_position_target_local_ned_message(0, 1, 1, 1, 0b110111000111, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0),
-    ])
+    return st.sampled_from(
+        [
+            M.MAVLink_heartbeat_message(6, 8, 0, 0, 0, 3),
+            M.MAVLink_command_long_message(1, 1, M.MAV_CMD_REQUEST_MESSAGE, 0, 148, 0, 0, 0, 0, 0, 0),
+            M.MAVLink_param_request_read_message(1, 1, b"MIS_TAKEOFF_ALT", -1),
+            M.MAVLink_set_position_target_local_ned_message(
+                0, 1, 1, 1, 0b110111000111, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0
+            ),
+        ]
+    )
 
 
 @FUZZ
@@ -111,7 +127,7 @@ def _valid_frames():
 def test_bad_crc_and_truncated_frames(rig, msg, where, value):
     frame = bytearray(rig.pack(msg))
     i = where % len(frame)
-    corrupted = bytes(frame[:i]) + bytes([value ^ 0x5A]) + bytes(frame[i + 1:])
+    corrupted = bytes(frame[:i]) + bytes([value ^ 0x5A]) + bytes(frame[i + 1 :])
     rig.send(corrupted, steps=2)
     rig.send(bytes(frame[: max(1, i)]), steps=2)  # truncated
     assert rig.flying()

@@ -9,11 +9,7 @@ import sys
 import tomllib
 from pathlib import Path
 
-import pytest
-
 REPO = Path(__file__).resolve().parents[1]
-
-pytestmark = pytest.mark.unit
 
 
 def stage_namespace(dest: Path) -> Path:
@@ -25,8 +21,12 @@ def stage_namespace(dest: Path) -> Path:
     mapping = tomllib.loads((REPO / "pyproject.toml").read_text())["tool"]["setuptools"]["package-dir"]
     for package, folder in sorted(mapping.items()):
         target = dest.joinpath(*package.split("."))
-        shutil.copytree(REPO / folder, target, dirs_exist_ok=True,
-                        ignore=shutil.ignore_patterns("__pycache__", "weights", "*.toml"))
+        shutil.copytree(
+            REPO / folder,
+            target,
+            dirs_exist_ok=True,
+            ignore=shutil.ignore_patterns("__pycache__", "weights", "*.toml"),
+        )
     return dest
 
 
@@ -34,8 +34,14 @@ def test_import_contracts_hold(tmp_path):
     stage = stage_namespace(tmp_path / "site")
     lint = Path(sys.executable).with_name("lint-imports")
     env = {**os.environ, "PYTHONPATH": str(stage)}
-    out = subprocess.run([str(lint), "--config", str(REPO / "pyproject.toml"), "--no-cache"], cwd=tmp_path,
-                         env=env, capture_output=True, text=True, timeout=120)
+    out = subprocess.run(
+        [str(lint), "--config", str(REPO / "pyproject.toml"), "--no-cache"],
+        cwd=tmp_path,
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
     assert out.returncode == 0, out.stdout + out.stderr
     assert "0 broken" in out.stdout, out.stdout
 

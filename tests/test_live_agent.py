@@ -25,17 +25,41 @@ def _take_off(gcs, altitude_m: float, wait_hold: bool = True) -> None:
     assert gcs.command(M.MAV_CMD_COMPONENT_ARM_DISARM, 1) == 0
     assert gcs.command(M.MAV_CMD_NAV_TAKEOFF) == 0
     if wait_hold:
-        gcs.wait_for(lambda m: m.get_srcComponent() == 1 and m.custom_mode == HOLD, 40, "hold after take-off", "HEARTBEAT")
+        gcs.wait_for(
+            lambda m: m.get_srcComponent() == 1 and m.custom_mode == HOLD,
+            40,
+            "hold after take-off",
+            "HEARTBEAT",
+        )
 
 
-def test_ground_station_selects_target_agent_keeps_it_in_view_and_yields_to_the_pilot(sitl_process, client_for):
+def test_ground_station_selects_target_agent_keeps_it_in_view_and_yields_to_the_pilot(
+    sitl_process, client_for
+):
     sitl = sitl_process(speed=1.0, args=["--scenario", SCENARIO])
     gcs = client_for(f"udpin:127.0.0.1:{sitl.gcs_port}")
     gcs.wait_ready()
     agent = subprocess.Popen(
-        [sys.executable, "-m", "skytrack", "agent", "--mavlink", f"udpin:127.0.0.1:{sitl.onboard_port}",
-         "--zenoh-connect", sitl.zenoh, "--tracker", "csrt", "--altitude", "20", "--duration", "120"],
-        cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+        [
+            sys.executable,
+            "-m",
+            "skytrack",
+            "agent",
+            "--mavlink",
+            f"udpin:127.0.0.1:{sitl.onboard_port}",
+            "--zenoh-connect",
+            sitl.zenoh,
+            "--tracker",
+            "csrt",
+            "--altitude",
+            "20",
+            "--duration",
+            "120",
+        ],
+        cwd=REPO,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+        text=True,
     )
     output: list[str] = []
     threading.Thread(target=lambda: output.extend(iter(agent.stdout.readline, "")), daemon=True).start()
@@ -48,10 +72,28 @@ def test_ground_station_selects_target_agent_keeps_it_in_view_and_yields_to_the_
         x, y, w, h = truth.latest["box"]
         W, H = 640, 480
         # the operator draws a rectangle around the car and asks the camera to track it
-        assert gcs.command(M.MAV_CMD_CAMERA_TRACK_RECTANGLE, x / W, y / H, (x + w) / W, (y + h) / H,
-                           target_component=M.MAV_COMP_ID_CAMERA) == 0
-        gcs.wait_for(lambda m: m.get_srcComponent() == 1 and (m.custom_mode >> 16) & 0xFF == 6, 10, "OFFBOARD", "HEARTBEAT")
-        status = gcs.recv("CAMERA_TRACKING_IMAGE_STATUS", 3, cond=lambda m: m.tracking_status == M.CAMERA_TRACKING_STATUS_FLAGS_ACTIVE)
+        assert (
+            gcs.command(
+                M.MAV_CMD_CAMERA_TRACK_RECTANGLE,
+                x / W,
+                y / H,
+                (x + w) / W,
+                (y + h) / H,
+                target_component=M.MAV_COMP_ID_CAMERA,
+            )
+            == 0
+        )
+        gcs.wait_for(
+            lambda m: m.get_srcComponent() == 1 and (m.custom_mode >> 16) & 0xFF == 6,
+            10,
+            "OFFBOARD",
+            "HEARTBEAT",
+        )
+        status = gcs.recv(
+            "CAMERA_TRACKING_IMAGE_STATUS",
+            3,
+            cond=lambda m: m.tracking_status == M.CAMERA_TRACKING_STATUS_FLAGS_ACTIVE,
+        )
         assert status is not None and 0 <= status.point_x <= 1
         start = time.monotonic()
         time.sleep(15)
@@ -66,13 +108,21 @@ def test_ground_station_selects_target_agent_keeps_it_in_view_and_yields_to_the_
         hb = gcs.recv("HEARTBEAT", 3, cond=lambda m: m.get_srcComponent() == 1)
         assert hb.custom_mode == (4 << 16 | 3 << 24), "the agent took control back from the pilot"
         # and a bad rectangle is refused
-        assert gcs.command(M.MAV_CMD_CAMERA_TRACK_RECTANGLE, 0.9, 0.9, 0.1, 0.1, target_component=M.MAV_COMP_ID_CAMERA) == M.MAV_RESULT_DENIED
+        assert (
+            gcs.command(
+                M.MAV_CMD_CAMERA_TRACK_RECTANGLE, 0.9, 0.9, 0.1, 0.1, target_component=M.MAV_COMP_ID_CAMERA
+            )
+            == M.MAV_RESULT_DENIED
+        )
     finally:
         truth.close()
         agent.terminate()
         agent.wait(timeout=20)
     summary = json.loads(next(line for line in reversed(output) if line.startswith("{")))
-    print("agent latency frame->setpoint p50 %.1f ms p99 %.1f ms" % (summary["latency_ms_p50"], summary["latency_ms_p99"]))
+    print(
+        "agent latency frame->setpoint p50 %.1f ms p99 %.1f ms"
+        % (summary["latency_ms_p50"], summary["latency_ms_p99"])
+    )
     assert summary["setpoints"] > 100
 
 
@@ -93,24 +143,51 @@ def _wait_status(path, predicate, timeout: float, what: str) -> dict:
     raise AssertionError(f"agent never {what}: {_status(path)}")
 
 
-def test_agent_outlives_a_killed_sitl_reconnects_to_its_restart_and_tracks_again(sitl_process, client_for, tmp_path):
+def test_agent_outlives_a_killed_sitl_reconnects_to_its_restart_and_tracks_again(
+    sitl_process, client_for, tmp_path
+):
     sitl = sitl_process(speed=1.0, args=["--scenario", "car-follow"])  # the car waits for the take-off
     status = tmp_path / "agent-status.json"
     agent = subprocess.Popen(
-        [sys.executable, "-m", "skytrack", "agent", "--mavlink", f"udpin:127.0.0.1:{sitl.onboard_port}",
-         "--zenoh-connect", sitl.zenoh, "--tracker", "csrt", "--altitude", "20", "--status-file", str(status)],
-        cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+        [
+            sys.executable,
+            "-m",
+            "skytrack",
+            "agent",
+            "--mavlink",
+            f"udpin:127.0.0.1:{sitl.onboard_port}",
+            "--zenoh-connect",
+            sitl.zenoh,
+            "--tracker",
+            "csrt",
+            "--altitude",
+            "20",
+            "--status-file",
+            str(status),
+        ],
+        cwd=REPO,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+        text=True,
     )
     truth = None
     try:
-        _wait_status(status, lambda s: s["autopilot_link"] and (s["last_frame_age_s"] or 9) < 1, 30, "saw the SITL")
+        _wait_status(
+            status, lambda s: s["autopilot_link"] and (s["last_frame_age_s"] or 9) < 1, 30, "saw the SITL"
+        )
         sitl.proc.kill()  # the SITL crashes: no frames, no heartbeats
         sitl.proc.wait()
-        gone = _wait_status(status, lambda s: not s["autopilot_link"] and s["last_frame_age_s"] > 1.5, 10, "noticed the loss")
+        gone = _wait_status(
+            status, lambda s: not s["autopilot_link"] and s["last_frame_age_s"] > 1.5, 10, "noticed the loss"
+        )
         assert agent.poll() is None and not gone["engaged"]
         sitl.start()  # the same ports again
-        back = _wait_status(status, lambda s: s["autopilot_link"] and s["last_frame_age_s"] < 1 and s["frames"] > gone["frames"],
-                            40, "reconnected to the restarted SITL")
+        back = _wait_status(
+            status,
+            lambda s: s["autopilot_link"] and s["last_frame_age_s"] < 1 and s["frames"] > gone["frames"],
+            40,
+            "reconnected to the restarted SITL",
+        )
         assert agent.poll() is None, "the agent died with its peer"
 
         gcs = client_for(f"udpin:127.0.0.1:{sitl.gcs_port}")
@@ -118,12 +195,25 @@ def test_agent_outlives_a_killed_sitl_reconnects_to_its_restart_and_tracks_again
         truth = TruthWatch(sitl.zenoh)
         _take_off(gcs, 20.0)
         x0, y0, x1, y1 = truth.wait_box(10)
-        assert gcs.command(M.MAV_CMD_CAMERA_TRACK_RECTANGLE, x0, y0, x1, y1, target_component=M.MAV_COMP_ID_CAMERA) == 0
-        gcs.wait_for(lambda m: m.get_srcComponent() == 1 and (m.custom_mode >> 16) & 0xFF == 6, 10, "OFFBOARD", "HEARTBEAT")
+        assert (
+            gcs.command(
+                M.MAV_CMD_CAMERA_TRACK_RECTANGLE, x0, y0, x1, y1, target_component=M.MAV_COMP_ID_CAMERA
+            )
+            == 0
+        )
+        gcs.wait_for(
+            lambda m: m.get_srcComponent() == 1 and (m.custom_mode >> 16) & 0xFF == 6,
+            10,
+            "OFFBOARD",
+            "HEARTBEAT",
+        )
         start = time.monotonic()
         time.sleep(8)
         in_view, frames = truth.in_view_since(start)
-        print(f"after the SITL's restart (frames {gone['frames']} -> {back['frames']}): car in view {in_view:.0%} of {frames} frames")
+        print(
+            f"after the SITL's restart (frames {gone['frames']} -> {back['frames']}): car in view "
+            f"{in_view:.0%} of {frames} frames"
+        )
         assert in_view > 0.8
     finally:
         if truth is not None:
@@ -133,12 +223,30 @@ def test_agent_outlives_a_killed_sitl_reconnects_to_its_restart_and_tracks_again
 
 
 def test_agent_acquires_the_car_by_itself_once_hovering(sitl_process, client_for, tmp_path):
-    """--auto-acquire car: the detector's car nearest the image centre, taken once the pilot has it hovering."""
+    """--auto-acquire car: the detector's car nearest the image centre, taken once the pilot has it
+    hovering."""
     sitl = sitl_process(speed=1.0, args=["--scenario", "car-follow"])
     agent = subprocess.Popen(
-        [sys.executable, "-m", "skytrack", "agent", "--mavlink", f"udpin:127.0.0.1:{sitl.onboard_port}",
-         "--zenoh-connect", sitl.zenoh, "--altitude", "20", "--auto-acquire", "car", "--duration", "90"],
-        cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+        [
+            sys.executable,
+            "-m",
+            "skytrack",
+            "agent",
+            "--mavlink",
+            f"udpin:127.0.0.1:{sitl.onboard_port}",
+            "--zenoh-connect",
+            sitl.zenoh,
+            "--altitude",
+            "20",
+            "--auto-acquire",
+            "car",
+            "--duration",
+            "90",
+        ],
+        cwd=REPO,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+        text=True,
     )
     output: list[str] = []
     threading.Thread(target=lambda: output.extend(iter(agent.stdout.readline, "")), daemon=True).start()
@@ -148,13 +256,23 @@ def test_agent_acquires_the_car_by_itself_once_hovering(sitl_process, client_for
         gcs.wait_ready()
         _take_off(gcs, 20.0, wait_hold=False)
         assert gcs.mode(3) != (6, 0), "the agent must not take control while taking off"
-        gcs.wait_for(lambda m: m.get_srcComponent() == 1 and (m.custom_mode >> 16) & 0xFF == 6, 40,
-                     "the agent taking OFFBOARD by itself", "HEARTBEAT")
-        status = gcs.recv("CAMERA_TRACKING_IMAGE_STATUS", 3, cond=lambda m: m.tracking_status == M.CAMERA_TRACKING_STATUS_FLAGS_ACTIVE)
+        gcs.wait_for(
+            lambda m: m.get_srcComponent() == 1 and (m.custom_mode >> 16) & 0xFF == 6,
+            40,
+            "the agent taking OFFBOARD by itself",
+            "HEARTBEAT",
+        )
+        status = gcs.recv(
+            "CAMERA_TRACKING_IMAGE_STATUS",
+            3,
+            cond=lambda m: m.tracking_status == M.CAMERA_TRACKING_STATUS_FLAGS_ACTIVE,
+        )
         assert status is not None
         x, y = status.point_x * 640, status.point_y * 480
         bx, by, bw, bh = truth.latest["box"]
-        assert bx - 10 <= x <= bx + bw + 10 and by - 10 <= y <= by + bh + 10, "it acquired something else than the car"
+        assert bx - 10 <= x <= bx + bw + 10 and by - 10 <= y <= by + bh + 10, (
+            "it acquired something else than the car"
+        )
         start = time.monotonic()
         time.sleep(10)
         in_view, frames = truth.in_view_since(start)
@@ -171,8 +289,9 @@ def test_a_heartbeat_from_before_the_switch_to_offboard_does_not_make_the_agent_
     """The agent asks for OFFBOARD after its first setpoints; a heartbeat the autopilot sent just before it
     switched can still arrive. Taken for the pilot leaving OFFBOARD, it once stopped the setpoints, and the
     offboard-loss failsafe put the demo's vehicle in Hold a second into the flight."""
-    from skytrack.agent.live import PX4_OFFBOARD, AgentConfig, LiveAgent
     from skytrack.agent.flight import VelocityCommand
+    from skytrack.agent.live import PX4_OFFBOARD, AgentConfig, LiveAgent
+
     from skytrack.ground.zenoh_io import ZenohConfig
     from tests.conftest import free_udp_port
 
@@ -182,9 +301,13 @@ def test_a_heartbeat_from_before_the_switch_to_offboard_does_not_make_the_agent_
     flags = M.MAV_MODE_FLAG_SAFETY_ARMED | M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
 
     def heartbeat(custom_mode: int):
-        autopilot.mav.heartbeat_send(M.MAV_TYPE_QUADROTOR, M.MAV_AUTOPILOT_PX4, flags, custom_mode, M.MAV_STATE_ACTIVE)
+        autopilot.mav.heartbeat_send(
+            M.MAV_TYPE_QUADROTOR, M.MAV_AUTOPILOT_PX4, flags, custom_mode, M.MAV_STATE_ACTIVE
+        )
         end = time.monotonic() + 2
-        while agent.mode != ((custom_mode >> 16) & 0xFF, (custom_mode >> 24) & 0xFF) and time.monotonic() < end:
+        while (
+            agent.mode != ((custom_mode >> 16) & 0xFF, (custom_mode >> 24) & 0xFF) and time.monotonic() < end
+        ):
             agent._poll_mavlink()
             time.sleep(0.01)
 
@@ -194,7 +317,11 @@ def test_a_heartbeat_from_before_the_switch_to_offboard_does_not_make_the_agent_
         for _ in range(agent.config.setpoints_before_offboard):
             agent._send_setpoint(VelocityCommand())
         request = autopilot.recv_match(type="COMMAND_LONG", blocking=True, timeout=2)
-        assert request is not None and request.command == M.MAV_CMD_DO_SET_MODE and request.param2 == PX4_OFFBOARD
+        assert (
+            request is not None
+            and request.command == M.MAV_CMD_DO_SET_MODE
+            and request.param2 == PX4_OFFBOARD
+        )
         heartbeat(HOLD)  # sent before the switch
         assert agent.engaged
         heartbeat(PX4_OFFBOARD << 16)
@@ -206,11 +333,14 @@ def test_a_heartbeat_from_before_the_switch_to_offboard_does_not_make_the_agent_
 
 
 def test_the_agent_stops_commanding_when_the_autopilot_never_enters_offboard(monkeypatch):
-    """An autopilot that ignores the request (a refusal, a lost command): no heartbeat shows OFFBOARD, so after
-    OFFBOARD_CONFIRM_S the agent stops streaming instead of waiting forever; it never asks again on its own."""
+    """An autopilot that ignores the request (a refusal, a lost command): no heartbeat shows OFFBOARD, so
+    after
+    OFFBOARD_CONFIRM_S the agent stops streaming instead of waiting forever; it never asks again on its
+    own."""
     import skytrack.agent.live
     from skytrack.agent.flight import VelocityCommand
     from skytrack.agent.live import AgentConfig, LiveAgent
+
     from skytrack.ground.zenoh_io import ZenohConfig
     from tests.conftest import free_udp_port
 
@@ -220,7 +350,9 @@ def test_the_agent_stops_commanding_when_the_autopilot_never_enters_offboard(mon
     autopilot = mavutil.mavlink_connection(f"udpout:127.0.0.1:{port}", source_system=1, source_component=1)
     flags = M.MAV_MODE_FLAG_SAFETY_ARMED | M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
     try:
-        autopilot.mav.heartbeat_send(M.MAV_TYPE_QUADROTOR, M.MAV_AUTOPILOT_PX4, flags, HOLD, M.MAV_STATE_ACTIVE)
+        autopilot.mav.heartbeat_send(
+            M.MAV_TYPE_QUADROTOR, M.MAV_AUTOPILOT_PX4, flags, HOLD, M.MAV_STATE_ACTIVE
+        )
         end = time.monotonic() + 2
         while live.mode[0] != 4 and time.monotonic() < end:
             live._poll_mavlink()
@@ -230,7 +362,9 @@ def test_the_agent_stops_commanding_when_the_autopilot_never_enters_offboard(mon
             live._send_setpoint(VelocityCommand())
         end = time.monotonic() + 3
         while live.engaged and time.monotonic() < end:
-            autopilot.mav.heartbeat_send(M.MAV_TYPE_QUADROTOR, M.MAV_AUTOPILOT_PX4, flags, HOLD, M.MAV_STATE_ACTIVE)
+            autopilot.mav.heartbeat_send(
+                M.MAV_TYPE_QUADROTOR, M.MAV_AUTOPILOT_PX4, flags, HOLD, M.MAV_STATE_ACTIVE
+            )
             time.sleep(0.05)
             live._poll_mavlink()
         assert not live.engaged

@@ -41,9 +41,17 @@ def _decode(msg) -> float:
 def _takeoff(gcs, alt: float = 5.0):
     assert _param_set(gcs, "MIS_TAKEOFF_ALT", alt, M.MAV_PARAM_TYPE_REAL32) is not None
     assert gcs.command(M.MAV_CMD_COMPONENT_ARM_DISARM, 1) == ACCEPTED
-    assert gcs.command(M.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, float("nan"), float("nan"), float("nan"), float("nan")) == ACCEPTED
+    assert (
+        gcs.command(M.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, float("nan"), float("nan"), float("nan"), float("nan"))
+        == ACCEPTED
+    )
     gcs.wait_for(lambda m: m.z < -(alt - 0.3), 30, "takeoff")
-    gcs.wait_for(lambda m: m.get_srcComponent() == 1 and (m.custom_mode >> 24) & 0xFF == LOITER, 10, "hold after takeoff", "HEARTBEAT")
+    gcs.wait_for(
+        lambda m: m.get_srcComponent() == 1 and (m.custom_mode >> 24) & 0xFF == LOITER,
+        10,
+        "hold after takeoff",
+        "HEARTBEAT",
+    )
 
 
 def _start_offboard(gcs):
@@ -70,7 +78,10 @@ def test_parameters_protocol_and_persistence(sitl_process, client_for):
     assert len(seen) == count > 40
     names = {m.param_id: m for m in seen.values()}
     # PX4's byte-wise encoding of integers: the float field carries the int32's bytes
-    assert names["SYS_AUTOSTART"].param_type == M.MAV_PARAM_TYPE_INT32 and _decode(names["SYS_AUTOSTART"]) == 4001
+    assert (
+        names["SYS_AUTOSTART"].param_type == M.MAV_PARAM_TYPE_INT32
+        and _decode(names["SYS_AUTOSTART"]) == 4001
+    )
     assert abs(names["MIS_TAKEOFF_ALT"].param_value - 2.5) < 1e-6
 
     assert _decode(_param_set(gcs, "COM_OBL_RC_ACT", 3, M.MAV_PARAM_TYPE_INT32)) == 3
@@ -109,11 +120,21 @@ def test_mode_changes_and_refusals(sitl_process, client_for):
     for main, sub in ((POSCTL, 0), (AUTO, LOITER), (AUTO, RTL), (AUTO, LOITER)):
         assert gcs.set_mode(main, sub) == ACCEPTED
         want = main << 16 | sub << 24
-        gcs.wait_for(lambda m, want=want: m.get_srcComponent() == 1 and m.custom_mode == want, 3, f"mode {main}/{sub}", "HEARTBEAT")
+        gcs.wait_for(
+            lambda m, want=want: m.get_srcComponent() == 1 and m.custom_mode == want,
+            3,
+            f"mode {main}/{sub}",
+            "HEARTBEAT",
+        )
     _start_offboard(gcs)
     assert gcs.command(M.MAV_CMD_COMPONENT_ARM_DISARM, 0) == TEMP_REJECTED  # no disarm in the air
     assert gcs.set_mode(AUTO, LAND) == ACCEPTED
-    gcs.wait_for(lambda m: not m.base_mode & M.MAV_MODE_FLAG_SAFETY_ARMED and m.get_srcComponent() == 1, 40, "auto-disarm after landing", "HEARTBEAT")
+    gcs.wait_for(
+        lambda m: not m.base_mode & M.MAV_MODE_FLAG_SAFETY_ARMED and m.get_srcComponent() == 1,
+        40,
+        "auto-disarm after landing",
+        "HEARTBEAT",
+    )
 
 
 def test_offboard_loss_failsafe_holds_and_says_so(sitl_process, client_for):
@@ -125,11 +146,18 @@ def test_offboard_loss_failsafe_holds_and_says_so(sitl_process, client_for):
         gcs.velocity_setpoint(1.0, 0, 0)
         gcs.recv(timeout=0.05)
     stopped = time.monotonic()
-    hb = gcs.wait_for(lambda m: m.get_srcComponent() == 1 and m.custom_mode == (AUTO << 16 | LOITER << 24), 5, "hold after offboard loss", "HEARTBEAT")
+    hb = gcs.wait_for(
+        lambda m: m.get_srcComponent() == 1 and m.custom_mode == (AUTO << 16 | LOITER << 24),
+        5,
+        "hold after offboard loss",
+        "HEARTBEAT",
+    )
     # COM_OF_LOSS_T is 1 s of sim time = 0.5 s of wall time at 2x (plus a heartbeat period)
     assert time.monotonic() - stopped < 0.5 + 1.0 + 0.5
     assert hb.base_mode & M.MAV_MODE_FLAG_SAFETY_ARMED
-    assert gcs.recv("STATUSTEXT", 3, cond=lambda m: "offboard" in m.text.lower()) or any("offboard" in t.lower() for t in gcs.statustexts)
+    assert gcs.recv("STATUSTEXT", 3, cond=lambda m: "offboard" in m.text.lower()) or any(
+        "offboard" in t.lower() for t in gcs.statustexts
+    )
     # still flying: holding altitude
     pos = gcs.recv("LOCAL_POSITION_NED", 3)
     assert pos.z < -4.0
@@ -157,17 +185,32 @@ def test_geofence_breach_triggers_action(sitl_process, client_for):
 
 def test_battery_failsafes_and_prearm(sitl_process, client_for):
     # A tiny pack: hover draws ~15 A, so 100 mAh drains about 4 %/s.
-    env = {"SKYTRACK_VEHICLE__BATTERY__CAPACITY_MAH": "100", "SKYTRACK_VEHICLE__BATTERY__INITIAL_CHARGE": "0.4"}
+    env = {
+        "SKYTRACK_VEHICLE__BATTERY__CAPACITY_MAH": "100",
+        "SKYTRACK_VEHICLE__BATTERY__INITIAL_CHARGE": "0.4",
+    }
     _, gcs = _gcs(sitl_process, client_for, env=env)
     _takeoff(gcs, 3.0)
-    hb = gcs.wait_for(lambda m: m.get_srcComponent() == 1 and m.custom_mode == (AUTO << 16 | RTL << 24), 60, "RTL at critical battery", "HEARTBEAT")
+    hb = gcs.wait_for(
+        lambda m: m.get_srcComponent() == 1 and m.custom_mode == (AUTO << 16 | RTL << 24),
+        60,
+        "RTL at critical battery",
+        "HEARTBEAT",
+    )
     assert hb is not None
     assert any("Low battery" in t for t in gcs.statustexts)
     assert any("Critical battery" in t for t in gcs.statustexts)
-    gcs.wait_for(lambda m: m.get_srcComponent() == 1 and not m.base_mode & M.MAV_MODE_FLAG_SAFETY_ARMED, 60, "landed and disarmed", "HEARTBEAT")
+    gcs.wait_for(
+        lambda m: m.get_srcComponent() == 1 and not m.base_mode & M.MAV_MODE_FLAG_SAFETY_ARMED,
+        60,
+        "landed and disarmed",
+        "HEARTBEAT",
+    )
     # and the low pack may not be armed again
     assert gcs.command(M.MAV_CMD_COMPONENT_ARM_DISARM, 1) == TEMP_REJECTED
-    assert any("Arming denied" in t for t in gcs.statustexts + [m.text for m in [gcs.recv("STATUSTEXT", 2)] if m])
+    assert any(
+        "Arming denied" in t for t in gcs.statustexts + [m.text for m in [gcs.recv("STATUSTEXT", 2)] if m]
+    )
 
 
 def test_no_arming_in_the_air_and_force_disarm(sitl_process, client_for):
@@ -176,7 +219,9 @@ def test_no_arming_in_the_air_and_force_disarm(sitl_process, client_for):
     assert gcs.command(M.MAV_CMD_COMPONENT_ARM_DISARM, 0, 21196) == ACCEPTED  # force: motors stop
     gcs.wait_for(lambda m: m.vz > 1.0, 3, "falling")
     assert gcs.command(M.MAV_CMD_COMPONENT_ARM_DISARM, 1) == TEMP_REJECTED
-    assert any("not landed" in t for t in gcs.statustexts + [m.text for m in [gcs.recv("STATUSTEXT", 1)] if m])
+    assert any(
+        "not landed" in t for t in gcs.statustexts + [m.text for m in [gcs.recv("STATUSTEXT", 1)] if m]
+    )
 
 
 def _upload(gcs, items, mission_type=0):
@@ -209,7 +254,9 @@ def test_mission_upload_download_clear_and_fly(sitl_process, client_for):
     # refusals first: an unsupported command and a bad latitude
     bad = [_item(home, M.MAV_CMD_NAV_WAYPOINT), (M.MAV_FRAME_MISSION, 31337, 0, 1, 0, 0, 0, 0, 0, 0, 0.0)]
     assert _upload(gcs, bad) == M.MAV_MISSION_UNSUPPORTED
-    bad = [(M.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT, M.MAV_CMD_NAV_WAYPOINT, 0, 1, 0, 0, 0, 0, 95 * 10**7, 0, 5.0)]
+    bad = [
+        (M.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT, M.MAV_CMD_NAV_WAYPOINT, 0, 1, 0, 0, 0, 0, 95 * 10**7, 0, 5.0)
+    ]
     assert _upload(gcs, bad) == M.MAV_MISSION_INVALID_PARAM5_X
     assert _upload(gcs, items) == M.MAV_MISSION_ACCEPTED
 
@@ -233,7 +280,12 @@ def test_mission_upload_download_clear_and_fly(sitl_process, client_for):
             continue
         if m.get_type() == "MISSION_ITEM_REACHED":
             reached.add(m.seq)
-        if m.get_type() == "HEARTBEAT" and m.get_srcComponent() == 1 and reached and not m.base_mode & M.MAV_MODE_FLAG_SAFETY_ARMED:
+        if (
+            m.get_type() == "HEARTBEAT"
+            and m.get_srcComponent() == 1
+            and reached
+            and not m.base_mode & M.MAV_MODE_FLAG_SAFETY_ARMED
+        ):
             disarmed = True
     assert {0, 1, 2} <= reached, (reached, gcs.statustexts[-5:])
     assert disarmed, gcs.statustexts[-5:]
@@ -286,8 +338,12 @@ def test_links_several_clients_message_interval_and_tlog(sitl_process, client_fo
     while (m := reader.recv_match()) is not None:
         types.add(m.get_type())
     assert {"HEARTBEAT", "ATTITUDE", "COMMAND_LONG", "COMMAND_ACK", "AUTOPILOT_VERSION"} <= types
-    dump = subprocess.run([sys.executable, "-m", "pymavlink.tools.mavlogdump", "--types", "HEARTBEAT", str(log)],
-                          capture_output=True, text=True, timeout=60)
+    dump = subprocess.run(
+        [sys.executable, "-m", "pymavlink.tools.mavlogdump", "--types", "HEARTBEAT", str(log)],
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
     assert dump.returncode == 0 and "HEARTBEAT" in dump.stdout
 
 
@@ -310,6 +366,10 @@ def test_tcp_clients_that_vanish_never_take_the_sitl_down(sitl_process, client_f
     gcs.drain()
     assert gcs.recv("HEARTBEAT", 3) is not None
     # the container healthcheck: ready to arm, over TCP
-    health = subprocess.run([sys.executable, "-m", "skytrack", "health", "sitl", "--url", f"tcp:127.0.0.1:{sitl.tcp_port}"],
-                            capture_output=True, text=True, timeout=60)
+    health = subprocess.run(
+        [sys.executable, "-m", "skytrack", "health", "sitl", "--url", f"tcp:127.0.0.1:{sitl.tcp_port}"],
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
     assert health.returncode == 0 and "ready to arm" in health.stdout, health.stdout + health.stderr

@@ -1,4 +1,5 @@
-"""MAVProxy, unmodified, as a ground station over TCP: it connects, loads parameters, arms and changes mode."""
+"""MAVProxy, unmodified, as a ground station over TCP: it connects, loads parameters, arms and changes
+mode."""
 
 from __future__ import annotations
 
@@ -15,13 +16,26 @@ import pytest
 MAVPROXY = os.environ.get("MAVPROXY") or shutil.which("mavproxy.py") or ""
 
 
-@pytest.mark.skipif(not (MAVPROXY and Path(MAVPROXY).exists()) and not os.environ.get("CI"),
-                    reason="MAVProxy is not installed (tests/run.sh installs it)")
+@pytest.mark.skipif(
+    not (MAVPROXY and Path(MAVPROXY).exists()) and not os.environ.get("CI"),
+    reason="MAVProxy is not installed (tests/run.sh installs it)",
+)
 def test_mavproxy_connects_loads_params_arms_and_switches_mode(sitl_process, tmp_path):
     sitl = sitl_process(speed=1.0, args=["--no-camera"])
     proc = subprocess.Popen(
-        [MAVPROXY, "--master", f"tcp:127.0.0.1:{sitl.tcp_port}", "--nowait", "--state-basedir", str(tmp_path)],
-        stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, cwd=tmp_path,
+        [
+            MAVPROXY,
+            "--master",
+            f"tcp:127.0.0.1:{sitl.tcp_port}",
+            "--nowait",
+            "--state-basedir",
+            str(tmp_path),
+        ],
+        stdin=subprocess.PIPE,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+        text=True,
+        cwd=tmp_path,
     )
     out: list[str] = []
     reader = threading.Thread(target=lambda: out.extend(iter(proc.stdout.readline, "")), daemon=True)

@@ -1,4 +1,5 @@
-"""The box refiner: its NumPy inference, its codes, its first-frame check, training, and what it does for the tracker."""
+"""The box refiner: its NumPy inference, its codes, its first-frame check, training, and what it does for the
+tracker."""
 
 from __future__ import annotations
 
@@ -7,11 +8,11 @@ import json
 import numpy as np
 import pytest
 import torch
-
 from skytrack.agent.boxdqn import refiner
 from skytrack.agent.evaluation import run_sequence
 from skytrack.agent.metrics import rect_iou
 from skytrack.agent.trackers import make_tracker
+
 from skytrack.training.refiner import train
 from skytrack.training.tracker import SequenceMaker
 
@@ -76,8 +77,16 @@ def test_tracker_reports_the_refiners_box_and_goes_on_from_its_own():
 
 
 def test_training_smoke_and_determinism(tmp_path):
-    tiny = dict(sequences=2, test_sequences=1, frames=4, epochs=1, jobs=1, calibration_frames=3, threads=1,
-                progress=lambda _: None)
+    tiny = dict(
+        sequences=2,
+        test_sequences=1,
+        frames=4,
+        epochs=1,
+        jobs=1,
+        calibration_frames=3,
+        threads=1,
+        progress=lambda _: None,
+    )
     a = train(out=tmp_path / "a" / "refiner.npz", **tiny)
     train(out=tmp_path / "b" / "refiner.npz", **tiny)
     with np.load(tmp_path / "a" / "refiner.npz") as za, np.load(tmp_path / "b" / "refiner.npz") as zb:

@@ -7,9 +7,9 @@ import json
 import cv2
 import numpy as np
 import pytest
+from skytrack.agent.datasets import DatasetError, load_sequences
 from typer.testing import CliRunner
 
-from skytrack.agent.datasets import DatasetError, load_sequences
 from skytrack.cli import app
 
 
@@ -57,12 +57,32 @@ def test_visdrone_layout(tmp_path):
 @pytest.mark.parametrize(
     "damage, message",
     [
-        (lambda d: (d / "SeqA" / "groundtruth_rect.txt").write_text("1,2,3,4\n1,2,x,4\n"), "groundtruth_rect.txt:2: expected 4 numbers"),
-        (lambda d: (d / "SeqA" / "groundtruth_rect.txt").write_text("1,2,3\n"), "groundtruth_rect.txt:1: expected 4 numbers"),
-        (lambda d: (d / "SeqA" / "groundtruth_rect.txt").write_text("1,2,3,4\n" * 5), "5 ground-truth lines for 12 images"),
-        (lambda d: [p.unlink() for p in sorted((d / "SeqA" / "img").iterdir())[6:]], "12 ground-truth lines but only 6 images"),
-        (lambda d: cv2.imwrite(str(d / "SeqA" / "img" / "0005.jpg"), np.zeros((50, 50, 3), np.uint8)), "0005.jpg: image is 50x50"),
-        (lambda d: (d / "SeqA" / "groundtruth_rect.txt").write_text("NaN,NaN,NaN,NaN\n" + "1,2,3,4\n" * 11), ":1: the first frame needs a box"),
+        (
+            lambda d: (d / "SeqA" / "groundtruth_rect.txt").write_text("1,2,3,4\n1,2,x,4\n"),
+            "groundtruth_rect.txt:2: expected 4 numbers",
+        ),
+        (
+            lambda d: (d / "SeqA" / "groundtruth_rect.txt").write_text("1,2,3\n"),
+            "groundtruth_rect.txt:1: expected 4 numbers",
+        ),
+        (
+            lambda d: (d / "SeqA" / "groundtruth_rect.txt").write_text("1,2,3,4\n" * 5),
+            "5 ground-truth lines for 12 images",
+        ),
+        (
+            lambda d: [p.unlink() for p in sorted((d / "SeqA" / "img").iterdir())[6:]],
+            "12 ground-truth lines but only 6 images",
+        ),
+        (
+            lambda d: cv2.imwrite(str(d / "SeqA" / "img" / "0005.jpg"), np.zeros((50, 50, 3), np.uint8)),
+            "0005.jpg: image is 50x50",
+        ),
+        (
+            lambda d: (d / "SeqA" / "groundtruth_rect.txt").write_text(
+                "NaN,NaN,NaN,NaN\n" + "1,2,3,4\n" * 11
+            ),
+            ":1: the first frame needs a box",
+        ),
         (lambda d: [p.unlink() for p in (d / "SeqA" / "img").iterdir()], "no images"),
     ],
 )
@@ -85,8 +105,23 @@ def test_eval_command_json_plots_and_progress(tmp_path):
     boxes = _frames(tmp_path / "data" / "SeqB" / "img", n=15, moving=False)
     _write_gt(tmp_path / "data" / "SeqB" / "groundtruth_rect.txt", boxes)
     out = tmp_path / "r.json"
-    result = CliRunner().invoke(app, ["eval", "tracker", "--data", str(tmp_path / "data"), "--tracker", "csrt",
-                                      "--tracker", "kcf", "--json", str(out), "--plots", str(tmp_path / "plots")])
+    result = CliRunner().invoke(
+        app,
+        [
+            "eval",
+            "tracker",
+            "--data",
+            str(tmp_path / "data"),
+            "--tracker",
+            "csrt",
+            "--tracker",
+            "kcf",
+            "--json",
+            str(out),
+            "--plots",
+            str(tmp_path / "plots"),
+        ],
+    )
     assert result.exit_code == 0, result.output
     report = json.loads(out.read_text())
     for name in ("csrt", "kcf"):

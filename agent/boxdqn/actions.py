@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import numpy as np
-
 from skytrack.agent.metrics import rect_iou
 
 ACTIONS = ("left", "right", "up", "down", "left2", "right2", "up2", "down2", "bigger", "smaller", "stop")
@@ -32,10 +31,12 @@ ACTION_TABLE = _action_table()
 
 
 def _moved(box: np.ndarray, dx, dy, f) -> np.ndarray:
-    """The box (x, y, w, h) moved by (dx w, dy h) and scaled by f about its centre; dx, dy, f scalars or arrays."""
+    """The box (x, y, w, h) moved by (dx w, dy h) and scaled by f about its centre; dx, dy, f scalars or
+    arrays."""
     x, y, w, h = box
-    return np.stack(np.broadcast_arrays(x + dx * w + (1 - f) * w / 2, y + dy * h + (1 - f) * h / 2, w * f, h * f),
-                    axis=-1)
+    return np.stack(
+        np.broadcast_arrays(x + dx * w + (1 - f) * w / 2, y + dy * h + (1 - f) * h / 2, w * f, h * f), axis=-1
+    )
 
 
 def apply_actions(box: np.ndarray) -> np.ndarray:

@@ -8,7 +8,6 @@ from dataclasses import dataclass
 
 import cv2
 import numpy as np
-
 from skytrack.agent.boxdqn.colour import COLOUR_BITS, box_mean, colour_index, colour_response
 from skytrack.agent.boxdqn.features import GRID, PATCH, crop, features, square_side
 from skytrack.agent.boxdqn.numeric import vertex
@@ -19,7 +18,9 @@ SCALE_PENALTY = 0.98  # a new size's peak must beat the present size's by this f
 #                       without it, the box of a car turning at a crossing grew over the road
 LAMBDA = 1e-2
 COLOUR_RATE = 0.04
-COLOUR_MERGE = 0.3  # the position: this much of the colour model's response, the rest the filter's (Staple's merge)
+COLOUR_MERGE = (
+    0.3  # the position: this much of the colour model's response, the rest the filter's (Staple's merge)
+)
 SIGMA = 0.1  # label width, fraction of the target's size in cells
 
 
@@ -66,12 +67,16 @@ def psr(r: np.ndarray, i: int, j: int) -> float:
 class FrameCues:
     """What the appearance models say about one frame, in frame coordinates."""
 
-    responses: np.ndarray  # the filter's (len(SIZES), GRID, GRID), shifted: zero displacement at (GRID/2, GRID/2)
+    responses: (
+        np.ndarray
+    )  # the filter's (len(SIZES), GRID, GRID), shifted: zero displacement at (GRID/2, GRID/2)
     centre: tuple[float, float]  # window centre, frame pixels
     sides: tuple[float, float]  # window width and height at SIZES[0], frame pixels
     peak: np.ndarray  # the box (x, y, w, h) at the best size, where filter and colour model merged peak
     psr: float  # of the filter's best response
-    fg_integral: np.ndarray  # integral image of the colour model's target probability over the SIZES[0] window
+    fg_integral: (
+        np.ndarray
+    )  # integral image of the colour model's target probability over the SIZES[0] window
     norm: float  # the best response value (states divide by it)
 
 
@@ -87,7 +92,9 @@ class Appearance:
         self.keep_shape = keep_shape
         self.num: np.ndarray | None = None  # the filter's numerator and denominator (MOSSE), half spectra
         self.den: np.ndarray | None = None
-        self.filter: np.ndarray | None = None  # conj(num) / (den + LAMBDA), shifted: what a window is correlated with
+        self.filter: np.ndarray | None = (
+            None  # conj(num) / (den + LAMBDA), shifted: what a window is correlated with
+        )
         self.fg = np.ones(1 << (3 * COLOUR_BITS), np.float32)
         self.bg = np.ones(1 << (3 * COLOUR_BITS), np.float32)
         self.label: np.ndarray | None = None
@@ -118,7 +125,9 @@ class Appearance:
             self.num = (1 - rate) * self.num + rate * num
             self.den = (1 - rate) * self.den + rate * den
         self.filter = np.conj(self.num) * (_SHIFT / (self.den + LAMBDA))[:, :, None]
-        self._learn_colour(patch, box[2:] * PATCH / np.array(self.window(box)), 1.0 if rate >= 1.0 else COLOUR_RATE)
+        self._learn_colour(
+            patch, box[2:] * PATCH / np.array(self.window(box)), 1.0 if rate >= 1.0 else COLOUR_RATE
+        )
 
     def _learn_colour(self, patch: np.ndarray, size: np.ndarray, rate: float) -> None:
         idx = colour_index(patch)
@@ -126,7 +135,7 @@ class Appearance:
         x0, y0 = int(round(PATCH / 2 - w / 2)), int(round(PATCH / 2 - h / 2))
         x1, y1 = int(round(PATCH / 2 + w / 2)), int(round(PATCH / 2 + h / 2))
         inside = np.zeros((PATCH, PATCH), bool)
-        inside[max(0, y0):max(0, y1), max(0, x0):max(0, x1)] = True
+        inside[max(0, y0) : max(0, y1), max(0, x0) : max(0, x1)] = True
         n = 1 << (3 * COLOUR_BITS)
         fg = np.bincount(idx[inside], minlength=n).astype(np.float32)
         bg = np.bincount(idx[~inside], minlength=n).astype(np.float32)
@@ -136,7 +145,8 @@ class Appearance:
         self.bg = (1 - rate) * self.bg / max(self.bg.sum(), 1e-9) + rate * bg
 
     def cues(self, frame: np.ndarray, box: np.ndarray, sizes: int = len(SIZES)) -> FrameCues:
-        """The filter's responses for the first `sizes` of SIZES around the box, its best peak, the colour map."""
+        """The filter's responses for the first `sizes` of SIZES around the box, its best peak, the
+        colour map."""
         cx, cy = box[0] + box[2] / 2, box[1] + box[3] / 2
         sx, sy = self.window(box)
         resp = np.zeros((len(SIZES), GRID, GRID), np.float32)
@@ -159,11 +169,20 @@ class Appearance:
         integral = cv2.integral(prob[colour_index(colour_patch)].astype(np.float64))
         cue_psr = psr(resp[best_k], *best_ij)
         # the position, as in Staple: the best size's filter response merged with the colour model's
-        fused = (1 - COLOUR_MERGE) * resp[best_k] + COLOUR_MERGE * colour_response(integral, fx, fy, w / sx, h / sy)
+        fused = (1 - COLOUR_MERGE) * resp[best_k] + COLOUR_MERGE * colour_response(
+            integral, fx, fy, w / sx, h / sy
+        )
         i, j = _subpixel(fused, *np.unravel_index(int(fused.argmax()), fused.shape))
         px, py = cx + (j - GRID / 2) * sx * fx / GRID, cy + (i - GRID / 2) * sy * fy / GRID
-        return FrameCues(resp, (cx, cy), (sx, sy), np.array([px - w / 2, py - h / 2, w, h]),
-                         cue_psr, integral, max(best, 1e-6))
+        return FrameCues(
+            resp,
+            (cx, cy),
+            (sx, sy),
+            np.array([px - w / 2, py - h / 2, w, h]),
+            cue_psr,
+            integral,
+            max(best, 1e-6),
+        )
 
 
 def in_patch(cues: FrameCues, boxes: np.ndarray) -> tuple[np.ndarray, ...]:

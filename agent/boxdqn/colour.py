@@ -3,13 +3,14 @@
 from __future__ import annotations
 
 import numpy as np
-
 from skytrack.agent.boxdqn.features import GRID, PATCH
 from skytrack.agent.boxdqn.numeric import corner
 
 COLOUR_BITS = 3  # 8 levels per channel, 512 colours
 
-_CELL_OFFSETS = (np.arange(GRID) - GRID / 2) * (PATCH / GRID)  # each response cell's displacement, patch pixels
+_CELL_OFFSETS = (np.arange(GRID) - GRID / 2) * (
+    PATCH / GRID
+)  # each response cell's displacement, patch pixels
 
 
 def colour_response(integral: np.ndarray, fx: float, fy: float, bw: float, bh: float) -> np.ndarray:

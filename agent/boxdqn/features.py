@@ -22,7 +22,9 @@ def _hann(n: int) -> np.ndarray:
 
 
 HANN = _hann(GRID)
-_SLOTS = 2 * BINS + 2  # per cell: orientations 0 .. 2 pi in BINS / pi steps, and the upper neighbour of the last
+_SLOTS = (
+    2 * BINS + 2
+)  # per cell: orientations 0 .. 2 pi in BINS / pi steps, and the upper neighbour of the last
 
 
 def _cell_index(ph: int, pw: int, cell: int) -> np.ndarray:
@@ -59,8 +61,8 @@ def cell_features(image: np.ndarray, cell: int = CELL) -> np.ndarray:
     slots = np.bincount(slot, mag - upper, n)
     slots[1:] += np.bincount(slot, upper, n)[:-1]
     slots = slots.reshape(gh, gw, _SLOTS)
-    cells = (slots[:, :, :BINS] + slots[:, :, BINS:2 * BINS]).astype(np.float32)
-    cells[:, :, :2] += slots[:, :, 2 * BINS:]  # orientation 2 pi (and its upper neighbour) is 0
+    cells = (slots[:, :, :BINS] + slots[:, :, BINS : 2 * BINS]).astype(np.float32)
+    cells[:, :, :2] += slots[:, :, 2 * BINS :]  # orientation 2 pi (and its upper neighbour) is 0
     cells /= np.sqrt((cells * cells).sum(axis=2, keepdims=True)) + 0.02
     cells *= 0.5
     small = cv2.resize(image, (gw, gh), interpolation=cv2.INTER_AREA).astype(np.float32) * (1 / 255)
@@ -81,8 +83,9 @@ def square_side(box: np.ndarray) -> float:
     return math.sqrt((w + p) * (h + p)) * SEARCH
 
 
-def crop(frame: np.ndarray, cx: float, cy: float, side_x: float, side_y: float,
-         size: int | tuple[int, int] = PATCH) -> np.ndarray:
+def crop(
+    frame: np.ndarray, cx: float, cy: float, side_x: float, side_y: float, size: int | tuple[int, int] = PATCH
+) -> np.ndarray:
     """The window side_x x side_y pixels centred on (cx, cy), resized to size x size (or size = (width,
     height)); edges replicated. A window more than twice the output is first shrunk by an integer factor
     (area filter), its region only."""
@@ -98,9 +101,13 @@ def crop(frame: np.ndarray, cx: float, cy: float, side_x: float, side_y: float,
         y1 = min(h, int(math.ceil(cy + side_y / 2)) + k)
         x1, y1 = x0 + (x1 - x0) // k * k, y0 + (y1 - y0) // k * k
         if x1 > x0 and y1 > y0:
-            frame = cv2.resize(frame[y0:y1, x0:x1], ((x1 - x0) // k, (y1 - y0) // k), interpolation=cv2.INTER_AREA)
+            frame = cv2.resize(
+                frame[y0:y1, x0:x1], ((x1 - x0) // k, (y1 - y0) // k), interpolation=cv2.INTER_AREA
+            )
             ox, oy = x0 + (k - 1) / 2, y0 + (k - 1) / 2  # small pixel i is centred on frame pixel ox + k i
         else:
             k = 1
-    m = np.array([[s_x * k, 0, s_x * (ox - cx) + out_w / 2], [0, s_y * k, s_y * (oy - cy) + out_h / 2]], np.float32)
+    m = np.array(
+        [[s_x * k, 0, s_x * (ox - cx) + out_w / 2], [0, s_y * k, s_y * (oy - cy) + out_h / 2]], np.float32
+    )
     return cv2.warpAffine(frame, m, (out_w, out_h), flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)

@@ -5,7 +5,6 @@ from __future__ import annotations
 from pathlib import Path
 
 import numpy as np
-
 from skytrack.agent import WEIGHTS_DIR
 
 WEIGHTS = WEIGHTS_DIR / "tracker_dqn.npz"
@@ -29,13 +28,12 @@ class NumpyQNet:
         h, c = hc
         z = self.w_ih @ obs + self.w_hh @ h + self.b
         n = self.n
-        i, f = 1 / (1 + np.exp(-z[:n])), 1 / (1 + np.exp(-z[n:2 * n]))
-        g, o = np.tanh(z[2 * n:3 * n]), 1 / (1 + np.exp(-z[3 * n:]))
+        i, f = 1 / (1 + np.exp(-z[:n])), 1 / (1 + np.exp(-z[n : 2 * n]))
+        g, o = np.tanh(z[2 * n : 3 * n]), 1 / (1 + np.exp(-z[3 * n :]))
         c = f * c + i * g
         h = o * np.tanh(c)
         q = self.w2 @ np.maximum(self.w1 @ h + self.b1, 0) + self.b2
         return q, (h, c)
-
 
     def hidden(self, obs: np.ndarray) -> np.ndarray:
         """LSTM outputs (T, n) for one sequence of observations (T, S), from the initial state."""

@@ -29,7 +29,6 @@ import math
 from pathlib import Path
 
 import numpy as np
-
 from skytrack.agent import WEIGHTS_DIR
 from skytrack.agent.boxdqn.features import crop
 from skytrack.agent.metrics import rect_iou
@@ -57,8 +56,10 @@ def encode(box: np.ndarray, target: np.ndarray) -> np.ndarray:
     """`target` in units of `box`: centre offset (dx / w, dy / h), log(tw / w), log(th / h)."""
     x, y, w, h = box
     tx, ty, tw, th = target
-    return np.array([(tx + tw / 2 - x - w / 2) / w, (ty + th / 2 - y - h / 2) / h, math.log(tw / w),
-                     math.log(th / h)], np.float32)
+    return np.array(
+        [(tx + tw / 2 - x - w / 2) / w, (ty + th / 2 - y - h / 2) / h, math.log(tw / w), math.log(th / h)],
+        np.float32,
+    )
 
 
 def decode(box: np.ndarray, code: np.ndarray) -> np.ndarray:
@@ -80,8 +81,14 @@ def perturb(box: np.ndarray, rng: np.random.Generator) -> np.ndarray:
     return np.array([cx - bw / 2, cy - bh / 2, bw, bh])
 
 
-def refine(net: "NumpyRefiner", frame: np.ndarray, box: np.ndarray, code0: np.ndarray, shift: float = math.inf,
-           size: float = math.inf) -> np.ndarray:
+def refine(
+    net: NumpyRefiner,
+    frame: np.ndarray,
+    box: np.ndarray,
+    code0: np.ndarray,
+    shift: float = math.inf,
+    size: float = math.inf,
+) -> np.ndarray:
     """The box as the refiner reads it, in the sequence's annotation style: its answer less `code0`, its
     answer on the first frame's box; the centre moved by at most `shift` of the box's width and height, each
     of them scaled by at most exp(`size`)."""
@@ -89,7 +96,7 @@ def refine(net: "NumpyRefiner", frame: np.ndarray, box: np.ndarray, code0: np.nd
     return decode(box, np.concatenate([np.clip(code[:2], -shift, shift), np.clip(code[2:], -size, size)]))
 
 
-def check(net: "NumpyRefiner", frame: np.ndarray, box: np.ndarray) -> tuple[float, np.ndarray]:
+def check(net: NumpyRefiner, frame: np.ndarray, box: np.ndarray) -> tuple[float, np.ndarray]:
     """How well the refiner reads this target: the mean IoU with `box` of CHECK_STARTS boxes around it (the
     same ones on every call) after one refinement; and its answer on `box` itself (refine's `code0`)."""
     code0 = net(crop_for(frame, box))
@@ -107,8 +114,13 @@ def build_network():
         layers += [nn.Conv2d(cin, cout, 3, 2, 1, bias=False), nn.BatchNorm2d(cout), nn.ReLU(inplace=True)]
         cin = cout
     side = INPUT // 2 ** len(CHANNELS)
-    return nn.Sequential(*layers, nn.Flatten(), nn.Linear(cin * side * side, HIDDEN), nn.ReLU(inplace=True),
-                         nn.Linear(HIDDEN, 4))
+    return nn.Sequential(
+        *layers,
+        nn.Flatten(),
+        nn.Linear(cin * side * side, HIDDEN),
+        nn.ReLU(inplace=True),
+        nn.Linear(HIDDEN, 4),
+    )
 
 
 def to_tensor(crops):
@@ -117,8 +129,10 @@ def to_tensor(crops):
 
 
 def export(net) -> dict[str, np.ndarray]:
-    """The network's weights for NumpyRefiner: each convolution with its batch norm folded in, as (9 Cin, Cout)
-    matrices over (ky, kx, cin) patches; the dense layers transposed, the first reordered to (y, x, c) inputs."""
+    """The network's weights for NumpyRefiner: each convolution with its batch norm folded in, as (9 Cin,
+    Cout)
+    matrices over (ky, kx, cin) patches; the dense layers transposed, the first reordered to (y, x, c)
+    inputs."""
     import torch.nn as nn
 
     out, k = {}, 0
@@ -129,14 +143,28 @@ def export(net) -> dict[str, np.ndarray]:
             scale = (bn.weight / (bn.running_var + bn.eps).sqrt()).detach().numpy()
             w = m.weight.detach().numpy() * scale[:, None, None, None]  # (cout, cin, ky, kx)
             out[f"conv{k}.w"] = w.transpose(2, 3, 1, 0).reshape(-1, w.shape[0]).astype(np.float32)
-            out[f"conv{k}.b"] = (bn.bias.detach().numpy() - bn.running_mean.detach().numpy() * scale).astype(np.float32)
+            out[f"conv{k}.b"] = (bn.bias.detach().numpy() - bn.running_mean.detach().numpy() * scale).astype(
+                np.float32
+            )
             k += 1
     dense = [m for m in mods if isinstance(m, nn.Linear)]
     side, c = INPUT // 2 ** len(CHANNELS), CHANNELS[-1]
-    w1 = dense[0].weight.detach().numpy().reshape(-1, c, side, side).transpose(0, 2, 3, 1).reshape(-1, c * side * side)
-    out["fc1.w"], out["fc1.b"] = w1.T.astype(np.float32).copy(), dense[0].bias.detach().numpy().astype(np.float32)
-    out["fc2.w"], out["fc2.b"] = dense[1].weight.detach().numpy().T.astype(np.float32).copy(), \
-        dense[1].bias.detach().numpy().astype(np.float32)
+    w1 = (
+        dense[0]
+        .weight.detach()
+        .numpy()
+        .reshape(-1, c, side, side)
+        .transpose(0, 2, 3, 1)
+        .reshape(-1, c * side * side)
+    )
+    out["fc1.w"], out["fc1.b"] = (
+        w1.T.astype(np.float32).copy(),
+        dense[0].bias.detach().numpy().astype(np.float32),
+    )
+    out["fc2.w"], out["fc2.b"] = (
+        dense[1].weight.detach().numpy().T.astype(np.float32).copy(),
+        dense[1].bias.detach().numpy().astype(np.float32),
+    )
     return out
 
 
@@ -153,7 +181,9 @@ class NumpyRefiner:
         for w, b in self.convs:
             h, wd = x.shape[0] // 2, x.shape[1] // 2
             p = np.pad(x, ((1, 1), (1, 1), (0, 0)))
-            cols = np.concatenate([p[ky:ky + 2 * h:2, kx:kx + 2 * wd:2] for ky in range(3) for kx in range(3)], axis=2)
+            cols = np.concatenate(
+                [p[ky : ky + 2 * h : 2, kx : kx + 2 * wd : 2] for ky in range(3) for kx in range(3)], axis=2
+            )
             x = np.maximum(cols.reshape(h * wd, -1) @ w + b, 0).reshape(h, wd, -1)
         z = np.maximum(x.ravel() @ self.fc1[0] + self.fc1[1], 0)
         return z @ self.fc2[0] + self.fc2[1]

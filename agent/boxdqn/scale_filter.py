@@ -6,7 +6,6 @@ import math
 
 import cv2
 import numpy as np
-
 from skytrack.agent.boxdqn.features import CELL, cell_features, crop
 from skytrack.agent.boxdqn.numeric import vertex
 
@@ -29,12 +28,13 @@ class ScaleModel:
         self.size = (max(2, round(box[2] * k / CELL)) * CELL, max(2, round(box[3] * k / CELL)) * CELL)
         n = SCALE_STEPS
         d = np.arange(n) - n // 2
-        self.factors = SCALE_STEP ** d
-        self.label = np.conj(np.fft.fft(np.exp(-0.5 * d * d / SCALE_SIGMA ** 2)))[:, None]
+        self.factors = SCALE_STEP**d
+        self.label = np.conj(np.fft.fft(np.exp(-0.5 * d * d / SCALE_SIGMA**2)))[:, None]
         self.window = np.hanning(n + 2)[1:-1, None].astype(np.float32)
         self.num: np.ndarray | None = None
         self.den: np.ndarray | None = None
-        # every sample is read from one crop of the box grown by the largest factor (base_size pixels), through
+        # every sample is read from one crop of the box grown by the largest factor (base_size pixels),
+        # through
         # one map: the samples stacked, width axis then height axis, each tw x th
         tw, th = self.size
         self.top = top = self.factors[-1]
@@ -58,7 +58,7 @@ class ScaleModel:
         """Learn the target's samples around the box (DSST samples again at the box it settled on: learning
         the detection's samples, shifted by the factors found, lost AUC on the benchmark sequences)."""
         f = self._samples(frame, box)
-        num, den = self.label * f, (f.real ** 2 + f.imag ** 2).sum(axis=2)
+        num, den = self.label * f, (f.real**2 + f.imag**2).sum(axis=2)
         if self.num is None or rate >= 1.0:
             self.num, self.den = num, den
         else:

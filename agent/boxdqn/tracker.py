@@ -5,7 +5,6 @@ from __future__ import annotations
 import math
 
 import numpy as np
-
 from skytrack.agent.boxdqn import refiner
 from skytrack.agent.boxdqn.actions import HISTORY, MAX_STEPS, STOP, apply_action
 from skytrack.agent.boxdqn.adaptation import adapt
@@ -29,8 +28,16 @@ class DqnTracker(Tracker):
     mode "dqn": the Q-network's greedy actions; "peak": no Q-network, where the merged cues peak at the
     filter's best scale (the ablation); "policy": actions from a callable (training)."""
 
-    def __init__(self, weights: dict[str, np.ndarray] | None = None, mode: str = "dqn", policy=None,
-                 name: str | None = None, adapt: bool = False, scale: bool = False, refine: bool = False) -> None:
+    def __init__(
+        self,
+        weights: dict[str, np.ndarray] | None = None,
+        mode: str = "dqn",
+        policy=None,
+        name: str | None = None,
+        adapt: bool = False,
+        scale: bool = False,
+        refine: bool = False,
+    ) -> None:
         if mode == "dqn":
             self.weights = weights if weights is not None else load_weights()
         self.adapt, self.scale_filter = adapt, scale
@@ -44,9 +51,13 @@ class DqnTracker(Tracker):
     def init(self, frame: np.ndarray, box: Box) -> None:
         self.box = np.array(box, float)
         if self.box.shape != (4,) or not np.isfinite(self.box).all() or (self.box[2:] <= 0).any():
-            raise ValueError(f"{self.name}: the first box must be 4 finite numbers x, y, w, h with w, h > 0, got {box}")
+            raise ValueError(
+                f"{self.name}: the first box must be 4 finite numbers x, y, w, h with w, h > 0, got {box}"
+            )
         self.box[2:] = np.maximum(self.box[2:], 2.0)
-        self.refining = False  # whether the refiner reads the box reported in this sequence (its first-frame check)
+        self.refining = (
+            False  # whether the refiner reads the box reported in this sequence (its first-frame check)
+        )
         if self.refiner is not None:
             self.refiner_check, self.code0 = refiner.check(self.refiner, frame, self.box)
             self.refining = self.refiner_check >= self.refiner.check_iou
@@ -69,7 +80,8 @@ class DqnTracker(Tracker):
         self.frame_shape = frame.shape[:2]
 
     def update(self, frame: np.ndarray, on_step=None, on_cues=None) -> tuple[Box, float]:
-        """The next box and a confidence in [0, 1] (0: lost). Training hooks: `on_cues(cues, prev_box, history)`
+        """The next box and a confidence in [0, 1] (0: lost). Training hooks: `on_cues(cues, prev_box,
+        history)`
         once the frame's cues are computed, `on_step(state, box, action)` at every action."""
         prev = self.box
         if self.lost:
@@ -108,9 +120,12 @@ class DqnTracker(Tracker):
         box = out = self._bounded(box)
         if self.refining:
             # the box reported: the refiner's reading of the target's edges around the tracker's own box, from
-            # which the tracker goes on (fed back, the refiner shrank the box onto a car's visible part under a
+            # which the tracker goes on (fed back, the refiner shrank the box onto a car's visible part under
+            # a
             # tree crown, and re-detection then searched for a car that small)
-            out = self._bounded(refiner.refine(self.refiner, frame, box, self.code0, REFINE_SHIFT, REFINE_SIZE))
+            out = self._bounded(
+                refiner.refine(self.refiner, frame, box, self.code0, REFINE_SHIFT, REFINE_SIZE)
+            )
         peak = cues.norm / self.mean_peak if self.mean_peak else 1.0
         self.lost = cues.psr < LOST_PSR or peak < LOST_PEAK
         self.lost_frames = 0

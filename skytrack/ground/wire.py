@@ -4,10 +4,12 @@ Key expressions are versioned (`skytrack/v1/...`). Payloads:
 
 | key | payload | attachment |
 |---|---|---|
-| `skytrack/v1/<vehicle>/camera/<cam>/image` | raw pixels, row-major, `encoding` says the layout | `FrameHeader` (92 bytes) |
+| `skytrack/v1/<vehicle>/camera/<cam>/image` | raw pixels, row-major, `encoding` says the layout |
+`FrameHeader` (92 bytes) |
 | `skytrack/v1/<vehicle>/camera/<cam>/image/jpeg` | the same frame as JPEG, for viewers | `FrameHeader` |
 | `skytrack/v1/<vehicle>/camera/<cam>/info` | JSON `CameraInfo`, once a second | - |
-| `skytrack/v1/<vehicle>/truth/targets` | JSON `{"seq", "time_us", "targets": [...]}` per frame (simulation only) | - |
+| `skytrack/v1/<vehicle>/truth/targets` | JSON `{"seq", "time_us", "targets": [...]}` per frame (simulation
+only) | - |
 | `skytrack/v1/<vehicle>/agent/track` | JSON `{"seq", "time_us", "box", "confidence", "action"}` | - |
 
 `FrameHeader` is little-endian: magic `b"STKF"`, version u16, encoding u16,
@@ -86,12 +88,26 @@ class FrameHeader:
 
     def pack(self) -> bytes:
         return _HEADER.pack(
-            MAGIC, VERSION, int(self.encoding), self.seq, self.time_us, self.publish_ns, self.width, self.height,
-            self.fx, self.fy, self.cx, self.cy, *self.position, *self.attitude, self.gimbal_pitch, self.gimbal_yaw,
+            MAGIC,
+            VERSION,
+            int(self.encoding),
+            self.seq,
+            self.time_us,
+            self.publish_ns,
+            self.width,
+            self.height,
+            self.fx,
+            self.fy,
+            self.cx,
+            self.cy,
+            *self.position,
+            *self.attitude,
+            self.gimbal_pitch,
+            self.gimbal_yaw,
         )
 
     @classmethod
-    def unpack(cls, data: bytes) -> "FrameHeader":
+    def unpack(cls, data: bytes) -> FrameHeader:
         if len(data) != HEADER_SIZE:
             raise WireError(f"frame header is {len(data)} bytes, expected {HEADER_SIZE}")
         f = _HEADER.unpack(data)
@@ -103,7 +119,9 @@ class FrameHeader:
             encoding = Encoding(f[2])
         except ValueError:
             raise WireError(f"unknown frame encoding {f[2]}") from None
-        return cls(f[3], f[4], f[5], f[6], f[7], encoding, *f[8:12], tuple(f[12:15]), tuple(f[15:19]), f[19], f[20])
+        return cls(
+            f[3], f[4], f[5], f[6], f[7], encoding, *f[8:12], tuple(f[12:15]), tuple(f[15:19]), f[19], f[20]
+        )
 
     def payload_size(self) -> int | None:
         c = self.encoding.channels
@@ -134,7 +152,10 @@ def decode_frame(payload: bytes, attachment: bytes):
     if expected is None:
         raise WireError("decode_frame reads raw frames; use the JPEG key's bytes with cv2.imdecode")
     if len(payload) != expected:
-        raise WireError(f"frame {header.seq}: {len(payload)} bytes, expected {expected} for {header.width}x{header.height} {header.encoding.name}")
+        raise WireError(
+            f"frame {header.seq}: {len(payload)} bytes, expected {expected} for "
+            f"{header.width}x{header.height} {header.encoding.name}"
+        )
     c = header.encoding.channels
     shape = (header.height, header.width, c) if c > 1 else (header.height, header.width)
     return header, np.frombuffer(payload, np.uint8).reshape(shape)

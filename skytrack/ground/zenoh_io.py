@@ -17,8 +17,12 @@ class ZenohConfig(BaseModel):
     model_config = ConfigDict(extra="forbid")
 
     mode: str = Field("peer", description="Zenoh mode: peer, client or router.")
-    connect: list[str] = Field(default_factory=list, description="Endpoints to connect to, e.g. tcp/127.0.0.1:7447.")
-    listen: list[str] = Field(default_factory=list, description="Endpoints to listen on, e.g. tcp/0.0.0.0:7447.")
+    connect: list[str] = Field(
+        default_factory=list, description="Endpoints to connect to, e.g. tcp/127.0.0.1:7447."
+    )
+    listen: list[str] = Field(
+        default_factory=list, description="Endpoints to listen on, e.g. tcp/0.0.0.0:7447."
+    )
     multicast_scouting: bool = Field(
         False,
         description="Find peers by UDP multicast on the local network. Off by default: processes on one "

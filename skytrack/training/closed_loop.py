@@ -1,4 +1,5 @@
-"""Closed-loop evaluation: fly a policy against scenarios and seeds, and measure how well it keeps the target in view.
+"""Closed-loop evaluation: fly a policy against scenarios and seeds, and measure how well it keeps the target
+in view.
 
 Per scenario and seed: fraction of time the target is in view, mean normalised
 centre error, mean box-size error against the desired box, time to first
@@ -66,11 +67,19 @@ def _errors(box, env: TrackingEnv) -> tuple[float, float]:
 def oracle_setpoint(env: TrackingEnv) -> OffboardSetpoint:
     """Follow-Me: hold the standoff behind the true target, facing it (privileged: simulation only)."""
     north, east, bearing = env.standoff()
-    return OffboardSetpoint(OffboardFrame.LOCAL_NED, position=(north, east, -env.config.altitude_m), yaw=bearing)
+    return OffboardSetpoint(
+        OffboardFrame.LOCAL_NED, position=(north, east, -env.config.altitude_m), yaw=bearing
+    )
 
 
-def run_episode(policy: str, scenario: str, seed: int, duration_s: float = 60.0, tracker: str = "dqn",
-                weights: Path = FLIGHT_WEIGHTS) -> RunTrace:
+def run_episode(
+    policy: str,
+    scenario: str,
+    seed: int,
+    duration_s: float = 60.0,
+    tracker: str = "dqn",
+    weights: Path = FLIGHT_WEIGHTS,
+) -> RunTrace:
     if policy not in POLICIES:
         raise ValueError(f"unknown policy {policy!r}; known: {', '.join(POLICIES)}")
     env = TrackingEnv(EnvConfig(scenario=scenario, tracker=tracker, episode_s=duration_s))
@@ -79,8 +88,9 @@ def run_episode(policy: str, scenario: str, seed: int, duration_s: float = 60.0,
         env.reset(seed=seed)
         flyer = None
         if policy != ORACLE:
-            flyer = policies.POLICIES[policy].build(env.width, env.height, env.config.altitude_m, seed=seed,
-                                                    weights=weights)
+            flyer = policies.POLICIES[policy].build(
+                env.width, env.height, env.config.altitude_m, seed=seed, weights=weights
+            )
         while True:
             if flyer is None:
                 command = oracle_setpoint(env)
@@ -120,7 +130,14 @@ def summarise(traces: list[RunTrace]) -> dict:
     per_scenario = {}
     for sc in sorted({t.scenario for t in traces}):
         sub = [t.metrics() for t in traces if t.scenario == sc]
-        per_scenario[sc] = {k: (float(np.mean([r[k] for r in sub if r[k] is not None])) if any(r[k] is not None for r in sub) else None) for k in keys}
+        per_scenario[sc] = {
+            k: (
+                float(np.mean([r[k] for r in sub if r[k] is not None]))
+                if any(r[k] is not None for r in sub)
+                else None
+            )
+            for k in keys
+        }
     return {"overall": overall, "per_scenario": per_scenario, "runs": runs}
 
 

@@ -20,13 +20,31 @@ from pathlib import Path
 
 import numpy as np
 
-from skytrack.agent.detector import CLASSES, INPUT_H, INPUT_W, STRIDE, WEIGHTS, Detection, build_network, decode, to_input
+from skytrack.agent.detector import (
+    CLASSES,
+    INPUT_H,
+    INPUT_W,
+    STRIDE,
+    WEIGHTS,
+    Detection,
+    build_network,
+    decode,
+    to_input,
+)
 from skytrack.agent.metrics import rect_iou
 from skytrack.sim.camera import CameraPose, Renderer, camera_rotation
 from skytrack.sim.scenario import Behaviour, TargetKind, TargetSpec, builtin_names, load_scenario
 from skytrack.sim.world import World, city_for
 
-PALETTE = [(200, 30, 30), (230, 230, 230), (25, 25, 25), (30, 60, 190), (160, 160, 165), (220, 190, 40), (40, 120, 60)]
+PALETTE = [
+    (200, 30, 30),
+    (230, 230, 230),
+    (25, 25, 25),
+    (30, 60, 190),
+    (160, 160, 165),
+    (220, 190, 40),
+    (40, 120, 60),
+]
 LABEL_VISIBLE = 0.3
 GRID_W, GRID_H = INPUT_W // STRIDE, INPUT_H // STRIDE
 
@@ -50,23 +68,45 @@ class SceneMaker:
         self._left = 0
 
     def crowded_scenario(self, name: str):
-        """The built-in scenario `name` with its city crowded: 14 driving cars, 14 pedestrians, the parked cars as targets."""
+        """The built-in scenario `name` with its city crowded: 14 driving cars, 14 pedestrians, the
+        parked cars as targets."""
         base = load_scenario(name)
         parked = city_for(base.world, base.seed).parked
         world_spec = base.world.model_copy(update={"parked_cars": 0})
         rng = self.rng
         half = base.world.size_m / 2 - 20
-        targets = [TargetSpec(id=f"car-{i}", kind=TargetKind.CAR, behaviour=Behaviour.ROAD,
-                              colour=PALETTE[rng.integers(len(PALETTE))], speed_mps=float(rng.uniform(3, 12)),
-                              start=(float(rng.uniform(-half, half)), float(rng.uniform(-half, half))))
-                   for i in range(14)]
-        targets += [TargetSpec(id=f"ped-{i}", kind=TargetKind.PEDESTRIAN, behaviour=Behaviour.WALK,
-                               colour=tuple(int(v) for v in rng.integers(20, 235, 3)), speed_mps=float(rng.uniform(0.6, 1.8)),
-                               start=(float(rng.uniform(-half, half)), float(rng.uniform(-half, half))))
-                    for i in range(14)]
-        targets += [TargetSpec(id=f"parked-{i}", kind=TargetKind.CAR, behaviour=Behaviour.STATIC,
-                               colour=PALETTE[rng.integers(len(PALETTE))], start=(b.north, b.east))
-                    for i, b in enumerate(parked)]
+        targets = [
+            TargetSpec(
+                id=f"car-{i}",
+                kind=TargetKind.CAR,
+                behaviour=Behaviour.ROAD,
+                colour=PALETTE[rng.integers(len(PALETTE))],
+                speed_mps=float(rng.uniform(3, 12)),
+                start=(float(rng.uniform(-half, half)), float(rng.uniform(-half, half))),
+            )
+            for i in range(14)
+        ]
+        targets += [
+            TargetSpec(
+                id=f"ped-{i}",
+                kind=TargetKind.PEDESTRIAN,
+                behaviour=Behaviour.WALK,
+                colour=tuple(int(v) for v in rng.integers(20, 235, 3)),
+                speed_mps=float(rng.uniform(0.6, 1.8)),
+                start=(float(rng.uniform(-half, half)), float(rng.uniform(-half, half))),
+            )
+            for i in range(14)
+        ]
+        targets += [
+            TargetSpec(
+                id=f"parked-{i}",
+                kind=TargetKind.CAR,
+                behaviour=Behaviour.STATIC,
+                colour=PALETTE[rng.integers(len(PALETTE))],
+                start=(b.north, b.east),
+            )
+            for i, b in enumerate(parked)
+        ]
         return base.model_copy(update={"world": world_spec, "targets": targets, "primary_target": "car-0"})
 
     def scene(self) -> Scene:
@@ -77,7 +117,9 @@ class SceneMaker:
             self._world = World(scenario, episode_seed=int(rng.integers(1 << 30)))
             self._scenario_name, self._left = name, 24
             if name not in self._renderers:
-                self._renderers[name] = Renderer(self._world.city, scenario.lighting, scenario.camera, scenario.seed)
+                self._renderers[name] = Renderer(
+                    self._world.city, scenario.lighting, scenario.camera, scenario.seed
+                )
         world = self._world
         self._left -= 1
         for _ in range(int(rng.integers(5, 50))):
@@ -176,9 +218,14 @@ def evaluate(detect, scenes: list[Scene], operating: float = 0.35) -> dict:
             mpre = np.maximum.accumulate(mpre[::-1])[::-1]
             ap = float(np.sum((mrec[1:] - mrec[:-1]) * mpre[1:]))
         at = sum(score >= operating for score, _ in scored)  # sorted: the first `at` pass the threshold
-        report[kind] = {"ap50": ap, "recall": float(recall[at - 1]) if at else 0.0,
-                        "precision": float(precision[at - 1]) if at else 0.0, "objects": n_true,
-                        "detections": at, "operating_threshold": operating}
+        report[kind] = {
+            "ap50": ap,
+            "recall": float(recall[at - 1]) if at else 0.0,
+            "precision": float(precision[at - 1]) if at else 0.0,
+            "objects": n_true,
+            "detections": at,
+            "operating_threshold": operating,
+        }
     return report
 
 
@@ -188,8 +235,17 @@ def held_out_scenes(n: int = 200, seed: int = 0) -> list[Scene]:
     return [maker.scene() for _ in range(n)]
 
 
-def train(images: int = 2000, epochs: int = 14, eval_images: int = 200, seed: int = 0, out: Path = WEIGHTS,
-          batch: int = 16, lr: float = 2e-3, threads: int = 2, progress=print) -> dict:
+def train(
+    images: int = 2000,
+    epochs: int = 14,
+    eval_images: int = 200,
+    seed: int = 0,
+    out: Path = WEIGHTS,
+    batch: int = 16,
+    lr: float = 2e-3,
+    threads: int = 2,
+    progress=print,
+) -> dict:
     import torch
 
     torch.manual_seed(seed)
@@ -198,8 +254,10 @@ def train(images: int = 2000, epochs: int = 14, eval_images: int = 200, seed: in
     maker = SceneMaker(seed)
     scenes = [maker.scene() for _ in range(images)]
     held_out = held_out_scenes(eval_images, seed)
-    progress(f"rendered {images} training and {eval_images} held-out scenes in {time.monotonic() - t0:.0f} s "
-             f"({sum(len(s.boxes) for s in scenes)} labelled objects)")
+    progress(
+        f"rendered {images} training and {eval_images} held-out scenes in {time.monotonic() - t0:.0f} s "
+        f"({sum(len(s.boxes) for s in scenes)} labelled objects)"
+    )
     inputs = np.stack([to_input(s.image) for s in scenes])
     flipped = inputs[:, :, :, ::-1].copy()
     plain_t = [targets_for(s, False) for s in scenes]
@@ -215,7 +273,7 @@ def train(images: int = 2000, epochs: int = 14, eval_images: int = 200, seed: in
         order = rng.permutation(images)
         total = 0.0
         for b in range(0, images, batch):
-            idx = order[b:b + batch]
+            idx = order[b : b + batch]
             flip = rng.random(len(idx)) < 0.5
             x = np.where(flip[:, None, None, None], flipped[idx], inputs[idx])
             x = x * rng.uniform(0.75, 1.25, (len(idx), 1, 1, 1)).astype(np.float32)  # exposure
@@ -237,11 +295,24 @@ def train(images: int = 2000, epochs: int = 14, eval_images: int = 200, seed: in
     def detect(frame) -> list[Detection]:
         with torch.no_grad():
             heat, size, offset = net(torch.from_numpy(to_input(frame))[None])
-        return decode(torch.sigmoid(heat)[0].numpy(), size[0].numpy(), offset[0].numpy(),
-                      frame.shape[1] / INPUT_W, frame.shape[0] / INPUT_H, threshold=0.05)
+        return decode(
+            torch.sigmoid(heat)[0].numpy(),
+            size[0].numpy(),
+            offset[0].numpy(),
+            frame.shape[1] / INPUT_W,
+            frame.shape[0] / INPUT_H,
+            threshold=0.05,
+        )
 
-    report = {"held_out": evaluate(detect, held_out, operating=0.35), "loss": history, "images": images, "epochs": epochs,
-              "seed": seed, "seconds": time.monotonic() - t0, "weights": str(out),
-              "parameters": sum(p.numel() for p in net.parameters())}
+    report = {
+        "held_out": evaluate(detect, held_out, operating=0.35),
+        "loss": history,
+        "images": images,
+        "epochs": epochs,
+        "seed": seed,
+        "seconds": time.monotonic() - t0,
+        "weights": str(out),
+        "parameters": sum(p.numel() for p in net.parameters()),
+    }
     out.with_suffix(".json").write_text(json.dumps(report, indent=1))
     return report

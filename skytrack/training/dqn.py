@@ -59,9 +59,11 @@ class Args:
     episode_s: float = 60.0
     """episode time limit, seconds of sim time"""
     image_scale: float = 0.5
-    """render and track at this fraction of the camera's 640x480 (observations are normalised, so the policy flies at any size)"""
+    """render and track at this fraction of the camera's 640x480 (observations are normalised, so the policy
+    flies at any size)"""
     setup: str = "hot"
-    """how each reset reaches its set-up point: "hot" starts there in the air, "fly" takes off and flies there (env.SETUPS)"""
+    """how each reset reaches its set-up point: "hot" starts there in the air, "fly" takes off and flies there
+    (env.SETUPS)"""
     seed: int = 1
     """seeds Python, NumPy, torch and the worlds"""
     total_timesteps: int = 200_000
@@ -69,7 +71,8 @@ class Args:
     num_envs: int = 2
     """environments stepped in parallel (one actor process each when more than one)"""
     actor_steps: int = 128
-    """steps each actor flies per round with the weights it got at the round's start (the learner learns meanwhile)"""
+    """steps each actor flies per round with the weights it got at the round's start (the learner learns
+    meanwhile)"""
     learning_rate: float = 5e-4
     """Adam learning rate"""
     buffer_size: int = 100_000
@@ -95,11 +98,13 @@ class Args:
     double_dqn: bool = False
     """use Double DQN targets"""
     expert: str | None = None
-    """"pid": the PID visual servo demonstrates (it sees what the agent sees); DQfD's large-margin loss keeps its action ahead"""
+    """"pid": the PID visual servo demonstrates (it sees what the agent sees); DQfD's large-margin loss keeps
+    its action ahead"""
     expert_margin_weight: float = 1.0
     """weight of that margin loss against the TD loss"""
     expert_steps: int = 0
-    """for this many first steps the expert flies (its actions, with epsilon's random ones): DQfD's demonstrations"""
+    """for this many first steps the expert flies (its actions, with epsilon's random ones): DQfD's
+    demonstrations"""
     checkpoint_every: int = 20_000
     """environment steps between checkpoints"""
     resume: Path | None = None
@@ -132,12 +137,19 @@ def env_config(args: Args):
     """The environment every actor flies: all of args' scenarios, each episode drawing one."""
     from skytrack.training.env import EnvConfig
 
-    return EnvConfig(scenario=tuple(args.scenarios), tracker=args.tracker, episode_s=args.episode_s,
-                     image_scale=args.image_scale, expert=args.expert, setup=args.setup)
+    return EnvConfig(
+        scenario=tuple(args.scenarios),
+        tracker=args.tracker,
+        episode_s=args.episode_s,
+        image_scale=args.image_scale,
+        expert=args.expert,
+        setup=args.setup,
+    )
 
 
 class Actor:
-    """One environment and a copy of the Q-network: flies rounds of epsilon-greedy steps with the weights it was
+    """One environment and a copy of the Q-network: flies rounds of epsilon-greedy steps with the weights
+    it was
     given at the round's start (Ape-X's actors), so that environments never wait for each other or the learner
     within a round. Its exploration draws from its own generator, so a run is the same whatever the timing."""
 
@@ -153,16 +165,27 @@ class Actor:
         self.label = int(info.get("expert_action", -1))  # the demonstrator's action for self.obs
         self.state = self.q.initial_state(1)
 
-    def fly(self, weights: dict[str, np.ndarray], first_step: int, steps: int, n_envs: int) -> dict[str, np.ndarray]:
-        """`steps` steps of this environment; its k-th is global step first_step + k * n_envs (epsilon's clock)."""
+    def fly(
+        self, weights: dict[str, np.ndarray], first_step: int, steps: int, n_envs: int
+    ) -> dict[str, np.ndarray]:
+        """`steps` steps of this environment; its k-th is global step first_step + k * n_envs
+        (epsilon's clock)."""
         a = self.args
         self.q.load_state_dict({k: torch.from_numpy(v) for k, v in weights.items()})
         size = ObservationBuilder.SIZE
-        out = {"obs": np.empty((steps, size), np.float32), "next_obs": np.empty((steps, size), np.float32),
-               "actions": np.empty(steps, np.int64), "rewards": np.empty(steps), "ended": np.empty(steps, bool),
-               "terminated": np.empty(steps, bool), "labels": np.empty(steps, np.int64),
-               "explore": np.empty(steps, bool), "demonstrating": np.empty(steps, bool), "max_q": np.empty(steps),
-               "epsilon": np.empty(steps)}
+        out = {
+            "obs": np.empty((steps, size), np.float32),
+            "next_obs": np.empty((steps, size), np.float32),
+            "actions": np.empty(steps, np.int64),
+            "rewards": np.empty(steps),
+            "ended": np.empty(steps, bool),
+            "terminated": np.empty(steps, bool),
+            "labels": np.empty(steps, np.int64),
+            "explore": np.empty(steps, bool),
+            "demonstrating": np.empty(steps, bool),
+            "max_q": np.empty(steps),
+            "epsilon": np.empty(steps),
+        }
         duration = int(a.exploration_fraction * a.total_timesteps)
         for k in range(steps):
             step = first_step + k * n_envs
@@ -175,10 +198,19 @@ class Actor:
             action = random_action if explore else (self.label if demonstrating else int(qv[0].argmax()))
             next_obs, reward, terminated, truncated, info = self.env.step(action)
             ended = terminated or truncated
-            for key, value in (("obs", self.obs), ("next_obs", next_obs), ("actions", action), ("rewards", reward),
-                               ("ended", ended), ("terminated", terminated), ("labels", self.label),
-                               ("explore", explore), ("demonstrating", demonstrating),
-                               ("max_q", float(qv[0].max())), ("epsilon", epsilon)):
+            for key, value in (
+                ("obs", self.obs),
+                ("next_obs", next_obs),
+                ("actions", action),
+                ("rewards", reward),
+                ("ended", ended),
+                ("terminated", terminated),
+                ("labels", self.label),
+                ("explore", explore),
+                ("demonstrating", demonstrating),
+                ("max_q", float(qv[0].max())),
+                ("epsilon", epsilon),
+            ):
                 out[key][k] = value
             if ended:
                 next_obs, info = self.env.reset()
@@ -191,7 +223,8 @@ class Actor:
 
 
 def _actor_process(conn, args: Args, index: int, first_step: int) -> None:
-    """An actor in its own process: answers each (weights, first_step, steps, n_envs) with a round, None ends it."""
+    """An actor in its own process: answers each (weights, first_step, steps, n_envs) with a round, None
+    ends it."""
     import traceback
 
     try:
@@ -242,7 +275,9 @@ class _ActorProcess:
         try:
             kind, payload = self.conn.recv()
         except EOFError:
-            raise RuntimeError(f"actor process {self.process.pid} died (exit code {self.process.exitcode})") from None
+            raise RuntimeError(
+                f"actor process {self.process.pid} died (exit code {self.process.exitcode})"
+            ) from None
         if kind == "error":
             raise RuntimeError(f"actor process failed:\n{payload}")
         return payload
@@ -280,7 +315,8 @@ class History:
 
 
 def td_loss(q: RecurrentQNetwork, target: RecurrentQNetwork, batch: dict, gamma: float, double: bool):
-    """Masked Huber TD loss over the batch's sequences; returns (loss, Q of the actions taken, all online Q values
+    """Masked Huber TD loss over the batch's sequences; returns (loss, Q of the actions taken, all online
+    Q values
     with their graph, so that margin_loss can reuse them)."""
     obs = torch.from_numpy(batch["obs"])
     next_obs = torch.from_numpy(batch["next_obs"])
@@ -329,7 +365,11 @@ def plot_history(h: History, folder: Path) -> list[Path]:
     out = []
     panels = [
         ("figure6_lr_loss.png", ("learning rate", h.lr), ("TD loss", h.loss)),
-        ("figure7_q_values.png", ("mean Q (held-out states)", h.mean_q), ("max Q (held-out states)", h.max_q)),
+        (
+            "figure7_q_values.png",
+            ("mean Q (held-out states)", h.mean_q),
+            ("max Q (held-out states)", h.max_q),
+        ),
         ("figure8_epsilon_memory.png", ("epsilon", h.epsilon), ("replay memory used (MB)", h.memory_mb)),
     ]
     for name, left, right in panels:
@@ -393,7 +433,10 @@ def train(args: Args) -> dict:
             if mem["global_step"] == start_step:
                 memory.load_state_dict(mem["memory"])
             else:
-                print(f"{saved} is from step {mem['global_step']}, not {start_step}: the replay memory starts empty")
+                print(
+                    f"{saved} is from step {mem['global_step']}, not {start_step}: the replay memory starts "
+                    "empty"
+                )
 
     # the actors: one environment each, in its own process when there are several (a resumed run's actors
     # draw new episodes and exploration, seeded by the step they start at)
@@ -404,16 +447,28 @@ def train(args: Args) -> dict:
         for actor in actors:
             actor.wait_ready()
         writer = SummaryWriter(str(run_dir / "tensorboard"))
-        writer.add_text("hyperparameters",
-                        "|param|value|\n|-|-|\n" + "\n".join(f"|{k}|{v}|" for k, v in asdict(args).items()))
+        writer.add_text(
+            "hyperparameters",
+            "|param|value|\n|-|-|\n" + "\n".join(f"|{k}|{v}|" for k, v in asdict(args).items()),
+        )
         (run_dir / "args.json").write_text(json.dumps({k: str(v) for k, v in asdict(args).items()}, indent=1))
         csv_path = run_dir / "episodes.csv"
         new_csv = not csv_path.exists() or not args.resume
         csv_file = open(csv_path, "w" if new_csv else "a", newline="")
         table = csv.writer(csv_file)
         if new_csv:
-            table.writerow(["episode", "time_step", "duration_s", "epsilon", "total_reward", "avg_max_q", "avg_loss",
-                            "mode"])
+            table.writerow(
+                [
+                    "episode",
+                    "time_step",
+                    "duration_s",
+                    "epsilon",
+                    "total_reward",
+                    "avg_max_q",
+                    "avg_loss",
+                    "mode",
+                ]
+            )
         ep_reward = np.zeros(n)
         ep_maxq = np.zeros(n)
         ep_len = np.zeros(n, np.int64)
@@ -425,8 +480,13 @@ def train(args: Args) -> dict:
         if args.progress:
             from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
 
-            progress = Progress(TextColumn("training"), BarColumn(), MofNCompleteColumn(), TimeRemainingColumn(),
-                                TextColumn("{task.description}"))
+            progress = Progress(
+                TextColumn("training"),
+                BarColumn(),
+                MofNCompleteColumn(),
+                TimeRemainingColumn(),
+                TextColumn("{task.description}"),
+            )
             progress.start()
             task = progress.add_task("", total=args.total_timesteps, completed=start_step)
 
@@ -457,12 +517,22 @@ def train(args: Args) -> dict:
                         ep_losses[i].append(last_loss)
             rounds = [actor.result() for actor in actors]
             previous, global_step = global_step, end
-            steps = launch(global_step) if global_step < args.total_timesteps else 0  # the next round flies on
+            steps = (
+                launch(global_step) if global_step < args.total_timesteps else 0
+            )  # the next round flies on
 
             for k in range(len(rounds[0]["actions"])):
                 for i, r in enumerate(rounds):
-                    memory.add(i, r["obs"][k], int(r["actions"][k]), float(r["rewards"][k]), r["next_obs"][k],
-                               bool(r["ended"][k]), bool(r["terminated"][k]), label=int(r["labels"][k]))
+                    memory.add(
+                        i,
+                        r["obs"][k],
+                        int(r["actions"][k]),
+                        float(r["rewards"][k]),
+                        r["next_obs"][k],
+                        bool(r["ended"][k]),
+                        bool(r["terminated"][k]),
+                        label=int(r["labels"][k]),
+                    )
                     ep_reward[i] += r["rewards"][k]
                     ep_maxq[i] += r["max_q"][k]
                     ep_len[i] += 1
@@ -474,10 +544,25 @@ def train(args: Args) -> dict:
                     episodes += 1
                     step = previous + (k + 1) * n
                     avg_loss = float(np.mean(ep_losses[i])) if ep_losses[i] else float("nan")
-                    mode = ("random" if ep_random[i] > ep_len[i] / 2 else
-                            "expert" if ep_expert[i] > ep_len[i] / 2 else "greedy")
-                    table.writerow([episodes, step, f"{ep_len[i] / 30.0:.2f}", f"{epsilon:.4f}", f"{ep_reward[i]:.3f}",
-                                    f"{ep_maxq[i] / ep_len[i]:.4f}", f"{avg_loss:.5f}", mode])
+                    mode = (
+                        "random"
+                        if ep_random[i] > ep_len[i] / 2
+                        else "expert"
+                        if ep_expert[i] > ep_len[i] / 2
+                        else "greedy"
+                    )
+                    table.writerow(
+                        [
+                            episodes,
+                            step,
+                            f"{ep_len[i] / 30.0:.2f}",
+                            f"{epsilon:.4f}",
+                            f"{ep_reward[i]:.3f}",
+                            f"{ep_maxq[i] / ep_len[i]:.4f}",
+                            f"{avg_loss:.5f}",
+                            mode,
+                        ]
+                    )
                     writer.add_scalar("charts/episodic_return", ep_reward[i], step)
                     writer.add_scalar("charts/episodic_length", ep_len[i], step)
                     writer.add_scalar("charts/avg_max_q", ep_maxq[i] / ep_len[i], step)
@@ -511,15 +596,27 @@ def train(args: Args) -> dict:
                     history.mean_q.append(float("nan"))
                     history.max_q.append(float("nan"))
                 if progress:
-                    progress.update(task, completed=global_step, description=f"eps {epsilon:.2f} SPS {sps:.0f}")
+                    progress.update(
+                        task, completed=global_step, description=f"eps {epsilon:.2f} SPS {sps:.0f}"
+                    )
             if _crossed(previous, global_step, args.checkpoint_every) or not steps:
-                torch.save({"q": q.state_dict(), "target": target.state_dict(), "optimizer": optimizer.state_dict(),
-                            "global_step": global_step, "episodes": episodes, "history": asdict(history),
-                            "args": {k: str(v) for k, v in asdict(args).items()}},
-                           run_dir / "checkpoints" / f"step{global_step:08d}.pt")
+                torch.save(
+                    {
+                        "q": q.state_dict(),
+                        "target": target.state_dict(),
+                        "optimizer": optimizer.state_dict(),
+                        "global_step": global_step,
+                        "episodes": episodes,
+                        "history": asdict(history),
+                        "args": {k: str(v) for k, v in asdict(args).items()},
+                    },
+                    run_dir / "checkpoints" / f"step{global_step:08d}.pt",
+                )
                 # the replay memory (tens of MB) is kept for the latest checkpoint only
-                torch.save({"global_step": global_step, "memory": memory.state_dict()},
-                           run_dir / "checkpoints" / MEMORY_FILE)
+                torch.save(
+                    {"global_step": global_step, "memory": memory.state_dict()},
+                    run_dir / "checkpoints" / MEMORY_FILE,
+                )
     finally:
         if progress:
             progress.stop()
@@ -532,4 +629,9 @@ def train(args: Args) -> dict:
     sps = (global_step - start_step) / max(1e-9, time.time() - start_time)
     torch.save(q.state_dict(), run_dir / "flight_dqn.pt")
     plot_history(history, run_dir / "plots")
-    return {"global_step": global_step, "episodes": episodes, "sps": sps, "weights": str(run_dir / "flight_dqn.pt")}
+    return {
+        "global_step": global_step,
+        "episodes": episodes,
+        "sps": sps,
+        "weights": str(run_dir / "flight_dqn.pt"),
+    }

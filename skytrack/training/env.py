@@ -39,22 +39,26 @@ from skytrack.service.config import SitlConfig
 from skytrack.service.modes import FlightMode
 from skytrack.service.sitl import Sitl
 from skytrack.sim.config import VehicleConfig
-from skytrack.sim.scenario import Scenario, load_scenario
 from skytrack.sim.geometry import wrap_pi
+from skytrack.sim.scenario import Scenario, load_scenario
 from skytrack.sim.world import TargetState, World
 
 STANDOFF_PITCH_DEG = -60.0
 EXPERTS = {
     "pid": "the PID visual servo, seeing only what the agent sees",
-    "follow": "a privileged teacher (simulation only): flies to the standoff behind the true target with its true "
-              "velocity as feed-forward, so it keeps following through occlusions",
+    "follow": "a privileged teacher (simulation only): flies to the standoff behind the true target with its "
+    "true "
+    "velocity as feed-forward, so it keeps following through occlusions",
 }
 SETUPS = {
-    "fly": "arm on the ground below the set-up point, take off and fly there (what a pilot does; ~10 s of sim time)",
-    "hot": "start in the air at the set-up point, armed and holding, and settle for 2 s (training resets: the state "
-           "the flown set-up ends in, at a sixth of its cost)",
+    "fly": "arm on the ground below the set-up point, take off and fly there (what a pilot does; ~10 s of "
+    "sim time)",
+    "hot": "start in the air at the set-up point, armed and holding, and settle for 2 s (training resets: "
+    "the state "
+    "the flown set-up ends in, at a sixth of its cost)",
 }
-FOLLOW_KP = 0.4  # 1/s from standoff position error to velocity; higher gains turn too hard for one 0.25 m/s action a frame
+# 1/s from standoff position error to velocity; higher gains turn too hard for one 0.25 m/s action a frame
+FOLLOW_KP = 0.4
 FOLLOW_K_YAW = 1.5  # 1/s from bearing error to yaw rate
 FOLLOW_K_ALT = 0.6  # 1/s from altitude error to climb rate (as the PID's)
 
@@ -73,7 +77,9 @@ class EnvConfig:
     lost_timeout_s: float = 3.0
     min_visible: float = 0.2  # truth visible fraction that counts as "in view"
     reward: RewardConfig = RewardConfig()
-    image_scale: float = 1.0  # render (and track) at this fraction of the scenario's camera size; observations are normalised
+    image_scale: float = (
+        1.0  # render (and track) at this fraction of the scenario's camera size; observations are normalised
+    )
     expert: str | None = None  # info["expert_action"] (DQfD labels): what EXPERTS' demonstrator would do now
     setup: str = "fly"  # one of SETUPS: how reset gets the drone to its set-up point
 
@@ -104,9 +110,16 @@ class TrackingEnv(gym.Env):
                 raise ValueError(f"scenario {base.name} names no primary_target to track")
             if config.image_scale != 1.0:
                 cam = base.camera
-                base = base.model_copy(update={"camera": cam.model_copy(update={
-                    "width": int(round(cam.width * config.image_scale)),
-                    "height": int(round(cam.height * config.image_scale))})})
+                base = base.model_copy(
+                    update={
+                        "camera": cam.model_copy(
+                            update={
+                                "width": int(round(cam.width * config.image_scale)),
+                                "height": int(round(cam.height * config.image_scale)),
+                            }
+                        )
+                    }
+                )
             self.scenarios.append(base)
         sizes = {(s.camera.width, s.camera.height) for s in self.scenarios}
         if len(sizes) > 1:
@@ -134,16 +147,26 @@ class TrackingEnv(gym.Env):
         if self.sim is not None:
             self.sim.close()
         # start below the set-up position (behind the target, facing its way), on the ground so that the
-        # set-up flight is the climb only, or there in the air ("hot"); the SITL builds the same world from the same seed
-        target = next(t for t in World(scenario, episode_seed=episode_seed).target_states()
-                      if t.id == scenario.primary_target)
+        # set-up flight is the climb only, or there in the air ("hot"); the SITL builds the same world from
+        # the same seed
+        target = next(
+            t
+            for t in World(scenario, episode_seed=episode_seed).target_states()
+            if t.id == scenario.primary_target
+        )
         ahead = standoff_m(self.config.altitude_m)
-        vehicle = VehicleConfig(start_north_m=target.north - ahead * math.cos(target.yaw),
-                                start_east_m=target.east - ahead * math.sin(target.yaw),
-                                home_heading_deg=math.degrees(target.yaw),
-                                start_altitude_m=self.config.altitude_m if self.config.setup == "hot" else 0.0)
-        self.sim = Sitl(SitlConfig(params_file=None, seed=episode_seed, vehicle=vehicle), with_mavlink=False,
-                        with_zenoh=False, scenario=scenario)
+        vehicle = VehicleConfig(
+            start_north_m=target.north - ahead * math.cos(target.yaw),
+            start_east_m=target.east - ahead * math.sin(target.yaw),
+            home_heading_deg=math.degrees(target.yaw),
+            start_altitude_m=self.config.altitude_m if self.config.setup == "hot" else 0.0,
+        )
+        self.sim = Sitl(
+            SitlConfig(params_file=None, seed=episode_seed, vehicle=vehicle),
+            with_mavlink=False,
+            with_zenoh=False,
+            scenario=scenario,
+        )
         self.sim.camera_paused = True  # nothing looks at the set-up flight
         self._fly_to_start()
         self.sim.camera_paused = False
@@ -161,7 +184,9 @@ class TrackingEnv(gym.Env):
         if self.config.expert == "pid":
             from skytrack.agent.policies import PidVisualServo
 
-            self._expert = PidVisualServo(self.width, self.height, self.config.altitude_m)  # fresh for each episode
+            self._expert = PidVisualServo(
+                self.width, self.height, self.config.altitude_m
+            )  # fresh for each episode
         self.t0 = self.sim.time_s
         self.last_in_view = self.sim.time_s
         self.lost_since: float | None = None
@@ -182,7 +207,8 @@ class TrackingEnv(gym.Env):
 
     def follow_command(self) -> VelocityCommand:
         """The privileged teacher's body-frame velocity: the true target's velocity plus FOLLOW_KP times the
-        error to the standoff behind it (on the line from the drone, as the oracle's Follow-Me), yaw towards it,
+        error to the standoff behind it (on the line from the drone, as the oracle's Follow-Me), yaw
+        towards it,
         altitude held. It knows where the target is when the camera does not, so its labels teach coasting
         through an occlusion; the student that learns from them still sees only the box and telemetry."""
         t = self.primary()
@@ -193,16 +219,22 @@ class TrackingEnv(gym.Env):
         ve = t.speed * math.sin(t.yaw) + FOLLOW_KP * (east - s.position[1])
         c, si = math.cos(tel.yaw), math.sin(tel.yaw)
         heading_error = wrap_pi(bearing - tel.yaw)
-        return VelocityCommand(c * vn + si * ve, -si * vn + c * ve, FOLLOW_K_ALT * (tel.altitude_m - self.config.altitude_m),
-                               FOLLOW_K_YAW * heading_error)
+        return VelocityCommand(
+            c * vn + si * ve,
+            -si * vn + c * ve,
+            FOLLOW_K_ALT * (tel.altitude_m - self.config.altitude_m),
+            FOLLOW_K_YAW * heading_error,
+        )
 
     def primary(self) -> TargetState:
-        """The scenario's primary target as it is now: the truth (set-up, the episode's end, privileged teachers)."""
+        """The scenario's primary target as it is now: the truth (set-up, the episode's end,
+        privileged teachers)."""
         return next(t for t in self.sim.world.target_states() if t.id == self.sim.scenario.primary_target)
 
     def standoff(self) -> tuple[float, float, float]:
         """Where a follower of the true target wants the drone: north and east of the point standoff_m behind
-        it on the line from the drone, and that line's bearing (the oracle's Follow-Me, the follow teacher)."""
+        it on the line from the drone, and that line's bearing (the oracle's Follow-Me, the follow
+        teacher)."""
         t = self.primary()
         s = self.sim.vehicle.state()
         ahead = standoff_m(self.config.altitude_m)
@@ -217,7 +249,8 @@ class TrackingEnv(gym.Env):
         if self.config.setup == "fly":
             ap.params.set("MIS_TAKEOFF_ALT", self.config.altitude_m)
             climb = ap.params["MPC_TKO_SPEED"]
-            # nobody watches the set-up: climb at the ascent limit (MPC_Z_VEL_MAX_UP, 3 m/s), not the 1.5 m/s take-off rate
+            # nobody watches the set-up: climb at the ascent limit (MPC_Z_VEL_MAX_UP, 3 m/s), not the 1.5 m/s
+            # take-off rate
             ap.params.set("MPC_TKO_SPEED", min(ap.params["MPC_Z_VEL_MAX_UP"], 5.0))
             ap.arm()
             ap.takeoff()
@@ -230,8 +263,11 @@ class TrackingEnv(gym.Env):
         settle_steps = int((1.0 if self.config.setup == "fly" else 2.0) * sim.clock.rate_hz)
         target = self.primary()
         ahead = standoff_m(self.config.altitude_m)
-        goal = (target.north - ahead * math.cos(target.yaw), target.east - ahead * math.sin(target.yaw),
-                -self.config.altitude_m)
+        goal = (
+            target.north - ahead * math.cos(target.yaw),
+            target.east - ahead * math.sin(target.yaw),
+            -self.config.altitude_m,
+        )
         sp = OffboardSetpoint(OffboardFrame.LOCAL_NED, position=goal, yaw=target.yaw)
         ap.set_offboard_setpoint(sp)
         ap.set_mode(FlightMode.OFFBOARD)
@@ -248,7 +284,10 @@ class TrackingEnv(gym.Env):
     def _stream(self, setpoint: OffboardSetpoint | None = None) -> None:
         c = self.command
         self.sim.autopilot.set_offboard_setpoint(
-            setpoint or OffboardSetpoint(OffboardFrame.BODY_NED, velocity=(c.forward, c.right, c.down), yaw_rate=c.yaw_rate)
+            setpoint
+            or OffboardSetpoint(
+                OffboardFrame.BODY_NED, velocity=(c.forward, c.right, c.down), yaw_rate=c.yaw_rate
+            )
         )
 
     def _truth(self, frame):

@@ -1,12 +1,14 @@
-"""Train the box refiner (agent.refiner) on crops of simulator sequences, labelled by the renderer's tight truth.
+"""Train the box refiner (agent.refiner) on crops of simulator sequences, labelled by the renderer's tight
+truth.
 
-Per visible frame of a rendered sequence (skytrack.training.tracker.SequenceMaker, tight boxes: loose 1), a few
+Per visible frame of a rendered sequence (skytrack.training.tracker.SequenceMaker, tight boxes: loose 1), a
+few
 boxes around the truth, moved and resized at random the way a tracker errs (its size lags a zooming camera,
 its aspect a turning car), are cropped as the refiner sees them at run time; the label is the truth in the
 crop's units. The network learns the regression with a smooth-L1 loss; held-out sequences (other seeds) give
 the IoU it reaches from such boxes.
 
-    skytrack train-refiner       # 360 sequences, about 15 minutes on 2 cores; writes agent/weights/refiner.npz
+    skytrack train-refiner   # 360 sequences, about 15 min on 2 cores; writes agent/weights/refiner.npz
 """
 
 from __future__ import annotations
@@ -46,7 +48,8 @@ def _sequences_data(seed: int, count: int, frames: int) -> tuple[np.ndarray, np.
 
 def make_data(sequences: int, frames: int, seed: int, jobs: int = 2) -> tuple[np.ndarray, np.ndarray]:
     """(N, S, S, 3) uint8 crops and (N, 4) labels from `sequences` rendered sequences, in `jobs` processes
-    (process k renders its share from seed + 1000 k: the data depends on `jobs`; the shipped weights used 2)."""
+    (process k renders its share from seed + 1000 k: the data depends on `jobs`; the shipped weights used
+    2)."""
     per = [sequences // jobs + (1 if k < sequences % jobs else 0) for k in range(jobs)]
     with ProcessPoolExecutor(jobs) as pool:
         parts = list(pool.map(_sequences_data, [seed + 1000 * k for k in range(jobs)], per, [frames] * jobs))
@@ -65,7 +68,10 @@ def held_out_iou(weights: dict[str, np.ndarray], crops: np.ndarray, labels: np.n
         return np.stack([code[:, 0] - w / 2, code[:, 1] - h / 2, w, h], axis=1)
 
     truth = boxes(labels)
-    return {"iou_before": float(rect_iou(unit, truth).mean()), "iou_after": float(rect_iou(boxes(pred), truth).mean())}
+    return {
+        "iou_before": float(rect_iou(unit, truth).mean()),
+        "iou_after": float(rect_iou(boxes(pred), truth).mean()),
+    }
 
 
 def calibrate(weights: dict[str, np.ndarray], sequences: int, seed: int, percentile: float = 5.0) -> dict:
@@ -80,13 +86,26 @@ def calibrate(weights: dict[str, np.ndarray], sequences: int, seed: int, percent
     for _ in range(sequences):
         seq = maker.sequence(1)
         ious.append(refiner.check(net, seq.images[0], seq.groundtruth[0])[0])
-    return {"check_iou": float(np.percentile(ious, percentile)), "percentile": percentile,
-            "first_frames": sequences, "median": float(np.median(ious))}
+    return {
+        "check_iou": float(np.percentile(ious, percentile)),
+        "percentile": percentile,
+        "first_frames": sequences,
+        "median": float(np.median(ious)),
+    }
 
 
-def train(sequences: int = 360, test_sequences: int = 40, frames: int = 60, epochs: int = 12, seed: int = 0,
-          out: Path = refiner.WEIGHTS, threads: int = 2, jobs: int = 2, calibration_frames: int = 80,
-          progress=print) -> dict:
+def train(
+    sequences: int = 360,
+    test_sequences: int = 40,
+    frames: int = 60,
+    epochs: int = 12,
+    seed: int = 0,
+    out: Path = refiner.WEIGHTS,
+    threads: int = 2,
+    jobs: int = 2,
+    calibration_frames: int = 80,
+    progress=print,
+) -> dict:
     import torch
 
     torch.manual_seed(seed)
@@ -107,7 +126,7 @@ def train(sequences: int = 360, test_sequences: int = 40, frames: int = 60, epoc
         order = torch.randperm(len(crops), generator=gen)
         total = 0.0
         for k in range(0, len(order), 256):
-            idx = order[k:k + 256]
+            idx = order[k : k + 256]
             x = refiner.to_tensor(x_all[idx])
             if torch.rand(1, generator=gen).item() < 0.5:  # mirrored crops: the label's x offset flips
                 x = x.flip(3)
@@ -123,17 +142,30 @@ def train(sequences: int = 360, test_sequences: int = 40, frames: int = 60, epoc
             total += loss.item() * len(idx)
         weights = refiner.export(net)
         report = held_out_iou(weights, test_crops, test_labels)
-        progress(f"epoch {epoch + 1}/{epochs}: loss {total / len(crops):.4f}, held-out IoU "
-                 f"{report['iou_before']:.3f} -> {report['iou_after']:.3f}")
+        progress(
+            f"epoch {epoch + 1}/{epochs}: loss {total / len(crops):.4f}, held-out IoU "
+            f"{report['iou_before']:.3f} -> {report['iou_after']:.3f}"
+        )
     calibration = calibrate(weights, calibration_frames, DATA_SEED + 10 * seed + 5_000)
-    progress(f"check: {calibration['percentile']:.0f} % of {calibration['first_frames']} simulator first frames "
-             f"reach IoU {calibration['check_iou']:.3f} (median {calibration['median']:.3f})")
+    progress(
+        f"check: {calibration['percentile']:.0f} % of {calibration['first_frames']} simulator first frames "
+        f"reach IoU {calibration['check_iou']:.3f} (median {calibration['median']:.3f})"
+    )
     weights["check_iou"] = np.array(calibration["check_iou"], np.float32)
     out = Path(out)
     out.parent.mkdir(parents=True, exist_ok=True)
     np.savez(out, **weights)
-    result = {"sequences": sequences, "test_sequences": test_sequences, "frames": frames, "epochs": epochs,
-              "seed": seed, "training_crops": len(crops), "held_out": report, "calibration": calibration,
-              "parameters": int(sum(p.numel() for p in net.parameters())), "seconds": time.time() - start}
+    result = {
+        "sequences": sequences,
+        "test_sequences": test_sequences,
+        "frames": frames,
+        "epochs": epochs,
+        "seed": seed,
+        "training_crops": len(crops),
+        "held_out": report,
+        "calibration": calibration,
+        "parameters": int(sum(p.numel() for p in net.parameters())),
+        "seconds": time.time() - start,
+    }
     out.with_suffix(".json").write_text(json.dumps(result, indent=1) + "\n")
     return result

@@ -57,7 +57,8 @@ from skytrack.sim.world import World
 
 FPS = 10.0
 VISIBLE = 0.25
-LOOSE = 1.4  # annotation style of `make-sequences`: a sequence's boxes are the tight truth grown by 1..LOOSE per axis
+# annotation style of `make-sequences`: a sequence's boxes are the tight truth grown by 1..LOOSE per axis
+LOOSE = 1.4
 
 
 @dataclass
@@ -130,8 +131,9 @@ class SequenceMaker:
                 pitch = float(np.clip(pitch + rng.normal(0, 0.015), -math.pi / 2, -math.radians(25)))
             ahead = min(altitude / math.tan(-pitch), 80.0)
             pos = np.array([aim[0] - ahead * math.cos(yaw), aim[1] - ahead * math.sin(yaw), -altitude])
-            image, truths = renderer.render(CameraPose(pos, camera_rotation(pitch, yaw), pitch, yaw),
-                                            world.target_states())
+            image, truths = renderer.render(
+                CameraPose(pos, camera_rotation(pitch, yaw), pitch, yaw), world.target_states()
+            )
             truth = next(t for t in truths if t.id == tid)
             ok = truth.box is not None and truth.visible_fraction >= VISIBLE and min(truth.box[2:]) >= 3
             if i == 0 and not (ok and truth.visible_fraction >= 0.7 and min(truth.box[2:]) >= 8):
@@ -159,16 +161,24 @@ class Degradation:
     jpeg_quality: int
 
     @classmethod
-    def random(cls, rng: np.random.Generator) -> "Degradation":
-        return cls(float(rng.uniform(0.5, 1.0)), float(rng.uniform(0.0, 1.5)), float(rng.uniform(0.7, 1.3)),
-                   float(rng.uniform(-25, 25)), float(rng.uniform(0, 8)), int(rng.integers(35, 95)))
+    def random(cls, rng: np.random.Generator) -> Degradation:
+        return cls(
+            float(rng.uniform(0.5, 1.0)),
+            float(rng.uniform(0.0, 1.5)),
+            float(rng.uniform(0.7, 1.3)),
+            float(rng.uniform(-25, 25)),
+            float(rng.uniform(0, 8)),
+            int(rng.integers(35, 95)),
+        )
 
     def __call__(self, image: np.ndarray, rng: np.random.Generator) -> np.ndarray:
         import cv2
 
         h, w = image.shape[:2]
         if self.downscale < 0.95:
-            small = cv2.resize(image, (int(w * self.downscale), int(h * self.downscale)), interpolation=cv2.INTER_AREA)
+            small = cv2.resize(
+                image, (int(w * self.downscale), int(h * self.downscale)), interpolation=cv2.INTER_AREA
+            )
             image = cv2.resize(small, (w, h), interpolation=cv2.INTER_LINEAR)
         if self.blur_sigma > 0.3:
             image = cv2.GaussianBlur(image, (0, 0), self.blur_sigma)
@@ -227,8 +237,15 @@ def evaluate_sim(weights_or_mode, sequences: list[RenderedSequence]) -> dict:
     return {k: report[k] for k in ("auc", "precision20", "mean_iou", "fps")}
 
 
-def collect(maker: SequenceMaker, n: int, frames: int, expert_mix: float, extra: int, rng: np.random.Generator,
-            progress):
+def collect(
+    maker: SequenceMaker,
+    n: int,
+    frames: int,
+    expert_mix: float,
+    extra: int,
+    rng: np.random.Generator,
+    progress,
+):
     """States and expert labels. Along the tracker's own path through each sequence (actions: the expert's
     with probability `expert_mix`, else random): one stream per sequence. And per frame, `extra` short
     rollouts from the filter's peak moved and scaled at random (the same mix of actions, no model update):
@@ -274,7 +291,9 @@ def collect(maker: SequenceMaker, n: int, frames: int, expert_mix: float, extra:
                     if a == boxdqn.STOP:
                         break
                     box = boxdqn.apply_action(box, a)
-                short[-1].append((np.array(o, np.float32), np.array(lab, np.int64), np.ones(len(o), np.float32)))
+                short[-1].append(
+                    (np.array(o, np.float32), np.array(lab, np.int64), np.ones(len(o), np.float32))
+                )
 
         tracker = boxdqn.DqnTracker(mode="policy", policy=lambda obs, box: act(box, now["gt"]))
         tracker.init(seq.image(0), tuple(seq.groundtruth[0]))
@@ -293,12 +312,12 @@ def _count(streams, short) -> int:
 
 def _windows(streams, window: int):
     obs, lab, mask = [], [], []
-    for o, l, m in streams:
+    for o, labels, m in streams:
         for start in range(0, max(1, len(o) - window + 1), window // 2):
             sl = slice(start, start + window)
             pad = window - len(o[sl])
             obs.append(np.pad(o[sl], ((0, pad), (0, 0))))
-            lab.append(np.pad(l[sl], (0, pad)))
+            lab.append(np.pad(labels[sl], (0, pad)))
             mask.append(np.pad(m[sl], (0, pad)))
     return np.stack(obs), np.stack(lab), np.stack(mask)
 
@@ -313,8 +332,12 @@ def pretrain(net, streams, short, args: TrackerArgs, rng: np.random.Generator, p
 
     n_val = max(1, len(streams) // 10)
     flat = [[s for per in part for s in per] for part in (short[n_val:], short[:n_val])]
-    sets = {"train": [_windows(streams[n_val:], args.window)] + ([_windows(flat[0], boxdqn.MAX_STEPS)] if flat[0] else []),
-            "val": [_windows(streams[:n_val], args.window)] + ([_windows(flat[1], boxdqn.MAX_STEPS)] if flat[1] else [])}
+    sets = {
+        "train": [_windows(streams[n_val:], args.window)]
+        + ([_windows(flat[0], boxdqn.MAX_STEPS)] if flat[0] else []),
+        "val": [_windows(streams[:n_val], args.window)]
+        + ([_windows(flat[1], boxdqn.MAX_STEPS)] if flat[1] else []),
+    }
     sets = {k: [tuple(torch.from_numpy(a) for a in part) for part in v] for k, v in sets.items()}
     opt = torch.optim.AdamW(net.parameters(), lr=args.lr, weight_decay=1e-3)
 
@@ -336,12 +359,15 @@ def pretrain(net, streams, short, args: TrackerArgs, rng: np.random.Generator, p
     best, best_state = -1.0, copy.deepcopy(net.state_dict())
     for epoch in range(args.epochs):
         total = hits = count = 0.0
-        batches = [(p, idx) for p in sets["train"] for idx in np.array_split(rng.permutation(len(p[0])),
-                                                                              max(1, len(p[0]) // args.batch))]
+        batches = [
+            (p, idx)
+            for p in sets["train"]
+            for idx in np.array_split(rng.permutation(len(p[0])), max(1, len(p[0]) // args.batch))
+        ]
         for j in rng.permutation(len(batches)):
             part, idx = batches[j]
-            l, h, c = run(part, torch.from_numpy(idx), True)
-            total, hits, count = total + l, hits + h, count + c
+            loss, h, c = run(part, torch.from_numpy(idx), True)
+            total, hits, count = total + loss, hits + h, count + c
         with torch.no_grad():
             vh = vc = 0.0
             for part in sets["val"]:
@@ -354,12 +380,13 @@ def pretrain(net, streams, short, args: TrackerArgs, rng: np.random.Generator, p
         if val > best:
             best, best_state = val, copy.deepcopy(net.state_dict())
         if (epoch + 1) % 5 == 0 or epoch + 1 == args.epochs:
-            progress(f"pretrain epoch {epoch + 1}/{args.epochs}: loss {history['loss'][-1]:.3f}, expert's action "
-                     f"{history['accuracy'][-1]:.1%} (held out {val:.1%})")
+            progress(
+                f"pretrain epoch {epoch + 1}/{args.epochs}: loss {history['loss'][-1]:.3f}, expert's action "
+                f"{history['accuracy'][-1]:.1%} (held out {val:.1%})"
+            )
     net.load_state_dict(best_state)
     history["best_val_accuracy"] = best
     return history
-
 
 
 def reinforce(net, maker: SequenceMaker, args: TrackerArgs, rng: np.random.Generator, progress) -> dict:
@@ -433,10 +460,18 @@ def reinforce(net, maker: SequenceMaker, args: TrackerArgs, rng: np.random.Gener
         if valid.any():
             ious.append(float(rect_iou(np.array(boxes)[valid], seq.groundtruth[1:][valid]).mean()))
         if (k + 1) % 20 == 0:
-            progress(f"dqn sequence {k + 1}/{args.rl_sequences}: epsilon {epsilon:.3f}, steps {steps}, "
-                     f"mean IoU (last 20) {np.mean(ious[-20:]):.3f}, loss {np.mean(losses[-200:]) if losses else float('nan'):.4f}")
-    return {"steps": steps, "updates": updates, "loss": losses[::max(1, len(losses) // 200)],
-            "mean_reward": float(np.mean(rewards)) if rewards else 0.0, "sequence_mean_iou": ious}
+            progress(
+                f"dqn sequence {k + 1}/{args.rl_sequences}: epsilon {epsilon:.3f}, steps {steps}, "
+                f"mean IoU (last 20) {np.mean(ious[-20:]):.3f}, loss "
+                f"{np.mean(losses[-200:]) if losses else float('nan'):.4f}"
+            )
+    return {
+        "steps": steps,
+        "updates": updates,
+        "loss": losses[:: max(1, len(losses) // 200)],
+        "mean_reward": float(np.mean(rewards)) if rewards else 0.0,
+        "sequence_mean_iou": ious,
+    }
 
 
 def train(args: TrackerArgs, progress=print) -> dict:
@@ -449,14 +484,26 @@ def train(args: TrackerArgs, progress=print) -> dict:
     torch.set_num_threads(args.threads)
     t0 = time.monotonic()
     rng = np.random.default_rng(args.seed)
-    held_out = SequenceMaker(args.seed + 10_000)  # what `skytrack make-sequences --seed 10000` writes, for seed 0
+    held_out = SequenceMaker(
+        args.seed + 10_000
+    )  # what `skytrack make-sequences --seed 10000` writes, for seed 0
     test = [held_out.sequence(args.frames) for _ in range(args.test_sequences)]
     progress(f"rendered {len(test)} held-out sequences ({time.monotonic() - t0:.0f} s)")
     net = RecurrentQNetwork(boxdqn.STATE_SIZE, boxdqn.N_ACTIONS)
-    report = {"args": {k: str(v) if isinstance(v, Path) else v for k, v in asdict(args).items()}, "held_out": {}}
+    report = {
+        "args": {k: str(v) if isinstance(v, Path) else v for k, v in asdict(args).items()},
+        "held_out": {},
+    }
     if args.pretrained is None:
-        streams, short = collect(SequenceMaker(args.seed, args.loose), args.pretrain_sequences, args.frames, args.expert_mix,
-                                 args.extra_rollouts, rng, progress)
+        streams, short = collect(
+            SequenceMaker(args.seed, args.loose),
+            args.pretrain_sequences,
+            args.frames,
+            args.expert_mix,
+            args.extra_rollouts,
+            rng,
+            progress,
+        )
         progress(f"collected {_count(streams, short)} labelled states ({time.monotonic() - t0:.0f} s)")
         report["pretrain"] = pretrain(net, streams, short, args, rng, progress)
     else:  # Q-learning only, from pretrained weights
@@ -465,19 +512,31 @@ def train(args: TrackerArgs, progress=print) -> dict:
     pretrained = _weights(net)
     report["held_out"]["dqn-peak"] = evaluate_sim("peak", test)
     report["held_out"]["dqn-pretrained"] = evaluate_sim(pretrained, test)
-    progress(f"held-out AUC: peak only {report['held_out']['dqn-peak']['auc']:.3f}, "
-             f"pretrained {report['held_out']['dqn-pretrained']['auc']:.3f} ({time.monotonic() - t0:.0f} s)")
+    progress(
+        f"held-out AUC: peak only {report['held_out']['dqn-peak']['auc']:.3f}, "
+        f"pretrained {report['held_out']['dqn-pretrained']['auc']:.3f} ({time.monotonic() - t0:.0f} s)"
+    )
     # Q-learning has its own sequences and random streams: with --pretrained it repeats this phase exactly
     torch.manual_seed(args.seed + 1)
-    report["dqn"] = reinforce(net, SequenceMaker(args.seed + 20_000, args.loose), args, np.random.default_rng(args.seed + 1),
-                              progress)
+    report["dqn"] = reinforce(
+        net,
+        SequenceMaker(args.seed + 20_000, args.loose),
+        args,
+        np.random.default_rng(args.seed + 1),
+        progress,
+    )
     final = _weights(net)
     report["held_out"]["dqn"] = evaluate_sim(final, test)
-    progress(f"held-out AUC after DQN: {report['held_out']['dqn']['auc']:.3f} ({time.monotonic() - t0:.0f} s)")
+    progress(
+        f"held-out AUC after DQN: {report['held_out']['dqn']['auc']:.3f} ({time.monotonic() - t0:.0f} s)"
+    )
     out = Path(args.out)
     out.parent.mkdir(parents=True, exist_ok=True)
     np.savez(out, **final)
-    if args.pretrained is None or Path(args.pretrained).resolve() != out.with_name(out.stem + "_pretrained.npz").resolve():
+    if (
+        args.pretrained is None
+        or Path(args.pretrained).resolve() != out.with_name(out.stem + "_pretrained.npz").resolve()
+    ):
         np.savez(out.with_name(out.stem + "_pretrained.npz"), **pretrained)
     report["seconds"] = time.monotonic() - t0
     report["parameters"] = int(sum(v.size for v in final.values()))
