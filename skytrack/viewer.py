@@ -46,13 +46,35 @@ poll();
 
 TRUTH_COLOUR = (0, 255, 0)
 TRACK_COLOUR = (0, 200, 255)
+TRACK_MAX_AGE_S = (
+    1.0  # sim seconds between a frame and the agent's last track message before the box is dropped
+)
+
+
+def track_age_s(header: wire.FrameHeader, track: dict | None) -> float | None:
+    """How far the agent's last track message is from this frame, in sim seconds (None: never heard from
+    it)."""
+    if not track or not isinstance(track.get("time_us"), (int, float)):
+        return None
+    return abs(header.time_us - track["time_us"]) / 1e6
 
 
 def annotate(
     image: np.ndarray, header: wire.FrameHeader, truth: dict | None, track: dict | None
 ) -> np.ndarray:
-    """Draw truth boxes (green, with id and visible fraction) and the agent's box (orange)."""
+    """Draw truth boxes (green, with id and visible fraction), the agent's box (orange) while its track is
+    fresh
+    (TRACK_MAX_AGE_S), and the agent's state in the corner."""
     out = image.copy()
+    age = track_age_s(header, track)
+    fresh = age is not None and age <= TRACK_MAX_AGE_S
+    if age is None:
+        state = "agent: not heard from"
+    elif fresh:
+        state = f"agent: {track.get('action', '?')}"
+    else:
+        state = f"agent: silent for {age:.0f} s"
+    cv2.putText(out, state, (6, 16), cv2.FONT_HERSHEY_SIMPLEX, 0.45, TRACK_COLOUR, 1, cv2.LINE_AA)
     if truth:
         for t in truth.get("targets", []):
             if t.get("box"):
@@ -68,7 +90,7 @@ def annotate(
                     1,
                     cv2.LINE_AA,
                 )
-    if track and track.get("box"):
+    if fresh and track.get("box"):
         x, y, w, h = (int(round(v)) for v in track["box"])
         cv2.rectangle(out, (x, y), (x + w, y + h), TRACK_COLOUR, 2)
         label = f"agent {track.get('confidence', 0):.2f} {track.get('action', '')}"

@@ -37,6 +37,7 @@ TIERS = {
     "test_metrics": "unit",
     "test_refiner": "unit",
     "test_tracker_eval": "unit",
+    "test_viewer": "unit",
     "test_wire_enums": "unit",
     "test_camera_source": "integration",
     "test_cli": "integration",
