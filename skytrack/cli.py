@@ -877,7 +877,7 @@ def train(
     start_e: float = typer.Option(1.0, min=0.0, max=1.0, help="Epsilon at the start."),
     end_e: float = typer.Option(0.05, min=0.0, max=1.0, help="Epsilon at the end of the schedule."),
 ) -> None:
-    """Train the flight policy with deep Q-learning in the lockstep simulator (see agent/training/dqn.py)."""
+    """Train the flight policy with deep Q-learning in the lockstep simulator (see skytrack/training/dqn.py)."""
     from skytrack.training.dqn import Args
     from skytrack.training.dqn import train as run_training
 
