@@ -23,6 +23,7 @@ from typing import Protocol
 
 import cv2
 import numpy as np
+
 from skytrack.agent import WEIGHTS_DIR
 
 CLASSES = ("car", "pedestrian")

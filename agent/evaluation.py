@@ -15,6 +15,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
+
 from skytrack.agent import metrics
 from skytrack.agent.datasets import Sequence
 from skytrack.agent.interfaces import Tracker

@@ -12,6 +12,7 @@ from abc import ABC, abstractmethod
 from typing import Protocol
 
 import numpy as np
+
 from skytrack.agent.flight import Telemetry, VelocityCommand
 
 Box = tuple[float, float, float, float]

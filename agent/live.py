@@ -24,19 +24,19 @@ import os
 import threading
 import time
 from collections import deque
-from dataclasses import dataclass, field
 from pathlib import Path
 
 os.environ.setdefault("MAVLINK20", "1")
 from pymavlink import mavutil  # noqa: E402
 from pymavlink.dialects.v20 import common as M  # noqa: E402
+
+from skytrack.agent.config import AgentConfig  # noqa: E402, F401  (the live agent's configuration)
 from skytrack.agent.flight import Telemetry, VelocityCommand  # noqa: E402
 from skytrack.agent.interfaces import Policy  # noqa: E402
 from skytrack.agent.policies import policy_entry, require_weights  # noqa: E402
 from skytrack.agent.trackers import make_tracker  # noqa: E402
-
 from skytrack.ground import wire  # noqa: E402
-from skytrack.ground.zenoh_io import ZenohConfig, open_session  # noqa: E402
+from skytrack.ground.zenoh_io import open_session  # noqa: E402
 
 log = logging.getLogger("skytrack.agent")
 PX4_OFFBOARD = 6
@@ -46,23 +46,6 @@ LINK_TIMEOUT_S = 1.5
 FRAME_TIMEOUT_S = 1.0
 OFFBOARD_CONFIRM_S = 3.0  # a heartbeat must show OFFBOARD this soon after we asked for it
 LOST_AFTER_S = 1.0
-
-
-@dataclass
-class AgentConfig:
-    mavlink: str = "udpin:0.0.0.0:14030"  # PX4 SITL's onboard-payload link (14280 -> 14030)
-    zenoh: ZenohConfig = field(default_factory=ZenohConfig)
-    vehicle: str = "vehicle1"
-    component_id: int = M.MAV_COMP_ID_CAMERA  # camera-tracking commands are addressed to a camera
-    tracker: str = "dqn"
-    policy: str = "pid"
-    altitude_m: float = 25.0
-    setpoints_before_offboard: int = 5
-    status_file: Path | None = None  # JSON status once a second (container healthchecks read it)
-    detector: str = "sim"  # sim (the project's), none, or a path to a user's ONNX detector
-    auto_acquire: str | None = (
-        None  # car | pedestrian: start tracking the nearest one to the centre once hovering
-    )
 
 
 class LiveAgent:

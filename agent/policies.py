@@ -13,6 +13,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
+
 from skytrack.agent import WEIGHTS_DIR
 from skytrack.agent.flight import (
     MAX_XY,
@@ -115,6 +116,7 @@ class DqnPolicy:
 
     def __init__(self, width: int, height: int, weights: Path = FLIGHT_WEIGHTS) -> None:
         import torch
+
         from skytrack.agent.qnet import RecurrentQNetwork
 
         require_weights(weights)

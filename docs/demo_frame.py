@@ -6,12 +6,12 @@
 import math
 
 import cv2
+
 from skytrack.agent.trackers import make_tracker
+from skytrack.ground import wire
 from skytrack.sim.camera import Gimbal, Renderer
 from skytrack.sim.scenario import load_scenario
 from skytrack.sim.world import World
-
-from skytrack.ground import wire
 from skytrack.viewer import annotate
 
 sc = load_scenario("car-turns")

@@ -19,6 +19,7 @@ import time
 from mavsdk.asyncio.plugins.action import ActionAsync
 from mavsdk.asyncio.plugins.mission import MissionAsync, MissionItem, MissionPlan
 from mavsdk.asyncio.plugins.telemetry import TelemetryAsync
+
 from skytrack.scripts.common import DEFAULT_ADDRESS, Watch, connect, print_figures, wait_healthy
 
 EARTH_RADIUS_M = 6_371_000.0

@@ -19,6 +19,7 @@ import time
 from mavsdk.asyncio.plugins.action import ActionAsync
 from mavsdk.asyncio.plugins.offboard import OffboardAsync, OffboardError, VelocityBodyYawspeed, VelocityNedYaw
 from mavsdk.asyncio.plugins.telemetry import TelemetryAsync
+
 from skytrack.scripts.common import (
     DEFAULT_ADDRESS,
     Watch,

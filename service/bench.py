@@ -48,6 +48,7 @@ def render_rate(frames: int = 600, scenario: str = "car-turns", noise: bool = Tr
     behind, as a tracking drone would, while the world moves at 30 Hz.
     """
     import cv2
+
     from skytrack.sim.camera import Gimbal, Renderer
     from skytrack.sim.scenario import load_scenario
     from skytrack.sim.world import World

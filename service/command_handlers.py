@@ -10,6 +10,7 @@ import time
 from collections.abc import Callable
 
 from pymavlink.dialects.v20 import common as mavlink
+
 from skytrack.service.autopilot import (
     FORCE_MAGIC,
     Autopilot,

@@ -15,9 +15,9 @@ from pydantic_settings import (
     SettingsConfigDict,
     TomlConfigSettingsSource,
 )
-from skytrack.sim.config import VehicleConfig
 
 from skytrack.ground.zenoh_io import DEFAULT_ENDPOINT, ZenohConfig
+from skytrack.sim.config import VehicleConfig
 
 
 class _Model(BaseModel):

@@ -18,6 +18,7 @@ import selectors
 from pathlib import Path
 
 from pymavlink.dialects.v20 import common as mavlink
+
 from skytrack.service.autopilot import Autopilot
 from skytrack.service.command_handlers import CommandHandlers
 from skytrack.service.config import MavlinkConfig, TelemetryConfig

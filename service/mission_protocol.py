@@ -9,6 +9,7 @@ import time
 from dataclasses import dataclass
 
 from pymavlink.dialects.v20 import common as mavlink
+
 from skytrack.service.autopilot import Autopilot, CommandResult, Severity
 from skytrack.service.mission import MAX_ITEMS, MissionItem, MissionResult, MissionType, validate_item
 

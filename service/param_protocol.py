@@ -4,6 +4,7 @@ values encoded bytewise as PX4 does."""
 from __future__ import annotations
 
 from pymavlink.dialects.v20 import common as mavlink
+
 from skytrack.service.autopilot import Autopilot, Severity
 from skytrack.service.params import ParamError, ParamType, decode_bytewise, encode_bytewise
 

@@ -16,6 +16,7 @@ from datetime import datetime
 from pathlib import Path
 
 import numpy as np
+
 from skytrack.service.autopilot import Autopilot
 from skytrack.service.config import SitlConfig
 from skytrack.service.endpoint import MavlinkEndpoint

@@ -6,6 +6,7 @@ from __future__ import annotations
 import math
 
 from pymavlink.dialects.v20 import common as mavlink
+
 from skytrack.service.autopilot import Autopilot, CommandResult
 from skytrack.service.config import TelemetryConfig
 from skytrack.service.mission import MissionType

@@ -21,6 +21,7 @@ from dataclasses import dataclass
 
 import cv2
 import numpy as np
+
 from skytrack.sim.geometry import Quat
 from skytrack.sim.scenario import CameraConfig, LightingSpec
 from skytrack.sim.world import Box, City, TargetState

@@ -5,6 +5,7 @@ from __future__ import annotations
 import math
 
 import numpy as np
+
 from skytrack.sim.config import BatteryConfig, WindConfig
 
 HP_TO_W = 745.699872

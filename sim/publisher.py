@@ -13,10 +13,10 @@ from dataclasses import asdict
 
 import cv2
 import numpy as np
-from skytrack.sim.camera import CameraPose, Intrinsics, TargetTruth
 
 from skytrack.ground import wire
 from skytrack.ground.zenoh_io import ZenohConfig, open_session
+from skytrack.sim.camera import CameraPose, Intrinsics, TargetTruth
 
 
 class FramePublisher:

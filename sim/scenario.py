@@ -41,6 +41,7 @@ from pathlib import Path
 from typing import Literal
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
+
 from skytrack.sim.config import NoiseConfig, WindConfig
 
 BUILTIN_DIR = Path(__file__).with_name("scenarios")

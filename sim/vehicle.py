@@ -15,6 +15,7 @@ from dataclasses import dataclass
 
 import jsbsim
 import numpy as np
+
 from skytrack.sim.config import VehicleConfig
 from skytrack.sim.environment import HP_TO_W, Battery, Wind
 from skytrack.sim.geometry import LocalFrame, Quat, quat_from_euler, wrap_pi

@@ -16,6 +16,7 @@ from dataclasses import dataclass, field, replace
 
 import cv2
 import numpy as np
+
 from skytrack.sim.scenario import Behaviour, Scenario, TargetKind, TargetSpec, WorldSpec
 
 ASPHALT = (72, 72, 76)  # BGR

@@ -25,8 +25,12 @@ from pydantic import ValidationError
 from rich.console import Console
 
 from skytrack.agent import WEIGHTS_DIR
+from skytrack.agent.config import AgentConfig
 from skytrack.agent.policies import POLICIES
 from skytrack.agent.trackers import TRACKERS
+from skytrack.cli_options import from_dataclass, from_model
+from skytrack.service.config import SitlConfig
+from skytrack.training.config import Args as TrainArgs
 
 TRACKER_NAMES = ", ".join(TRACKERS)
 LIVE_POLICIES = ", ".join(name for name, entry in POLICIES.items() if entry.live)
@@ -62,91 +66,55 @@ def _require_training_env(scenarios: list[str], setup: str, expert: str | None =
         _fail(str(exc))
 
 
+SITL_FLAGS = {  # flag -> SitlConfig field; type, default, help and validation are the field's
+    "speed": "speed",
+    "seed": "seed",
+    "scenario": "scenario",
+    "camera": "camera",
+    "wind-north": "vehicle.wind.north_mps",
+    "wind-east": "vehicle.wind.east_mps",
+    "gust": "vehicle.wind.gust_std_mps",
+    "physics-rate": "vehicle.physics_rate_hz",
+    "autopilot-rate": "autopilot_rate_hz",
+    "run-dir": "run_dir",
+    "params-file": "params_file",
+    "system-id": "mavlink.system_id",
+    "bind-host": "mavlink.bind_host",
+    "target-host": "mavlink.target_host",
+    "gcs-port": "mavlink.gcs_port",
+    "gcs-local-port": "mavlink.gcs_local_port",
+    "api-port": "mavlink.api_port",
+    "api-local-port": "mavlink.api_local_port",
+    "onboard-port": "mavlink.onboard_port",
+    "onboard-local-port": "mavlink.onboard_local_port",
+    "tcp-port": "mavlink.tcp_port",
+    "zenoh-mode": "zenoh.mode",
+    "zenoh-connect": "zenoh.connect",
+    "zenoh-listen": "zenoh.listen",
+    "multicast-scouting": "zenoh.multicast_scouting",
+}
+
+
 @app.command()
+@from_model(SitlConfig, SITL_FLAGS)
 def sitl(
     config: Path | None = typer.Option(None, "--config", "-c", help="TOML file with any SitlConfig fields."),
-    speed: float | None = typer.Option(None, help="Real-time factor (default 1)."),
-    seed: int | None = typer.Option(
-        None, help="Seed for gusts, sensor noise and the targets' choices (default 0)."
-    ),
-    wind_north: float | None = typer.Option(None, help="Steady wind towards north, m/s."),
-    wind_east: float | None = typer.Option(None, help="Steady wind towards east, m/s."),
-    gust: float | None = typer.Option(None, help="Gust standard deviation per axis, m/s."),
-    target_host: str | None = typer.Option(None, help="Host the UDP links send to (default 127.0.0.1)."),
-    gcs_port: int | None = typer.Option(None, help="Ground-station UDP port to send to (default 14550)."),
-    api_port: int | None = typer.Option(None, help="Offboard-API UDP port to send to (default 14540)."),
-    gcs_local_port: int | None = typer.Option(
-        None, help="Local port of the ground-station link (default 18570)."
-    ),
-    api_local_port: int | None = typer.Option(
-        None, help="Local port of the offboard-API link (default 14580)."
-    ),
-    onboard_port: int | None = typer.Option(
-        None, help="Onboard-payload UDP port to send to, the agent's (default 14030)."
-    ),
-    onboard_local_port: int | None = typer.Option(
-        None, help="Local port of the onboard-payload link (default 14280)."
-    ),
-    tcp_port: int | None = typer.Option(None, help="TCP server port, 0 for none (default 5760)."),
-    physics_rate: float | None = typer.Option(None, help="Physics rate, Hz (default 250)."),
-    autopilot_rate: float | None = typer.Option(None, help="Autopilot rate, Hz (default 250)."),
-    run_dir: Path | None = typer.Option(None, help="Folder for .tlog flight logs (default runs/)."),
-    params_file: Path | None = typer.Option(None, help="Parameter storage (default runs/params.json)."),
-    scenario: str | None = typer.Option(
-        None, help="Built-in scenario name or scenario TOML file (default car-turns)."
-    ),
-    camera: bool | None = typer.Option(
-        None, "--camera/--no-camera", help="Render and publish the gimbal camera."
-    ),
-    zenoh_mode: str | None = typer.Option(None, help="Zenoh mode: peer, client or router (default peer)."),
-    zenoh_connect: list[str] | None = typer.Option(None, help="Zenoh endpoint to connect to (repeatable)."),
-    zenoh_listen: list[str] | None = typer.Option(
-        None, help="Zenoh endpoint to listen on (default tcp/127.0.0.1:7447)."
-    ),
-    multicast_scouting: bool | None = typer.Option(
-        None,
-        "--multicast-scouting/--no-multicast-scouting",
-        help="Look for Zenoh peers by multicast (default off).",
-    ),
     duration: float | None = typer.Option(None, help="Stop after this many simulated seconds."),
     verbose: bool = typer.Option(False, "--verbose", "-v", help="Log MAVLink handling details."),
+    *,
+    overrides: dict,
 ) -> None:
     """Run the simulated F450 behind its PX4-compatible MAVLink endpoint until Ctrl-C.
 
-    Also configurable through SKYTRACK_* environment variables (nested with __,
-    for example SKYTRACK_VEHICLE__WIND__NORTH_MPS=3).
+    Every field of SitlConfig (service/config.py) is also set by a TOML file (--config) and by
+    SKYTRACK_* environment variables (nested with __, for example SKYTRACK_VEHICLE__WIND__NORTH_MPS=3);
+    flags win over the environment, the environment over the file.
     """
-    from skytrack.service.config import SitlConfig
     from skytrack.service.sitl import Sitl
 
     logging.basicConfig(level=logging.DEBUG if verbose else logging.INFO, format="%(name)s: %(message)s")
     try:
-        cfg = SitlConfig.load(
-            config,
-            speed=speed,
-            seed=seed,
-            autopilot_rate_hz=autopilot_rate,
-            run_dir=run_dir,
-            params_file=params_file,
-            vehicle__physics_rate_hz=physics_rate,
-            vehicle__wind__north_mps=wind_north,
-            vehicle__wind__east_mps=wind_east,
-            vehicle__wind__gust_std_mps=gust,
-            mavlink__target_host=target_host,
-            mavlink__gcs_port=gcs_port,
-            mavlink__api_port=api_port,
-            mavlink__gcs_local_port=gcs_local_port,
-            mavlink__api_local_port=api_local_port,
-            mavlink__onboard_port=onboard_port,
-            mavlink__onboard_local_port=onboard_local_port,
-            mavlink__tcp_port=tcp_port,
-            scenario=scenario,
-            camera=camera,
-            zenoh__mode=zenoh_mode,
-            zenoh__connect=zenoh_connect or None,
-            zenoh__listen=zenoh_listen or None,
-            zenoh__multicast_scouting=multicast_scouting,
-        )
+        cfg = SitlConfig.load(config, **overrides)
     except (ValidationError, FileNotFoundError, ValueError) as exc:
         _fail(f"bad configuration: {exc}")
     from skytrack.sim.scenario import ScenarioError
@@ -553,81 +521,43 @@ def eval_closed_loop(
             console.print(f"plot: {p}")
 
 
+AGENT_FIELDS = [
+    "mavlink",
+    "vehicle",
+    "tracker",
+    "policy",
+    "altitude_m",
+    "status_file",
+    "detector",
+    "auto_acquire",
+]
+
+
 @app.command()
+@from_dataclass(AgentConfig, AGENT_FIELDS, rename={"altitude_m": "altitude"}, envvar_prefix="SKYTRACK_AGENT_")
 def agent(
-    mavlink: str = typer.Option(
-        "udpin:0.0.0.0:14030",
-        envvar="SKYTRACK_AGENT_MAVLINK",
-        help="Autopilot link: udpin:HOST:PORT, udpout:HOST:PORT, tcp:HOST:PORT or a serial device,baud "
-        "(default: PX4 SITL's onboard-payload link).",
-    ),
-    vehicle: str = typer.Option(
-        "vehicle1", envvar="SKYTRACK_AGENT_VEHICLE", help="<vehicle> in the Zenoh keys."
-    ),
-    tracker: str | None = typer.Option(
-        None,
-        envvar="SKYTRACK_AGENT_TRACKER",
-        help=f"Tracking unit: {TRACKER_NAMES} (default: the policy's own; dqn, and for "
-        "--policy dqn, dqn-norefine, which its weights were trained through).",
-    ),
-    policy: str = typer.Option(
-        "pid", envvar="SKYTRACK_AGENT_POLICY", help=f"Flight policy: {LIVE_POLICIES}."
-    ),
-    altitude: float = typer.Option(
-        25.0,
-        envvar="SKYTRACK_AGENT_ALTITUDE",
-        help="Altitude the pid policy holds, m (the dqn holds the 25 m it was trained at).",
-    ),
-    status_file: Path | None = typer.Option(
-        None,
-        envvar="SKYTRACK_AGENT_STATUS_FILE",
-        help="Write the agent's status (JSON) here once a second, for healthchecks.",
-    ),
-    detector: str = typer.Option(
-        "sim",
-        envvar="SKYTRACK_AGENT_DETECTOR",
-        help="Target detector: sim (the project's, trained on simulator frames), none, "
-        "or a path to your ONNX detector (YOLOv8 export layout, COCO classes).",
-    ),
-    auto_acquire: str | None = typer.Option(
-        None,
-        envvar="SKYTRACK_AGENT_AUTO_ACQUIRE",
-        help="car or pedestrian: once the vehicle hovers (Hold), track the "
-        "nearest one to the image centre without a command.",
-    ),
     zenoh_mode: str = ZENOH_MODE,
     zenoh_connect: list[str] | None = ZENOH_CONNECT,
     zenoh_listen: list[str] | None = ZENOH_LISTEN,
     multicast_scouting: bool = ZENOH_MULTICAST,
     duration: float | None = typer.Option(None, help="Stop after this many seconds."),
+    *,
+    args: AgentConfig,
 ) -> None:
     """The companion computer: track what a ground station selects and fly to keep it in view."""
-    from skytrack.agent.live import AgentConfig, LiveAgent
-    from skytrack.agent.policies import default_tracker
+    import dataclasses
+
+    from skytrack.agent.live import LiveAgent
 
     logging.basicConfig(level=logging.INFO, format="%(name)s: %(message)s")
-
     zc = _zenoh(zenoh_mode, zenoh_connect, zenoh_listen, multicast_scouting)
     try:
-        tracker = tracker or default_tracker(policy)
-        if auto_acquire not in (None, "car", "pedestrian"):
-            raise ValueError(f"--auto-acquire {auto_acquire!r}: car or pedestrian")
-        live = LiveAgent(
-            AgentConfig(
-                mavlink=mavlink,
-                zenoh=zc,
-                vehicle=vehicle,
-                tracker=tracker,
-                policy=policy,
-                altitude_m=altitude,
-                status_file=status_file,
-                detector=detector,
-                auto_acquire=auto_acquire,
-            )
-        )
+        live = LiveAgent(dataclasses.replace(args, zenoh=zc))
     except (ValueError, RuntimeError) as exc:
         _fail(str(exc))
-    console.print(f"skytrack agent: MAVLink {mavlink}, camera {vehicle}; waiting for a track command")
+    console.print(
+        f"skytrack agent: MAVLink {args.mavlink}, camera {args.vehicle}; waiting for a track command"
+    )
     summary = live.run(duration)
     print(json.dumps(summary))
 
@@ -821,100 +751,50 @@ def make_sequences(
     console.print(f"{count} sequences of {frames} frames in {out}")
 
 
+TRAIN_FIELDS = [  # the training Args offered as flags; their type, default and help are the fields'
+    "run_dir",
+    "scenarios",
+    "tracker",
+    "total_timesteps",
+    "num_envs",
+    "actor_steps",
+    "episode_s",
+    "image_scale",
+    "setup",
+    "seed",
+    "learning_rate",
+    "buffer_size",
+    "seq_len",
+    "batch_size",
+    "learning_starts",
+    "target_network_frequency",
+    "train_frequency",
+    "exploration_fraction",
+    "start_e",
+    "end_e",
+    "double_dqn",
+    "expert",
+    "expert_margin_weight",
+    "expert_steps",
+    "checkpoint_every",
+    "resume",
+    "init",
+    "held_out",
+]
+
+
 @app.command()
-def train(
-    run_dir: Path = typer.Option(
-        Path("runs/train"), help="TensorBoard events, episodes.csv, checkpoints, plots, weights."
-    ),
-    scenario: list[str] = typer.Option(
-        ["car-straight", "car-turns"], help="Scenario (repeatable); each episode draws one of them."
-    ),
-    tracker: str = typer.Option("kcf", help="Tracking unit the agent sees through."),
-    total_timesteps: int = typer.Option(
-        200_000, help="Environment steps (camera frames) over all environments."
-    ),
-    num_envs: int = typer.Option(
-        2, min=1, help="Environments in parallel (one actor process each when more than one)."
-    ),
-    actor_steps: int = typer.Option(
-        128, min=1, help="Steps each actor flies per round with the weights of the round's start."
-    ),
-    episode_s: float = typer.Option(60.0, help="Episode time limit, s of sim time."),
-    image_scale: float = typer.Option(
-        0.5, help="Render and track at this fraction of 640x480 (observations are normalised)."
-    ),
-    setup: str = typer.Option(
-        "hot",
-        help="How each reset reaches its set-up point: hot (starts there in the air, armed and holding) or "
-        "fly (takes off and flies there, as a pilot would).",
-    ),
-    seed: int = typer.Option(1, help="Seeds Python, NumPy, torch and the worlds."),
-    learning_rate: float = typer.Option(5e-4, help="Adam learning rate."),
-    buffer_size: int = typer.Option(100_000, help="Replay memory capacity, steps."),
-    seq_len: int = typer.Option(16, help="Length of replayed sequences."),
-    batch_size: int = typer.Option(32, help="Sequences per gradient step."),
-    learning_starts: int = typer.Option(5_000, help="Steps before learning starts."),
-    target_network_frequency: int = typer.Option(2_000, help="Steps between target-network syncs."),
-    exploration_fraction: float = typer.Option(
-        0.5, help="Fraction of the run over which epsilon falls to its end value."
-    ),
-    double_dqn: bool = typer.Option(False, help="Double DQN targets."),
-    checkpoint_every: int = typer.Option(20_000, help="Steps between checkpoints."),
-    resume: Path | None = typer.Option(None, help="Checkpoint to resume from."),
-    init: Path | None = typer.Option(
-        None, help="Flight weights to start from (fine-tuning) instead of random ones."
-    ),
-    expert: str | None = typer.Option(
-        None,
-        help="pid: the PID visual servo demonstrates (it sees what the agent sees); follow: a privileged "
-        "teacher that follows the true target (simulation only). DQfD's margin loss keeps the "
-        "demonstrator's action ahead.",
-    ),
-    expert_margin_weight: float = typer.Option(
-        1.0, help="Weight of the expert's margin loss against the TD loss."
-    ),
-    expert_steps: int = typer.Option(0, help="For this many first steps the expert flies (demonstrations)."),
-    start_e: float = typer.Option(1.0, min=0.0, max=1.0, help="Epsilon at the start."),
-    end_e: float = typer.Option(0.05, min=0.0, max=1.0, help="Epsilon at the end of the schedule."),
-) -> None:
-    """Train the flight policy with deep Q-learning in the lockstep simulator (see skytrack/training/dqn.py)."""
-    from skytrack.training.dqn import Args
+@from_dataclass(TrainArgs, TRAIN_FIELDS, rename={"scenarios": "scenario"})
+def train(*, args: TrainArgs) -> None:
+    """Train the flight policy with deep Q-learning in the lockstep simulator (skytrack/training/dqn.py)."""
     from skytrack.training.dqn import train as run_training
 
-    if resume is not None and not resume.is_file():
-        _fail(f"checkpoint {resume} does not exist")
-    _require_training_env(scenario, setup, expert)
-    _require_tracker(tracker)
-    if init is not None and not init.is_file():
-        _fail(f"weights {init} do not exist")
-    args = Args(
-        run_dir=run_dir,
-        scenarios=tuple(scenario),
-        tracker=tracker,
-        total_timesteps=total_timesteps,
-        num_envs=num_envs,
-        actor_steps=actor_steps,
-        episode_s=episode_s,
-        image_scale=image_scale,
-        setup=setup,
-        seed=seed,
-        learning_rate=learning_rate,
-        buffer_size=buffer_size,
-        seq_len=seq_len,
-        batch_size=batch_size,
-        learning_starts=learning_starts,
-        target_network_frequency=target_network_frequency,
-        exploration_fraction=exploration_fraction,
-        double_dqn=double_dqn,
-        checkpoint_every=checkpoint_every,
-        resume=resume,
-        init=init,
-        start_e=start_e,
-        end_e=end_e,
-        expert=expert,
-        expert_margin_weight=expert_margin_weight,
-        expert_steps=expert_steps,
-    )
+    if args.resume is not None and not args.resume.is_file():
+        _fail(f"checkpoint {args.resume} does not exist")
+    _require_training_env(list(args.scenarios), args.setup, args.expert)
+    _require_tracker(args.tracker)
+    if args.init is not None and not args.init.is_file():
+        _fail(f"weights {args.init} do not exist")
     result = run_training(args)
     print(
         f"trained {result['global_step']} steps, {result['episodes']} episodes, {result['sps']:.0f} steps/s; "
@@ -953,6 +833,7 @@ def bench_lockstep(
 
 
 @bench_app.command("train")
+@from_dataclass(TrainArgs, ["tracker", "image_scale", "scenarios", "setup"], rename={"scenarios": "scenario"})
 def bench_train(
     steps: int = typer.Option(
         6_000, min=1_000, help="Environment steps to time, over all environments (learning starts at 500)."
@@ -960,43 +841,35 @@ def bench_train(
     num_envs: list[int] = typer.Option(
         [2], min=1, help="Environments in parallel (repeatable: one measurement each)."
     ),
-    tracker: str = typer.Option("kcf", help="Tracking unit the agent sees through."),
-    image_scale: float = typer.Option(0.5, help="Render and track at this fraction of 640x480."),
-    scenario: list[str] = typer.Option(["car-straight", "car-turns"], help="Scenario (repeatable)."),
-    setup: str = typer.Option(
-        "hot", help="How each reset reaches its set-up point: hot or fly (as skytrack train)."
-    ),
+    *,
+    args: TrainArgs,
 ) -> None:
     """Training throughput, environment steps per second: `skytrack train`'s own loop (epsilon-greedy from a
     fresh network, so episodes are as short as a run's first ones), with learning from the first steps and
     without any."""
+    import dataclasses
     import tempfile
 
-    from skytrack.training.dqn import Args
     from skytrack.training.dqn import train as run_training
 
-    _require_tracker(tracker)
-    _require_training_env(scenario, setup)
+    _require_tracker(args.tracker)
+    _require_training_env(list(args.scenarios), args.setup)
     for n in num_envs:
         for learn in (True, False):
             with tempfile.TemporaryDirectory() as tmp:
-                r = run_training(
-                    Args(
-                        run_dir=Path(tmp),
-                        scenarios=tuple(scenario),
-                        tracker=tracker,
-                        image_scale=image_scale,
-                        setup=setup,
-                        total_timesteps=steps,
-                        num_envs=n,
-                        learning_starts=500 if learn else steps + 1,
-                        checkpoint_every=10 * steps,
-                        progress=False,
-                    )
+                run = dataclasses.replace(
+                    args,
+                    run_dir=Path(tmp),
+                    total_timesteps=steps,
+                    num_envs=n,
+                    learning_starts=500 if learn else steps + 1,
+                    checkpoint_every=10 * steps,
+                    progress=False,
                 )
+                r = run_training(run)
             print(
-                f"train: {r['sps']:.0f} environment steps/s, {n} environments, {tracker} at {image_scale:g} "
-                f"scale, {setup} set-up, "
+                f"train: {r['sps']:.0f} environment steps/s, {n} environments, {args.tracker} at "
+                f"{args.image_scale:g} scale, {args.setup} set-up, "
                 f"learning {'on' if learn else 'off'}, {r['episodes']} episodes in {steps} steps "
                 f"[{_machine()}]"
             )

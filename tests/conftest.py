@@ -16,9 +16,9 @@ import pytest
 
 os.environ.setdefault("MAVLINK20", "1")  # pymavlink clients speak MAVLink 2, as the SITL does
 from pymavlink import mavutil  # noqa: E402
+
 from skytrack.service.config import SitlConfig
 from skytrack.service.sitl import Sitl
-
 from skytrack.truth import TruthWatch  # noqa: F401  (tests import it from here)
 
 REPO = Path(__file__).resolve().parents[1]

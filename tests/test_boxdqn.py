@@ -9,13 +9,13 @@ import cv2
 import numpy as np
 import pytest
 import torch
+
 from skytrack.agent import boxdqn
 from skytrack.agent.boxdqn import expert_action
 from skytrack.agent.datasets import load_sequences
 from skytrack.agent.evaluation import run_sequence
 from skytrack.agent.qnet import RecurrentQNetwork
 from skytrack.agent.trackers import make_tracker
-
 from skytrack.training.tracker import TrackerArgs, train
 
 

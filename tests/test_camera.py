@@ -8,6 +8,7 @@ import math
 import cv2
 import numpy as np
 import pytest
+
 from skytrack.sim.camera import Gimbal, Renderer
 from skytrack.sim.scenario import (
     CameraConfig,

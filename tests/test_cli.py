@@ -5,10 +5,10 @@ from __future__ import annotations
 import subprocess
 import sys
 
-from skytrack.service.config import SitlConfig
 from typer.testing import CliRunner
 
 from skytrack.cli import app
+from skytrack.service.config import SitlConfig
 
 runner = CliRunner()
 

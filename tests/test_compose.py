@@ -21,9 +21,9 @@ import time
 
 import pytest
 from pymavlink import mavutil
+
 from skytrack.scripts.takeoff_hover import run as takeoff_hover
 from skytrack.scripts.track import run as track
-
 from tests.conftest import REPO, TruthWatch
 
 PROJECT = "skytrack-test"

@@ -10,7 +10,6 @@ import math
 
 from skytrack.service.autopilot import OffboardFrame, OffboardSetpoint
 from skytrack.service.modes import FlightMode
-
 from tests.conftest import lockstep_sitl
 
 

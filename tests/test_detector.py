@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+
 from skytrack.agent.detector import (
     CLASSES,
     INPUT_H,
@@ -18,7 +19,6 @@ from skytrack.agent.detector import (
     export_onnx,
     nearest,
 )
-
 from skytrack.training.detector import SceneMaker, evaluate, targets_for, train
 
 

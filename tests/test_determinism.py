@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 from skytrack.sim import VehicleConfig, WindConfig
-
 from tests.conftest import lockstep_sitl
 
 

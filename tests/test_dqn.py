@@ -9,11 +9,11 @@ import math
 import numpy as np
 import pytest
 import torch
+from typer.testing import CliRunner
+
 from skytrack.agent.flight import N_FLIGHT_ACTIONS, ObservationBuilder
 from skytrack.agent.qnet import RecurrentQNetwork
 from skytrack.agent.replay import SequenceReplayMemory
-from typer.testing import CliRunner
-
 from skytrack.cli import app
 from skytrack.training.dqn import linear_schedule
 
@@ -277,10 +277,10 @@ def test_the_shipped_flight_weights_follow_a_car_through_the_project_tracker():
 
 def test_dqn_policy_flies_its_weights_in_closed_loop(tmp_path):
     import torch
+
     from skytrack.agent.flight import N_FLIGHT_ACTIONS, ObservationBuilder, Telemetry
     from skytrack.agent.policies import DqnPolicy
     from skytrack.agent.qnet import RecurrentQNetwork
-
     from skytrack.training.closed_loop import run_episode
 
     weights = tmp_path / "flight.pt"

@@ -7,6 +7,8 @@ import math
 
 import pytest
 from gymnasium.utils.env_checker import check_env
+from typer.testing import CliRunner
+
 from skytrack.agent.flight import (
     HISTORY,
     FlightAction,
@@ -17,8 +19,6 @@ from skytrack.agent.flight import (
     box_features,
     reward,
 )
-from typer.testing import CliRunner
-
 from skytrack.cli import app
 
 W, H = 640, 480

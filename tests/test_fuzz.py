@@ -16,11 +16,11 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 from pymavlink.dialects.v20 import common as M
+
 from skytrack.service.config import MavlinkConfig, SitlConfig
 from skytrack.service.modes import FlightMode
 from skytrack.service.params import PARAMS, ParamType
 from skytrack.service.sitl import Sitl
-
 from tests.conftest import free_udp_port
 
 DESTRUCTIVE = {

@@ -291,7 +291,6 @@ def test_a_heartbeat_from_before_the_switch_to_offboard_does_not_make_the_agent_
     offboard-loss failsafe put the demo's vehicle in Hold a second into the flight."""
     from skytrack.agent.flight import VelocityCommand
     from skytrack.agent.live import PX4_OFFBOARD, AgentConfig, LiveAgent
-
     from skytrack.ground.zenoh_io import ZenohConfig
     from tests.conftest import free_udp_port
 
@@ -340,7 +339,6 @@ def test_the_agent_stops_commanding_when_the_autopilot_never_enters_offboard(mon
     import skytrack.agent.live
     from skytrack.agent.flight import VelocityCommand
     from skytrack.agent.live import AgentConfig, LiveAgent
-
     from skytrack.ground.zenoh_io import ZenohConfig
     from tests.conftest import free_udp_port
 

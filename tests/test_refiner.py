@@ -8,11 +8,11 @@ import json
 import numpy as np
 import pytest
 import torch
+
 from skytrack.agent.boxdqn import refiner
 from skytrack.agent.evaluation import run_sequence
 from skytrack.agent.metrics import rect_iou
 from skytrack.agent.trackers import make_tracker
-
 from skytrack.training.refiner import train
 from skytrack.training.tracker import SequenceMaker
 

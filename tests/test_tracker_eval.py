@@ -7,9 +7,9 @@ import json
 import cv2
 import numpy as np
 import pytest
-from skytrack.agent.datasets import DatasetError, load_sequences
 from typer.testing import CliRunner
 
+from skytrack.agent.datasets import DatasetError, load_sequences
 from skytrack.cli import app
 
 

@@ -1,6 +1,7 @@
 """Our enums carry MAVLink's numbers: checked against pymavlink's generated dialect."""
 
 from pymavlink.dialects.v20 import common as M
+
 from skytrack.service.autopilot import CommandResult, LandedState, Severity
 from skytrack.service.mission import MissionResult
 from skytrack.service.modes import FlightMode

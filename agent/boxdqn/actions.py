@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import numpy as np
+
 from skytrack.agent.metrics import rect_iou
 
 ACTIONS = ("left", "right", "up", "down", "left2", "right2", "up2", "down2", "bigger", "smaller", "stop")

@@ -6,6 +6,7 @@ import math
 
 import cv2
 import numpy as np
+
 from skytrack.agent.boxdqn.actions import HISTORY, MAX_STEPS, STOP, apply_action, expert_action
 from skytrack.agent.boxdqn.appearance import Appearance
 from skytrack.agent.boxdqn.qnet import NumpyQNet

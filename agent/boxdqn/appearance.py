@@ -8,6 +8,7 @@ from dataclasses import dataclass
 
 import cv2
 import numpy as np
+
 from skytrack.agent.boxdqn.colour import COLOUR_BITS, box_mean, colour_index, colour_response
 from skytrack.agent.boxdqn.features import GRID, PATCH, crop, features, square_side
 from skytrack.agent.boxdqn.numeric import vertex

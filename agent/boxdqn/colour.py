@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import numpy as np
+
 from skytrack.agent.boxdqn.features import GRID, PATCH
 from skytrack.agent.boxdqn.numeric import corner
 

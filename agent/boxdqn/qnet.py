@@ -5,6 +5,7 @@ from __future__ import annotations
 from pathlib import Path
 
 import numpy as np
+
 from skytrack.agent import WEIGHTS_DIR
 
 WEIGHTS = WEIGHTS_DIR / "tracker_dqn.npz"

@@ -5,6 +5,7 @@ from __future__ import annotations
 import math
 
 import numpy as np
+
 from skytrack.agent.boxdqn.appearance import Appearance, colour_score
 from skytrack.agent.boxdqn.features import square_side
 

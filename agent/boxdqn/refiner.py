@@ -29,6 +29,7 @@ import math
 from pathlib import Path
 
 import numpy as np
+
 from skytrack.agent import WEIGHTS_DIR
 from skytrack.agent.boxdqn.features import crop
 from skytrack.agent.metrics import rect_iou

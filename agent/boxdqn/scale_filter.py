@@ -6,6 +6,7 @@ import math
 
 import cv2
 import numpy as np
+
 from skytrack.agent.boxdqn.features import CELL, cell_features, crop
 from skytrack.agent.boxdqn.numeric import vertex
 

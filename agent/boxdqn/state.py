@@ -5,6 +5,7 @@ from __future__ import annotations
 import math
 
 import numpy as np
+
 from skytrack.agent.boxdqn.actions import HISTORY, MAX_STEPS, MOVE, N_ACTIONS, STOP, apply_actions
 from skytrack.agent.boxdqn.appearance import SIZES, FrameCues, in_patch
 from skytrack.agent.boxdqn.colour import box_mean

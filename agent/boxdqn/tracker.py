@@ -5,6 +5,7 @@ from __future__ import annotations
 import math
 
 import numpy as np
+
 from skytrack.agent.boxdqn import refiner
 from skytrack.agent.boxdqn.actions import HISTORY, MAX_STEPS, STOP, apply_action
 from skytrack.agent.boxdqn.adaptation import adapt

@@ -44,78 +44,7 @@ import torch.nn.functional as F
 from skytrack.agent.flight import N_FLIGHT_ACTIONS, ObservationBuilder
 from skytrack.agent.qnet import RecurrentQNetwork
 from skytrack.agent.replay import SequenceReplayMemory
-
-
-@dataclass
-class Args:
-    """Everything a training run needs; `skytrack train --help` shows the same fields."""
-
-    run_dir: Path = Path("runs/train")
-    """folder for TensorBoard events, episodes.csv, checkpoints, plots and the final weights"""
-    scenarios: tuple[str, ...] = ("car-straight", "car-turns")
-    """built-in scenarios; each episode of each environment draws one"""
-    tracker: str = "kcf"
-    """tracking unit the agent sees through"""
-    episode_s: float = 60.0
-    """episode time limit, seconds of sim time"""
-    image_scale: float = 0.5
-    """render and track at this fraction of the camera's 640x480 (observations are normalised, so the policy
-    flies at any size)"""
-    setup: str = "hot"
-    """how each reset reaches its set-up point: "hot" starts there in the air, "fly" takes off and flies there
-    (env.SETUPS)"""
-    seed: int = 1
-    """seeds Python, NumPy, torch and the worlds"""
-    total_timesteps: int = 200_000
-    """environment steps (camera frames) over all environments"""
-    num_envs: int = 2
-    """environments stepped in parallel (one actor process each when more than one)"""
-    actor_steps: int = 128
-    """steps each actor flies per round with the weights it got at the round's start (the learner learns
-    meanwhile)"""
-    learning_rate: float = 5e-4
-    """Adam learning rate"""
-    buffer_size: int = 100_000
-    """replay memory capacity, steps"""
-    seq_len: int = 16
-    """length of the replayed sequences"""
-    batch_size: int = 32
-    """sequences per gradient step"""
-    gamma: float = 0.97
-    """discount factor"""
-    target_network_frequency: int = 2_000
-    """environment steps between target-network syncs"""
-    start_e: float = 1.0
-    """epsilon at the start"""
-    end_e: float = 0.05
-    """epsilon at the end of the schedule"""
-    exploration_fraction: float = 0.5
-    """fraction of total_timesteps over which epsilon falls"""
-    learning_starts: int = 5_000
-    """environment steps before learning starts"""
-    train_frequency: int = 4
-    """environment steps between gradient steps"""
-    double_dqn: bool = False
-    """use Double DQN targets"""
-    expert: str | None = None
-    """"pid": the PID visual servo demonstrates (it sees what the agent sees); DQfD's large-margin loss keeps
-    its action ahead"""
-    expert_margin_weight: float = 1.0
-    """weight of that margin loss against the TD loss"""
-    expert_steps: int = 0
-    """for this many first steps the expert flies (its actions, with epsilon's random ones): DQfD's
-    demonstrations"""
-    checkpoint_every: int = 20_000
-    """environment steps between checkpoints"""
-    resume: Path | None = None
-    """checkpoint to resume from (with the replay memory, when it is the run's latest checkpoint)"""
-    init: Path | None = None
-    """weights (a flight_dqn.pt) to start from instead of random ones: fine-tuning, with its own step count"""
-    held_out: int = 64
-    """held-out sequences on which mean and max Q are tracked (the seed's Figure 7)"""
-    progress: bool = True
-    """show a rich progress bar"""
-
+from skytrack.training.config import Args
 
 MEMORY_FILE = "replay_memory.pt"
 LOG_EVERY = 500  # environment steps between TensorBoard's charts and the plots' samples
