@@ -11,7 +11,7 @@ import time
 
 from pymavlink import mavutil
 
-from tests.conftest import REPO, TruthWatch
+from tests.conftest import REPO, TruthWatch, wait_until
 
 M = mavutil.mavlink
 SCENARIO = str(REPO / "tests" / "data" / "car-ahead.toml")
@@ -66,9 +66,9 @@ def test_ground_station_selects_target_agent_keeps_it_in_view_and_yields_to_the_
     truth = TruthWatch(sitl.zenoh)
     try:
         _take_off(gcs, 20.0)
-        end = time.monotonic() + 10
-        while (truth.latest is None or not truth.latest["box"]) and time.monotonic() < end:
-            time.sleep(0.1)
+        wait_until(
+            lambda: truth.latest is not None and truth.latest["box"], 10, "the car in the truth stream"
+        )
         x, y, w, h = truth.latest["box"]
         W, H = 640, 480
         # the operator draws a rectangle around the car and asks the camera to track it
@@ -134,13 +134,11 @@ def _status(path) -> dict | None:
 
 
 def _wait_status(path, predicate, timeout: float, what: str) -> dict:
-    end = time.monotonic() + timeout
-    while time.monotonic() < end:
+    def status():
         s = _status(path)
-        if s is not None and predicate(s):
-            return s
-        time.sleep(0.2)
-    raise AssertionError(f"agent never {what}: {_status(path)}")
+        return s if s is not None and predicate(s) else None
+
+    return wait_until(status, timeout, f"the agent's status: {what}", every_s=0.2)
 
 
 def test_agent_outlives_a_killed_sitl_reconnects_to_its_restart_and_tracks_again(
@@ -303,12 +301,13 @@ def test_a_heartbeat_from_before_the_switch_to_offboard_does_not_make_the_agent_
         autopilot.mav.heartbeat_send(
             M.MAV_TYPE_QUADROTOR, M.MAV_AUTOPILOT_PX4, flags, custom_mode, M.MAV_STATE_ACTIVE
         )
-        end = time.monotonic() + 2
-        while (
-            agent.mode != ((custom_mode >> 16) & 0xFF, (custom_mode >> 24) & 0xFF) and time.monotonic() < end
-        ):
+        wanted = ((custom_mode >> 16) & 0xFF, (custom_mode >> 24) & 0xFF)
+
+        def seen():
             agent._poll_mavlink()
-            time.sleep(0.01)
+            return agent.mode == wanted
+
+        wait_until(seen, 2, f"the agent to read mode {wanted} from the heartbeat", every_s=0.01)
 
     try:
         heartbeat(HOLD)
@@ -351,21 +350,24 @@ def test_the_agent_stops_commanding_when_the_autopilot_never_enters_offboard(mon
         autopilot.mav.heartbeat_send(
             M.MAV_TYPE_QUADROTOR, M.MAV_AUTOPILOT_PX4, flags, HOLD, M.MAV_STATE_ACTIVE
         )
-        end = time.monotonic() + 2
-        while live.mode[0] != 4 and time.monotonic() < end:
+
+        def in_hold():
             live._poll_mavlink()
-            time.sleep(0.01)
+            return live.mode[0] == 4
+
+        wait_until(in_hold, 2, "the agent to read Hold from the heartbeat", every_s=0.01)
         live._start((0.4, 0.4, 0.6, 0.6))
         for _ in range(live.config.setpoints_before_offboard):
             live._send_setpoint(VelocityCommand())
-        end = time.monotonic() + 3
-        while live.engaged and time.monotonic() < end:
+
+        def gave_up():
             autopilot.mav.heartbeat_send(
                 M.MAV_TYPE_QUADROTOR, M.MAV_AUTOPILOT_PX4, flags, HOLD, M.MAV_STATE_ACTIVE
             )
-            time.sleep(0.05)
             live._poll_mavlink()
-        assert not live.engaged
+            return not live.engaged
+
+        wait_until(gave_up, 3, "the agent to stop streaming (no OFFBOARD in the heartbeats)")
         requests = []
         while (msg := autopilot.recv_match(type="COMMAND_LONG", blocking=True, timeout=0.3)) is not None:
             requests.append(msg.command)

@@ -13,6 +13,8 @@ import time
 
 from pymavlink import mavutil
 
+from tests.conftest import wait_until
+
 M = mavutil.mavlink
 AUTO, POSCTL, OFFBOARD = 4, 3, 6
 TAKEOFF, LOITER, MISSION, RTL, LAND = 2, 3, 4, 5, 6
@@ -313,9 +315,8 @@ def test_links_several_clients_message_interval_and_tlog(sitl_process, client_fo
             n += 1
     assert 70 <= n <= 110, n
     assert out.command(M.MAV_CMD_SET_MESSAGE_INTERVAL, M.MAVLINK_MSG_ID_ATTITUDE, -1) == ACCEPTED
-    time.sleep(0.3)
-    while out.conn.recv_match(blocking=False):
-        pass
+    # what was in flight drains away; then a whole second passes without one
+    wait_until(lambda: out.recv("ATTITUDE", 0.3) is None, 5, "ATTITUDE to stop")
     assert out.recv("ATTITUDE", 1.0) is None
     assert out.command(M.MAV_CMD_SET_MESSAGE_INTERVAL, 9999, 1000) == UNSUPPORTED
     assert out.command(M.MAV_CMD_SET_MESSAGE_INTERVAL, M.MAVLINK_MSG_ID_ATTITUDE, -50) == DENIED

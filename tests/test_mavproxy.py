@@ -7,10 +7,11 @@ import os
 import shutil
 import subprocess
 import threading
-import time
 from pathlib import Path
 
 import pytest
+
+from tests.conftest import wait_until
 
 # tests/run.sh installs MAVProxy in its own venv (it needs opencv-python, which clashes with ours)
 MAVPROXY = os.environ.get("MAVPROXY") or shutil.which("mavproxy.py") or ""
@@ -42,12 +43,8 @@ def test_mavproxy_connects_loads_params_arms_and_switches_mode(sitl_process, tmp
     reader.start()
 
     def wait_for(text: str, timeout: float = 30.0) -> None:
-        end = time.monotonic() + timeout
-        while time.monotonic() < end:
-            if any(text in line for line in out):
-                return
-            time.sleep(0.2)
-        raise AssertionError(f"MAVProxy never printed {text!r}; it printed:\n{''.join(out[-30:])}")
+        what = f"MAVProxy to print {text!r}; it printed:\n{''.join(out[-30:])}"
+        wait_until(lambda: any(text in line for line in out), timeout, what, every_s=0.2)
 
     def say(cmd: str) -> None:
         proc.stdin.write(cmd + "\n")

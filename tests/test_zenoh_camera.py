@@ -7,6 +7,7 @@ import math
 import os
 import shutil
 import signal
+import socket
 import subprocess
 import sys
 import time
@@ -160,14 +161,14 @@ def test_viewer_in_headless_chromium(sitl_process, tmp_path):
     )
     try:
         url = f"http://127.0.0.1:{port}"
-        end = time.monotonic() + 30
-        while time.monotonic() < end:
+
+        def serving():
             try:
-                if b'"frames_received": 0' not in urllib.request.urlopen(url + "/stats", timeout=2).read():
-                    break
+                return b'"frames_received": 0' not in urllib.request.urlopen(url + "/stats", timeout=2).read()
             except OSError:
-                pass
-            time.sleep(0.3)
+                return False  # not listening yet
+
+        wait_until(serving, 30, "the viewer to serve frames", every_s=0.3)
         shot = tmp_path / "shot.png"
         subprocess.run(
             [
@@ -229,17 +230,24 @@ def test_viewer_draws_truth_and_the_agents_track(sitl_process, tmp_path):
     session = zenoh.open(cfg.to_zenoh())
     pub = session.declare_publisher(wire.track_key())
     try:
-        end = time.monotonic() + 30
-        while viewer.frames_received < 5 and time.monotonic() < end:
-            time.sleep(0.2)
-        track = {"seq": 0, "time_us": 0, "box": [200, 150, 120, 90], "confidence": 0.9, "action": "hold"}
-        for _ in range(20):
+        wait_until(lambda: viewer.frames_received >= 5, 30, "five frames in the viewer")
+
+        def box_drawn():
+            # the agent's track message, stamped with the sim time of the frames the viewer gets
+            track = {
+                "seq": 0,
+                "time_us": viewer.last_time_us,
+                "box": [200, 150, 120, 90],
+                "confidence": 0.9,
+                "action": "tracking",
+            }
             pub.put(_json.dumps(track))
-            time.sleep(0.1)
-        jpg = urllib.request.urlopen(f"http://127.0.0.1:{port}/frame.jpg", timeout=5).read()
-        img = cv2.imdecode(np.frombuffer(jpg, np.uint8), cv2.IMREAD_COLOR)
-        edge = img[150:152, 210:310].reshape(-1, 3).mean(axis=0)  # top edge of the track box
-        assert edge[2] > 200 and edge[1] > 150 and edge[0] < 80, edge  # orange (BGR 0, 200, 255)
+            jpg = urllib.request.urlopen(f"http://127.0.0.1:{port}/frame.jpg", timeout=5).read()
+            img = cv2.imdecode(np.frombuffer(jpg, np.uint8), cv2.IMREAD_COLOR)
+            edge = img[150:152, 210:310].reshape(-1, 3).mean(axis=0)  # top edge of the track box
+            return edge[2] > 200 and edge[1] > 150 and edge[0] < 80  # orange (BGR 0, 200, 255)
+
+        wait_until(box_drawn, 10, "the agent's box in the served frame", every_s=0.1)
         truth = next(reversed(viewer._truths.values()))
         assert [t["id"] for t in truth["targets"]] == ["car-1"] and "visible_fraction" in truth["targets"][0]
     finally:
@@ -251,9 +259,13 @@ def test_viewer_draws_truth_and_the_agents_track(sitl_process, tmp_path):
 
 def test_zenoh_endpoint_in_use_is_a_clear_error(sitl_process):
     sitl = sitl_process(speed=1.0)
-    time.sleep(3)
     from tests.conftest import free_udp_port
 
+    def listening():
+        with socket.socket() as s:
+            return s.connect_ex(("127.0.0.1", sitl.zenoh_port)) == 0
+
+    wait_until(listening, 30, "the SITL's Zenoh endpoint")
     ports = [str(free_udp_port()) for _ in range(4)]
     out = subprocess.run(
         [
