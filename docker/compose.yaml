@@ -28,13 +28,16 @@ services:
       SKYTRACK_SCENARIO: ${SKYTRACK_SCENARIO:-car-follow}
       SKYTRACK_SEED: ${SKYTRACK_SEED:-0}
       SKYTRACK_MAVLINK__TARGET_HOST: ${SKYTRACK_MAVLINK__TARGET_HOST:-host.docker.internal}
+      SKYTRACK_MAVLINK__GCS_PORT: ${SKYTRACK_MAVLINK__GCS_PORT:-14550}  # the host's ports the SITL sends to
+      SKYTRACK_MAVLINK__API_PORT: ${SKYTRACK_MAVLINK__API_PORT:-14540}
     extra_hosts:
       - host.docker.internal:host-gateway
     ports:
-      - "14580:14580/udp"
-      - "18570:18570/udp"
-      - "5760:5760/tcp"
-      - "7447:7447/tcp"
+      # host ports: PX4 SITL's by default; SKYTRACK_HOST_* move them (two stacks on one host)
+      - "${SKYTRACK_HOST_API_PORT:-14580}:14580/udp"
+      - "${SKYTRACK_HOST_GCS_PORT:-18570}:18570/udp"
+      - "${SKYTRACK_HOST_TCP_PORT:-5760}:5760/tcp"
+      - "${SKYTRACK_HOST_ZENOH_PORT:-7447}:7447/tcp"
     volumes:
       - runs:/runs
     restart: unless-stopped

@@ -24,11 +24,22 @@ from pymavlink import mavutil
 
 from skytrack.scripts.takeoff_hover import run as takeoff_hover
 from skytrack.scripts.track import run as track
-from tests.conftest import REPO, TruthWatch
+from tests.conftest import REPO, TruthWatch, free_tcp_port, free_udp_port
 
-PROJECT = "skytrack-test"
+# A project, image tag and host ports of this run's own, so that two test runs can share a machine.
+PROJECT = f"skytrack-test-{os.getpid()}"
 COMPOSE = ["docker", "compose", "-p", PROJECT, "-f", str(REPO / "docker" / "compose.yaml")]
-ADDRESS = "udpout://127.0.0.1:14580"  # a client connecting in through Docker's port publishing
+PORTS = {
+    # PX4's 14580: a client connecting in through the published port
+    "SKYTRACK_HOST_API_PORT": free_udp_port(),
+    "SKYTRACK_HOST_GCS_PORT": free_udp_port(),
+    "SKYTRACK_HOST_TCP_PORT": free_tcp_port(),
+    "SKYTRACK_HOST_ZENOH_PORT": free_tcp_port(),
+    "SKYTRACK_VIEWER_PORT": free_tcp_port(),
+    "SKYTRACK_MAVLINK__GCS_PORT": free_udp_port(),  # PX4's 14550 on the host, where the SITL sends
+    "SKYTRACK_MAVLINK__API_PORT": free_udp_port(),
+}
+ADDRESS = f"udpout://127.0.0.1:{PORTS['SKYTRACK_HOST_API_PORT']}"
 HOLD = (4, 3)  # PX4 AUTO.LOITER
 OFFBOARD = (6, 0)
 
@@ -42,11 +53,12 @@ def compose(env: dict[str, str], *args: str, timeout: float = 900) -> subprocess
 
 
 class ModeWatch:
-    """A ground station on the host's 14550 (the SITL sends there through host-gateway): the vehicle's
-    mode over time."""
+    """A ground station on the host's ground-station port (the SITL sends there through host-gateway): the
+    vehicle's mode over time."""
 
     def __init__(self) -> None:
-        self.conn = mavutil.mavlink_connection("udpin:0.0.0.0:14550", source_system=254, dialect="common")
+        port = PORTS["SKYTRACK_MAVLINK__GCS_PORT"]
+        self.conn = mavutil.mavlink_connection(f"udpin:0.0.0.0:{port}", source_system=254, dialect="common")
         self.log: list[tuple[float, tuple[int, int]]] = []
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._run, daemon=True)
@@ -81,7 +93,7 @@ def stack(tmp_path_factory):
             "no local base image: run the tests with `bash tests/run.sh`, which sets up the Docker engine, "
             "Compose and the base image (tests/docker_engine.sh)"
         )
-    env = {**os.environ, "BASE_IMAGE": base, "SKYTRACK_TAG": "test"}
+    env = {**os.environ, "BASE_IMAGE": base, "SKYTRACK_TAG": PROJECT, **{k: str(v) for k, v in PORTS.items()}}
     t0 = time.monotonic()
     compose(env, "build")
     built = time.monotonic()
@@ -99,13 +111,20 @@ def stack(tmp_path_factory):
         )
         (tmp_path_factory.getbasetemp() / "compose.log").write_text(logs.stdout + logs.stderr)
         subprocess.run(
-            [*COMPOSE, "down", "-v", "--timeout", "20"], cwd=REPO, env=env, capture_output=True, timeout=300
+            # this run's images go too (their layers stay in the builder's cache)
+            [*COMPOSE, "down", "-v", "--rmi", "all", "--timeout", "20"],
+            cwd=REPO,
+            env=env,
+            capture_output=True,
+            timeout=300,
         )
 
 
 def test_compose_stack_tracks_from_the_host_survives_an_agent_crash_and_comes_down_clean(stack):
     env, figures = stack
-    truth = TruthWatch("tcp/127.0.0.1:7447")  # the SITL's published Zenoh port
+    truth = TruthWatch(
+        f"tcp/127.0.0.1:{PORTS['SKYTRACK_HOST_ZENOH_PORT']}"
+    )  # the SITL's published Zenoh port
     modes = ModeWatch()
     try:
         lift = asyncio.run(takeoff_hover(ADDRESS, altitude_m=20.0, hover_s=2.0, land=False))
