@@ -54,6 +54,7 @@ class Watch:
     armed: bool = False
     in_air: bool = False
     flight_mode: str = "UNKNOWN"
+    vehicle_time_s: float = 0.0  # the autopilot's clock (ATTITUDE's time since boot); 0 until it reports
     log: list[tuple[float, float, float, float, float]] = field(default_factory=list)  # t, n, e, d, vn
     _tasks: list[asyncio.Task] = field(default_factory=list)
 
@@ -66,9 +67,7 @@ class Watch:
             asyncio.create_task(
                 self._follow(t.subscribe_flight_mode(), lambda v: setattr(self, "flight_mode", v.name))
             ),
-            asyncio.create_task(
-                self._follow(t.subscribe_attitude_euler(), lambda v: setattr(self, "yaw_deg", v.yaw_deg))
-            ),
+            asyncio.create_task(self._follow(t.subscribe_attitude_euler(), self._on_attitude)),
         ]
         await asyncio.sleep(0.5)
         return self
@@ -82,6 +81,20 @@ class Watch:
     async def _follow(gen, on_value) -> None:
         async for value in gen:
             on_value(value)
+
+    def _on_attitude(self, euler) -> None:
+        self.yaw_deg = euler.yaw_deg
+        self.vehicle_time_s = euler.timestamp_us / 1e6
+
+    async def fly_for(self, seconds: float) -> None:
+        """Let `seconds` pass on the vehicle's clock (a simulator slower than real time flies its legs
+        whole); on the wall clock when the autopilot stamps no time."""
+        if self.vehicle_time_s <= 0:
+            await asyncio.sleep(seconds)
+            return
+        end = self.vehicle_time_s + seconds
+        while self.vehicle_time_s < end:
+            await asyncio.sleep(0.01)
 
     def _on_pv(self, pv) -> None:
         p, v = pv.position, pv.velocity

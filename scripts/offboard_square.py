@@ -64,22 +64,22 @@ async def run(
             leg_s = side_m / speed_mps
             print(f"-- Go {side_m:.0f} m north (NED frame)")
             await offboard.set_velocity_ned(VelocityNedYaw(speed_mps, 0.0, 0.0, 0.0))
-            await asyncio.sleep(leg_s)
+            await w.fly_for(leg_s)
             corners.append((w.north, w.east))
             print(f"-- Go {side_m:.0f} m east (NED frame)")
             await offboard.set_velocity_ned(VelocityNedYaw(0.0, speed_mps, 0.0, 0.0))
-            await asyncio.sleep(leg_s)
+            await w.fly_for(leg_s)
             corners.append((w.north, w.east))
             # Heading is still north: body-frame "backward" is south and "left" is west.
             print(f"-- Go {side_m:.0f} m back (body frame)")
             await offboard.set_velocity_body(VelocityBodyYawspeed(-speed_mps, 0.0, 0.0, 0.0))
-            await asyncio.sleep(leg_s)
+            await w.fly_for(leg_s)
             corners.append((w.north, w.east))
             print(f"-- Go {side_m:.0f} m left (body frame)")
             await offboard.set_velocity_body(VelocityBodyYawspeed(0.0, -speed_mps, 0.0, 0.0))
-            await asyncio.sleep(leg_s)
+            await w.fly_for(leg_s)
             await offboard.set_velocity_ned(VelocityNedYaw(0.0, 0.0, 0.0, 0.0))
-            await asyncio.sleep(1.0)
+            await w.fly_for(1.0)
             corners.append((w.north, w.east))
             ideal = [(0, 0), (side_m, 0), (side_m, side_m), (0, side_m), (0, 0)]
             ox, oy = corners[0]

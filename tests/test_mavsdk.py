@@ -27,7 +27,7 @@ def test_mavsdk_takeoff_offboard_square_land(sitl_process):
     assert figures["mode_after_offboard"] == "HOLD"
     assert figures["disarmed"] == "yes"
     assert figures["takeoff_max_alt_m"] < 5.0 + 0.5
-    assert figures["corner_error_m"] < 1.5  # velocity legs timed by the client's clock
+    assert figures["corner_error_m"] < 1.5  # velocity legs timed by the vehicle's clock
     assert sitl.stop() == 0
     assert sitl.tlogs()
 
