@@ -60,6 +60,13 @@ def run_sequence(
     return result
 
 
+def track_sequence(tracker_name: str, seq: Sequence, nanotrack_dir: Path | None = None) -> SequenceResult:
+    """One tracker, built here, on one sequence: the unit of work of a parallel sweep (a Ray task)."""
+    from skytrack.agent.trackers import make_tracker
+
+    return run_sequence(make_tracker(tracker_name, nanotrack_dir), seq)
+
+
 def aggregate(results: list[SequenceResult]) -> dict:
     success = np.mean([r.success for r in results], axis=0)
     precision = np.mean([r.precision for r in results], axis=0)

@@ -340,13 +340,23 @@ def eval_tracker(
     json_out: Path | None = typer.Option(None, "--json", help="Write the results here as JSON."),
     plots: Path | None = typer.Option(None, help="Write success and precision plots (PNG) into this folder."),
     nanotrack_dir: Path | None = typer.Option(None, help="Folder with NanoTrack's two ONNX files."),
+    jobs: int = typer.Option(
+        1,
+        min=1,
+        help="Sequences tracked at once on a local Ray, one CPU each (FPS is then measured under load).",
+    ),
+    address: str | None = typer.Option(
+        None,
+        envvar="RAY_ADDRESS",
+        help="Ray cluster to track on, HEAD:6379 (the data path must exist there).",
+    ),
 ) -> None:
     """One-pass evaluation with got10k's OTB metrics: AUC, precision at 20 px, mean IoU, FPS."""
     from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
     from rich.table import Table
 
     from skytrack.agent.datasets import DatasetError, load_sequences
-    from skytrack.agent.evaluation import aggregate, machine, plot, run_sequence, write_json
+    from skytrack.agent.evaluation import aggregate, machine, plot, run_sequence, track_sequence, write_json
     from skytrack.agent.trackers import TrackerError, make_tracker
 
     try:
@@ -369,15 +379,32 @@ def eval_tracker(
         console=console,
     ) as progress:
         task = progress.add_task("tracking", total=total)
-        for t in trackers:
-            results = []
-            for seq in sequences:
-                progress.update(task, description=f"{t.name:>9} {seq.name:<12}")
-                try:
-                    results.append(run_sequence(t, seq, lambda: progress.advance(task)))
-                except DatasetError as exc:
-                    _fail(str(exc))
-            report["trackers"][t.name] = aggregate(results)
+        if jobs == 1 and not address:
+            for t in trackers:
+                results = []
+                for seq in sequences:
+                    progress.update(task, description=f"{t.name:>9} {seq.name:<12}")
+                    try:
+                        results.append(run_sequence(t, seq, lambda: progress.advance(task)))
+                    except DatasetError as exc:
+                        _fail(str(exc))
+                report["trackers"][t.name] = aggregate(results)
+        else:
+            from skytrack.training import ray_actors
+
+            calls = [(t.name, seq, nanotrack_dir) for t in trackers for seq in sequences]
+            done = {}
+            try:
+                ray_actors.connect(address, cpus=jobs)
+                for (name, seq, _), result in ray_actors.sweep(track_sequence, calls):
+                    done[name, seq.name] = result
+                    progress.advance(task, len(seq.frames) - 1)
+            except ray_actors.RayError as exc:
+                _fail(str(exc))
+            finally:
+                ray_actors.disconnect()
+            for t in trackers:
+                report["trackers"][t.name] = aggregate([done[t.name, seq.name] for seq in sequences])
     table = Table(title=f"OPE on {len(sequences)} sequences from {data} [{report['machine']}]")
     for col in ("tracker", "AUC", "P@20", "mean IoU", "FPS"):
         table.add_column(col, justify="right")
@@ -454,7 +481,10 @@ def eval_closed_loop(
     json_out: Path | None = typer.Option(None, "--json", help="Write the metrics here as JSON."),
     plots: Path | None = typer.Option(None, help="Top-down trajectory and error plots into this folder."),
     jobs: int = typer.Option(
-        1, min=1, help="Runs flown at once, one process each (the runs are independent)."
+        1, min=1, help="Runs flown at once on a local Ray, one CPU each (the runs are independent)."
+    ),
+    address: str | None = typer.Option(
+        None, envvar="RAY_ADDRESS", help="Ray cluster to fly the runs on, HEAD:6379 (instead of --jobs)."
     ),
 ) -> None:
     """Fly a policy in closed loop (lockstep, in process) and measure how well it keeps the target in view."""
@@ -489,23 +519,27 @@ def eval_closed_loop(
     runs = [(policy, name, s, duration, tracker, weights) for name in names for s in seed]
     with Progress(console=console) as progress:
         task = progress.add_task(f"closed loop: {policy}", total=len(runs))
-        if jobs == 1:
+        if jobs == 1 and not address:
             traces = []
             for run in runs:
                 progress.update(task, description=f"{policy} {run[1]} seed {run[2]}")
                 traces.append(run_episode(*run))
                 progress.advance(task)
         else:
-            import multiprocessing
-            from concurrent.futures import ProcessPoolExecutor
+            from skytrack.training import ray_actors
 
-            with ProcessPoolExecutor(jobs, mp_context=multiprocessing.get_context("spawn")) as pool:
-                traces = []
-                for f in [pool.submit(run_episode, *run) for run in runs]:
-                    traces.append(
-                        f.result()
-                    )  # in order; the first failure stops the evaluation with its error
+            # the runs are independent: Ray tasks, on a local Ray of `jobs` CPUs or over the cluster
+            try:
+                ray_actors.connect(address, cpus=jobs)
+                done = {}
+                for run, trace in ray_actors.sweep(run_episode, runs):
+                    done[run] = trace
                     progress.advance(task)
+            except ray_actors.RayError as exc:
+                _fail(str(exc))
+            finally:
+                ray_actors.disconnect()
+            traces = [done[run] for run in runs]  # in the runs' order, whatever order they finished in
     report = {"policy": policy, "tracker": tracker, "duration_s": duration, **summarise(traces)}
     o = report["overall"]
     print(
@@ -795,10 +829,16 @@ def train(*, args: TrainArgs) -> None:
     _require_tracker(args.tracker)
     if args.init is not None and not args.init.is_file():
         _fail(f"weights {args.init} do not exist")
-    result = run_training(args)
+    from skytrack.training.ray_actors import RayError
+
+    try:
+        result = run_training(args)
+    except RayError as exc:
+        _fail(str(exc))
     print(
-        f"trained {result['global_step']} steps, {result['episodes']} episodes, {result['sps']:.0f} steps/s; "
-        f"weights {result['weights']}"
+        f"trained {result['global_step']} steps, {result['episodes']} episodes, {result['sps']:.0f} steps/s "
+        f"on {result['nodes']} node(s), {result['actor_restarts']} actor restart(s); weights "
+        f"{result['weights']}"
     )
 
 
@@ -833,13 +873,15 @@ def bench_lockstep(
 
 
 @bench_app.command("train")
-@from_dataclass(TrainArgs, ["tracker", "image_scale", "scenarios", "setup"], rename={"scenarios": "scenario"})
+@from_dataclass(
+    TrainArgs, ["tracker", "image_scale", "scenarios", "setup", "address"], rename={"scenarios": "scenario"}
+)
 def bench_train(
     steps: int = typer.Option(
         6_000, min=1_000, help="Environment steps to time, over all environments (learning starts at 500)."
     ),
-    num_envs: list[int] = typer.Option(
-        [2], min=1, help="Environments in parallel (repeatable: one measurement each)."
+    workers: str = typer.Option(
+        "2", help="Environment actors, comma-separated: one measurement each (e.g. 1,2)."
     ),
     *,
     args: TrainArgs,
@@ -850,11 +892,21 @@ def bench_train(
     import dataclasses
     import tempfile
 
+    from skytrack.training import ray_actors
     from skytrack.training.dqn import train as run_training
 
+    try:
+        counts = [int(w) for w in workers.split(",")]
+        assert counts and min(counts) >= 1
+    except (ValueError, AssertionError):
+        _fail(f"--workers {workers!r}: positive whole numbers, comma-separated (e.g. 1,2)")
     _require_tracker(args.tracker)
     _require_training_env(list(args.scenarios), args.setup)
-    for n in num_envs:
+    try:
+        joined = ray_actors.connect(args.address, cpus=max([os.cpu_count() or 1, *counts]))
+    except ray_actors.RayError as exc:
+        _fail(str(exc))
+    for n in counts:
         for learn in (True, False):
             with tempfile.TemporaryDirectory() as tmp:
                 run = dataclasses.replace(
@@ -868,7 +920,8 @@ def bench_train(
                 )
                 r = run_training(run)
             print(
-                f"train: {r['sps']:.0f} environment steps/s, {n} environments, {args.tracker} at "
+                f"train: {r['sps']:.0f} environment steps/s, {n} worker(s) on Ray ({joined}), {args.tracker} "
+                "at "
                 f"{args.image_scale:g} scale, {args.setup} set-up, "
                 f"learning {'on' if learn else 'off'}, {r['episodes']} episodes in {steps} steps "
                 f"[{_machine()}]"
@@ -919,7 +972,12 @@ if __name__ == "__main__":
     app()
 
 
-TRAIN_EXTRA = {"gymnasium", "tensorboard", "matplotlib"}  # the [train] extra: training, closed loop, plots
+TRAIN_EXTRA = {
+    "gymnasium",
+    "tensorboard",
+    "matplotlib",
+    "ray",
+}  # the [train] extra: training, closed loop, plots
 
 
 def main() -> None:

@@ -296,8 +296,8 @@ def test_dqn_policy_flies_its_weights_in_closed_loop(tmp_path):
     assert len(trace.times) >= 55 and not trace.crashed
 
 
-def test_training_with_actor_processes_is_the_same_for_a_seed(tmp_path):
-    """Two actors in their own processes fly rounds while the learner learns; weights change at set steps,
+def test_training_with_ray_actors_is_the_same_for_a_seed(tmp_path):
+    """Two Ray actors fly rounds while the learner learns; weights change at set steps,
     so two
     runs of a seed end on the same weights and episodes whatever the timing."""
     common = [
@@ -342,8 +342,9 @@ def test_training_with_actor_processes_is_the_same_for_a_seed(tmp_path):
 
 def test_an_actor_that_fails_stops_the_run_with_its_traceback(tmp_path):
     from skytrack.training.dqn import Args, train
+    from skytrack.training.ray_actors import RayError
 
-    with pytest.raises(RuntimeError, match="actor process failed(.|\n)*no-such-scenario"):
+    with pytest.raises(RayError, match="actor 0 (.|\n)*no-such-scenario"):
         train(
             Args(
                 run_dir=tmp_path,

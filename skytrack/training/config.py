@@ -77,6 +77,8 @@ class Args:
     """held-out sequences on which mean and max Q are tracked (the seed's Figure 7)"""
     progress: bool = True
     """show a rich progress bar"""
+    address: str | None = None
+    """Ray cluster to spread the actors over, HEAD:6379 (none: RAY_ADDRESS, or a local Ray for this run)"""
 
     def __post_init__(self) -> None:
         for name in ("total_timesteps", "num_envs", "actor_steps", "buffer_size", "seq_len", "batch_size"):

@@ -19,7 +19,8 @@ overwriting it; for the first `expert_steps` the PID flies (demonstrations,
 with epsilon's random actions mixed in), then the network does.
 
 Acting and learning overlap as in Ape-X (Horgan et al. 2018): each environment
-is an `Actor` in its own process with a copy of the network, flying rounds of
+is an `Actor` in a Ray worker process (`ray_actors`: on this machine or spread
+over a Ray cluster; restarted by Ray if it dies) with a copy of the network, flying rounds of
 `actor_steps` steps with the weights of the round's start while the learner
 takes the round's gradient steps; rounds start and weights change at set
 steps, so a run is the same for a seed whatever the machine's timing.
@@ -32,6 +33,7 @@ from __future__ import annotations
 import copy
 import csv
 import json
+import os
 import random
 import time
 from dataclasses import asdict, dataclass, field
@@ -44,6 +46,7 @@ import torch.nn.functional as F
 from skytrack.agent.flight import N_FLIGHT_ACTIONS, ObservationBuilder
 from skytrack.agent.qnet import RecurrentQNetwork
 from skytrack.agent.replay import SequenceReplayMemory
+from skytrack.training import ray_actors
 from skytrack.training.config import Args
 
 MEMORY_FILE = "replay_memory.pt"
@@ -100,7 +103,8 @@ class Actor:
         """`steps` steps of this environment; its k-th is global step first_step + k * n_envs
         (epsilon's clock)."""
         a = self.args
-        self.q.load_state_dict({k: torch.from_numpy(v) for k, v in weights.items()})
+        # copies: the object store hands every actor the same read-only arrays
+        self.q.load_state_dict({k: torch.from_numpy(np.array(v)) for k, v in weights.items()})
         size = ObservationBuilder.SIZE
         out = {
             "obs": np.empty((steps, size), np.float32),
@@ -149,85 +153,6 @@ class Actor:
 
     def close(self) -> None:
         self.env.close()
-
-
-def _actor_process(conn, args: Args, index: int, first_step: int) -> None:
-    """An actor in its own process: answers each (weights, first_step, steps, n_envs) with a round, None
-    ends it."""
-    import traceback
-
-    try:
-        import cv2
-
-        cv2.setNumThreads(1)  # one core per actor: OpenCV's own threads would fight the other actors for it
-        actor = Actor(args, index, first_step)
-        conn.send(("ready", None))
-        while (msg := conn.recv()) is not None:
-            conn.send(("round", actor.fly(*msg)))
-        actor.close()
-    except KeyboardInterrupt:  # Ctrl-C reaches the whole process group: the learner reports it, once
-        pass
-    except Exception:  # the learner raises it with the actor's traceback
-        conn.send(("error", traceback.format_exc()))
-
-
-class _InlineActor:
-    """The same interface as _ActorProcess, flown in this process (one environment: nothing to overlap)."""
-
-    def __init__(self, args: Args, index: int, first_step: int) -> None:
-        self.actor = Actor(args, index, first_step)
-
-    def wait_ready(self) -> None:
-        pass  # its environment was reset when it was built
-
-    def start(self, weights: dict[str, np.ndarray], first_step: int, steps: int, n_envs: int) -> None:
-        self._msg = (weights, first_step, steps, n_envs)
-
-    def result(self) -> dict[str, np.ndarray]:
-        return self.actor.fly(*self._msg)
-
-    def close(self) -> None:
-        self.actor.close()
-
-
-class _ActorProcess:
-    def __init__(self, args: Args, index: int, first_step: int) -> None:
-        import multiprocessing as mp
-
-        ctx = mp.get_context("spawn")  # a fresh interpreter: no forked torch or JSBSim state
-        self.conn, child = ctx.Pipe()
-        self.process = ctx.Process(target=_actor_process, args=(child, args, index, first_step), daemon=True)
-        self.process.start()
-        child.close()
-
-    def _recv(self):
-        try:
-            kind, payload = self.conn.recv()
-        except EOFError:
-            raise RuntimeError(
-                f"actor process {self.process.pid} died (exit code {self.process.exitcode})"
-            ) from None
-        if kind == "error":
-            raise RuntimeError(f"actor process failed:\n{payload}")
-        return payload
-
-    def wait_ready(self) -> None:
-        self._recv()
-
-    def start(self, weights: dict[str, np.ndarray], first_step: int, steps: int, n_envs: int) -> None:
-        self.conn.send((weights, first_step, steps, n_envs))
-
-    def result(self) -> dict[str, np.ndarray]:
-        return self._recv()
-
-    def close(self) -> None:
-        try:
-            self.conn.send(None)
-        except (BrokenPipeError, OSError):
-            pass
-        self.process.join(timeout=10)
-        if self.process.is_alive():
-            self.process.kill()
 
 
 @dataclass
@@ -367,14 +292,18 @@ def train(args: Args) -> dict:
                     "empty"
                 )
 
-    # the actors: one environment each, in its own process when there are several (a resumed run's actors
-    # draw new episodes and exploration, seeded by the step they start at)
-    actors = [(_ActorProcess if n > 1 else _InlineActor)(args, i, start_step) for i in range(n)]
+    # the actors: one environment each, a Ray actor each, on this machine or over the cluster (a resumed
+    # run's actors draw new episodes and exploration, seeded by the step they start at)
+    owned = not ray_actors.connected()  # a Ray this run starts (or joins) is let go at its end
+    joined = ray_actors.connect(args.address, cpus=max(os.cpu_count() or 1, n))
+    actors = [ray_actors.RayActor(args, i, start_step) for i in range(n)]
     writer = csv_file = progress = None
     global_step = start_step
     try:
         for actor in actors:
             actor.wait_ready()
+        nodes = sorted({actor.node for actor in actors})
+        print(f"{n} actors on {len(nodes)} Ray node(s) ({joined})", flush=True)
         writer = SummaryWriter(str(run_dir / "tensorboard"))
         writer.add_text(
             "hyperparameters",
@@ -425,7 +354,7 @@ def train(args: Args) -> dict:
         def launch(step: int) -> int:
             steps = round_steps(step)
             # copies as NumPy arrays: a pickled tensor would share the learner's live storage with the actor
-            weights = {k: v.detach().numpy().copy() for k, v in q.state_dict().items()}
+            weights = ray_actors.put({k: v.detach().numpy().copy() for k, v in q.state_dict().items()})
             for actor in actors:
                 actor.start(weights, step, steps, n)
             return steps
@@ -551,6 +480,8 @@ def train(args: Args) -> dict:
             progress.stop()
         for actor in actors:
             actor.close()
+        if owned:
+            ray_actors.disconnect()
         if writer:
             writer.close()
         if csv_file:
@@ -563,4 +494,6 @@ def train(args: Args) -> dict:
         "episodes": episodes,
         "sps": sps,
         "weights": str(run_dir / "flight_dqn.pt"),
+        "actor_restarts": sum(actor.restarts for actor in actors),
+        "nodes": len({actor.node for actor in actors}),
     }
