@@ -1,6 +1,7 @@
-# skytrack's images: one recipe, two targets built by docker/compose.yaml.
+# skytrack's images: one recipe, three targets built by docker/compose.yaml.
 #   sitl  : the simulated F450 behind its PX4-compatible MAVLink endpoint, camera on Zenoh
 #   agent : the companion computer (tracker + flight policy), MAVLink and Zenoh only
+#   train : skytrack with its training extra (Ray, TensorBoard): Ray head, workers and the learner
 # Everything is installed from docker/wheels (made by docker/wheelhouse.sh): no network at build time.
 ARG BASE_IMAGE=python:3.11-slim-bookworm
 
@@ -32,3 +33,17 @@ ENV SKYTRACK_AGENT_STATUS_FILE=/runs/agent-status.json \
     SKYTRACK_ZENOH_CONNECT=tcp/sitl:7447
 HEALTHCHECK --interval=2s --timeout=5s --start-period=120s --retries=3 CMD ["skytrack", "health", "agent"]
 ENTRYPOINT ["skytrack", "agent"]
+
+FROM ${BASE_IMAGE} AS train-install
+COPY docker/wheels /wheels
+RUN python3 -m venv /opt/skytrack \
+ && /opt/skytrack/bin/pip install --no-index --find-links /wheels --no-cache-dir --disable-pip-version-check 'skytrack[train]'
+
+FROM ${BASE_IMAGE} AS train
+COPY --from=train-install /opt/skytrack /opt/skytrack
+ENV PATH=/opt/skytrack/bin:$PATH \
+    PYTHONUNBUFFERED=1 \
+    RAY_DISABLE_USAGE_STATS=1 \
+    SKYTRACK_RUN_DIR=/runs
+WORKDIR /runs
+VOLUME /runs

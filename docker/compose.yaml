@@ -81,5 +81,64 @@ services:
       start_period: 30s
     restart: unless-stopped
 
+  # --- training: `docker compose --profile train up` (a Ray head, a worker, the learner, TensorBoard) ---
+  # The Ray ports stay on the project network (nothing is published but TensorBoard), so Ray's token
+  # authentication is off inside it; a cluster across machines should keep it on (docs/flight-agent.md).
+  ray-head:
+    profiles: [train]
+    build:
+      <<: *build
+      target: train
+    image: skytrack-train:${SKYTRACK_TAG:-latest}
+    command: ["ray", "start", "--head", "--block", "--port=6379", "--num-cpus=${SKYTRACK_RAY_HEAD_CPUS:-1}",
+              "--include-dashboard=false", "--disable-usage-stats"]
+    environment: &ray-env
+      RAY_AUTH_MODE: disabled
+    shm_size: 512m  # Ray's object store
+    healthcheck:
+      test: ["CMD", "ray", "status", "--address=ray-head:6379"]
+      interval: 5s
+      timeout: 20s
+      start_period: 60s
+      retries: 12
+
+  ray-worker:
+    profiles: [train]
+    image: skytrack-train:${SKYTRACK_TAG:-latest}
+    command: ["ray", "start", "--address=ray-head:6379", "--block", "--num-cpus=${SKYTRACK_RAY_WORKER_CPUS:-1}",
+              "--disable-usage-stats"]
+    environment: *ray-env
+    shm_size: 512m
+    depends_on:
+      ray-head:
+        condition: service_healthy
+    deploy:
+      replicas: ${SKYTRACK_RAY_WORKERS:-1}
+
+  trainer:
+    profiles: [train]
+    image: skytrack-train:${SKYTRACK_TAG:-latest}
+    # any `skytrack train` flag goes in SKYTRACK_TRAIN_ARGS, e.g. "--total-timesteps 200000 --tracker dqn"
+    # a Ray node of its own (no CPUs for actors) so that the learner, Ray's driver, runs on the cluster
+    entrypoint: ["sh", "-c", "ray start --address=ray-head:6379 --num-cpus=0 --disable-usage-stats && exec skytrack train --address ray-head:6379 --run-dir /runs/train --num-envs ${SKYTRACK_TRAIN_ENVS:-2} --no-progress $${SKYTRACK_TRAIN_ARGS}"]
+    environment:
+      <<: *ray-env
+      SKYTRACK_TRAIN_ARGS: ${SKYTRACK_TRAIN_ARGS:-}
+    shm_size: 512m
+    volumes:
+      - runs:/runs
+    depends_on:
+      ray-worker:
+        condition: service_started
+
+  tensorboard:
+    profiles: [train]
+    image: skytrack-train:${SKYTRACK_TAG:-latest}
+    entrypoint: ["tensorboard", "--logdir", "/runs/train/tensorboard", "--host", "0.0.0.0", "--port", "6006"]
+    ports:
+      - "${SKYTRACK_TENSORBOARD_PORT:-6006}:6006/tcp"
+    volumes:
+      - runs:/runs
+
 volumes:
   runs:

@@ -10,6 +10,7 @@ PYTHON=${PYTHON:-python3}
 mkdir -p docker/wheels
 rm -f docker/wheels/skytrack-*.whl          # always rebuild the project's own wheel
 # (pip's notes about index folders that lack a package are noise here)
-"$PYTHON" -m pip wheel --quiet --wheel-dir docker/wheels --find-links docker/wheels . \
+# the project's wheel and its dependencies, the training extra's too (the compose profile `train`)
+"$PYTHON" -m pip wheel --quiet --wheel-dir docker/wheels --find-links docker/wheels '.[train]' \
     2> >(grep -v "is ignored: it is neither a file nor a directory" >&2)
 echo "docker/wheels: $(ls docker/wheels | wc -l) wheels, $(du -sh docker/wheels | cut -f1)"

@@ -814,6 +814,8 @@ TRAIN_FIELDS = [  # the training Args offered as flags; their type, default and 
     "resume",
     "init",
     "held_out",
+    "address",
+    "progress",
 ]
 
 

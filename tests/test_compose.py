@@ -24,7 +24,7 @@ from pymavlink import mavutil
 
 from skytrack.scripts.takeoff_hover import run as takeoff_hover
 from skytrack.scripts.track import run as track
-from tests.conftest import REPO, TruthWatch, free_tcp_port, free_udp_port
+from tests.conftest import REPO, TruthWatch, free_tcp_port, free_udp_port, wait_until
 
 # A project, image tag and host ports of this run's own, so that two test runs can share a machine.
 PROJECT = f"skytrack-test-{os.getpid()}"
@@ -199,3 +199,64 @@ def test_compose_stack_tracks_from_the_host_survives_an_agent_crash_and_comes_do
     )
     assert left.stdout.strip() == "" and nets.stdout.strip() == ""
     print("figures: " + ", ".join(f"{k}={v:.2f}" for k, v in figures.items()))
+
+
+@pytest.mark.slow
+def test_compose_train_profile_trains_over_a_ray_head_and_worker_and_serves_tensorboard():
+    """`docker compose --profile train up`: a Ray head and a worker in containers, the learner on both, and
+    TensorBoard serving what it wrote (slow: builds the training image)."""
+    import json
+    import urllib.request
+
+    base = os.environ.get("SKYTRACK_TEST_BASE_IMAGE")
+    if not base:
+        pytest.fail("no local base image: run the tests with `bash tests/run.sh` (tests/docker_engine.sh)")
+    project = f"{PROJECT}-train"
+    tensorboard = free_tcp_port()
+    env = {
+        **os.environ,
+        "BASE_IMAGE": base,
+        "SKYTRACK_TAG": project,
+        "SKYTRACK_TENSORBOARD_PORT": str(tensorboard),
+        "SKYTRACK_TRAIN_ARGS": "--total-timesteps 600 --episode-s 2 --scenario car-straight "
+        "--learning-starts 100 --buffer-size 2000 --seq-len 8 --batch-size 4",
+    }
+    cmd = [
+        "docker",
+        "compose",
+        "-p",
+        project,
+        "-f",
+        str(REPO / "docker" / "compose.yaml"),
+        "--profile",
+        "train",
+    ]
+    try:
+        build = subprocess.run([*cmd, "build"], env=env, capture_output=True, text=True, timeout=900)
+        assert build.returncode == 0, build.stderr[-3000:]
+        up = subprocess.run(
+            [*cmd, "up", "--no-build", "--abort-on-container-exit", "--exit-code-from", "trainer", "trainer",
+             "ray-head", "ray-worker"],
+            env=env, capture_output=True, text=True, timeout=600,
+        )  # fmt: skip
+        assert up.returncode == 0, up.stdout[-3000:]
+        assert "2 actors on 2 Ray node(s)" in up.stdout and "trained 600 steps" in up.stdout, up.stdout[
+            -3000:
+        ]
+        tb = subprocess.run(
+            [*cmd, "up", "-d", "--no-build", "tensorboard"], env=env, capture_output=True, timeout=120
+        )
+        assert tb.returncode == 0, tb.stderr
+
+        def scalars():
+            try:
+                url = f"http://127.0.0.1:{tensorboard}/data/plugin/scalars/tags"
+                return json.loads(urllib.request.urlopen(url, timeout=3).read()).get(".", {})
+            except OSError:
+                return None
+
+        tags = wait_until(scalars, 60, "TensorBoard serving the run's scalars", every_s=1.0)
+        assert {"charts/episodic_return", "losses/td_loss", "charts/epsilon"} <= set(tags)
+    finally:
+        subprocess.run([*cmd, "down", "-v", "--rmi", "all", "--timeout", "20"], env=env, capture_output=True,
+                       timeout=300)  # fmt: skip

@@ -202,3 +202,13 @@ def test_eval_tracker_as_ray_tasks_gives_the_one_process_figures(tmp_path):
             two["mean_iou"],
         )
         assert set(two["sequences"]) == {"SeqA", "SeqB"}
+
+
+def test_train_refuses_an_unreachable_address_before_any_actor_starts(tmp_path):
+    from typer.testing import CliRunner
+
+    from skytrack.cli import app
+
+    port = free_tcp_port()
+    r = CliRunner().invoke(app, ["train", "--address", f"127.0.0.1:{port}", "--run-dir", str(tmp_path)])
+    assert r.exit_code == 2 and f"127.0.0.1:{port}" in r.output and "unreachable" in r.output
