@@ -14,7 +14,7 @@ class AgentConfig:
     """Everything the live agent needs; `skytrack agent` offers these fields as flags and SKYTRACK_AGENT_*
     environment variables."""
 
-    mavlink: str = "udpin:0.0.0.0:14030"
+    mavlink: str = "udpin:127.0.0.1:14030"
     """autopilot link: udpin:HOST:PORT, udpout:HOST:PORT, tcp:HOST:PORT or a serial device,baud (PX4 SITL's
     onboard-payload link, 14280 -> 14030)"""
     zenoh: ZenohConfig = field(default_factory=ZenohConfig)

@@ -23,6 +23,7 @@ FROM runtime AS sitl
 # ground station 18570/udp, offboard API 14580/udp, onboard payload 14280/udp, TCP 5760, Zenoh 7447
 EXPOSE 18570/udp 14580/udp 14280/udp 5760/tcp 7447/tcp
 ENV SKYTRACK_PARAMS_FILE=/runs/params.json \
+    SKYTRACK_MAVLINK__BIND_HOST=0.0.0.0 \
     SKYTRACK_ZENOH__LISTEN='["tcp/0.0.0.0:7447"]'
 HEALTHCHECK --interval=2s --timeout=6s --start-period=120s --retries=3 CMD ["skytrack", "health", "sitl"]
 ENTRYPOINT ["skytrack", "sitl"]

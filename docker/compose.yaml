@@ -64,7 +64,7 @@ services:
   viewer:
     image: skytrack-sitl:${SKYTRACK_TAG:-latest}
     entrypoint: ["skytrack", "view"]
-    command: ["--port", "8080", "--zenoh-connect", "tcp/sitl:7447"]
+    command: ["--host", "0.0.0.0", "--port", "8080", "--zenoh-connect", "tcp/sitl:7447"]
     environment:
       - SKYTRACK_VIEWER_RECORD  # e.g. /runs/flight.mp4: the annotated video on the runs volume (unset: no recording)
     ports:

@@ -90,12 +90,26 @@ class OffboardSetpointError(ValueError):
     """A setpoint PX4 would drop: it says which field was bad."""
 
 
+CBRK_FLIGHTTERM_ENGAGED = 121212  # PX4's magic value: flight termination disabled
+MAX_SETPOINT_DISTANCE_M = 10_000.0  # offboard positions and repositions: this far from home at most
+MAX_SETPOINT_SPEED_MPS = 50.0
+MAX_HEIGHT_M = 1_000.0  # above home
+MIN_HEIGHT_M = -100.0
+
+
 def validate_offboard(sp: OffboardSetpoint) -> None:
     if sp.position is None and sp.velocity is None:
         raise OffboardSetpointError("neither position nor velocity is set (only these are supported)")
     for name, vec in (("position", sp.position), ("velocity", sp.velocity)):
         if vec is not None and not all(math.isfinite(v) for v in vec):
             raise OffboardSetpointError(f"{name} {vec} is not finite")
+    if sp.position is not None and (
+        math.hypot(sp.position[0], sp.position[1]) > MAX_SETPOINT_DISTANCE_M
+        or not MIN_HEIGHT_M <= -sp.position[2] <= MAX_HEIGHT_M
+    ):
+        raise OffboardSetpointError(f"position {sp.position} is out of range")
+    if sp.velocity is not None and math.sqrt(sum(v * v for v in sp.velocity)) > MAX_SETPOINT_SPEED_MPS:
+        raise OffboardSetpointError(f"velocity {sp.velocity} is out of range")
     for name, val in (("yaw", sp.yaw), ("yaw_rate", sp.yaw_rate)):
         if val is not None and not math.isfinite(val):
             raise OffboardSetpointError(f"{name} {val} is not finite")
@@ -127,6 +141,7 @@ class Autopilot:
         self.time_us = 0
         self.state: VehicleState | None = None
         self.terminated = False
+        self.crashed = False
 
         self._arm_time_us = 0
         self._took_off = False
@@ -183,6 +198,8 @@ class Autopilot:
         return self._prearm_failure() is None
 
     def _prearm_failure(self) -> str | None:
+        if self.crashed:
+            return "vehicle crashed, restart the simulation"
         if self.terminated:
             return "flight terminated, restart the vehicle"
         if not self.landed:
@@ -254,7 +271,21 @@ class Autopilot:
         self.say(Severity.INFO, f"Disarmed by {reason}")
         return CommandResult.ACCEPTED
 
+    def report_crash(self, reason: str) -> None:
+        """The airframe is broken (the simulator's wreck): motors off, disarmed, said once."""
+        if self.crashed:
+            return
+        self.crashed = True
+        self.armed = False
+        self.controller.reset()
+        self.say(Severity.EMERGENCY, f"Crash detected: {reason}; disarmed")
+
     def terminate(self) -> CommandResult:
+        """Flight termination: motors off for good. Behind PX4's circuit breaker: refused while
+        CBRK_FLIGHTTERM holds its default, 121212 (the breaker engaged)."""
+        if int(self.params["CBRK_FLIGHTTERM"]) == CBRK_FLIGHTTERM_ENGAGED:
+            self.say(Severity.CRITICAL, "Flight termination disabled (CBRK_FLIGHTTERM)")
+            return CommandResult.DENIED
         self.terminated = True
         self.armed = False
         self.say(Severity.EMERGENCY, "Flight termination active")
@@ -326,9 +357,18 @@ class Autopilot:
         here = self._here()
         n, e, d = here
         if math.isfinite(lat_deg) and math.isfinite(lon_deg):
+            if not (-90.0 <= lat_deg <= 90.0 and -180.0 <= lon_deg <= 180.0):
+                self.say(Severity.CRITICAL, "Reposition denied: latitude or longitude out of range")
+                return CommandResult.DENIED
             n, e, _ = self.home.to_ned(lat_deg, lon_deg, self.home.alt_m)
+            if math.hypot(n, e) > MAX_SETPOINT_DISTANCE_M:
+                self.say(Severity.CRITICAL, "Reposition denied: too far from home")
+                return CommandResult.DENIED
         if math.isfinite(alt_amsl):
             d = self.home.alt_m - alt_amsl
+            if not MIN_HEIGHT_M <= -d <= MAX_HEIGHT_M:
+                self.say(Severity.CRITICAL, "Reposition denied: altitude out of range")
+                return CommandResult.DENIED
         self._enter(FlightMode.HOLD)
         self._hold = (n, e, d)
         return CommandResult.ACCEPTED
@@ -550,8 +590,9 @@ class Autopilot:
             return
         if action == "TERM":
             self.say(Severity.EMERGENCY, f"Failsafe: {reason}, terminating")
-            self.terminate()
-            return
+            if self.terminate() is CommandResult.ACCEPTED:
+                return
+            action = "LAND"  # the circuit breaker holds termination off: land instead
         if action == "DISARM":
             self.say(Severity.EMERGENCY, f"Failsafe: {reason}, disarming")
             self.disarm(force=True, reason="failsafe")

@@ -31,7 +31,12 @@ class MavlinkConfig(_Model):
     target_host: str = Field(
         "127.0.0.1", description="Host the UDP links send to (ground station, offboard API)."
     )
-    bind_host: str = Field("0.0.0.0", description="Address the local ports bind to.")
+    bind_host: str = Field(
+        "127.0.0.1",
+        description="Address the MAVLink ports bind to: 127.0.0.1 keeps them on this machine; 0.0.0.0 opens "
+        "them "
+        "to every network the machine is on (the container images set it).",
+    )
     gcs_port: int = Field(14550, ge=1, le=65535, description="Ground-station port the SITL sends to.")
     gcs_local_port: int = Field(18570, ge=1, le=65535, description="Local port of the ground-station link.")
     api_port: int = Field(14540, ge=1, le=65535, description="Offboard-API port the SITL sends to (MAVSDK).")

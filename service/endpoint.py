@@ -142,9 +142,13 @@ class MavlinkEndpoint(TelemetryStreams, CommandHandlers, ParamProtocol, MissionP
             return 0
         n = 0
         for msg in msgs:
-            if msg.get_type() == "BAD_DATA":
+            if msg.get_type() == "BAD_DATA" or msg.get_type().startswith("UNKNOWN"):
+                # a bad CRC, or an id this dialect does not know (its CRC cannot be checked): counted,
+                # dropped,
+                # never logged as a message or forwarded
                 self.stats["bad"] += 1
                 continue
+            peer.link.admit(peer)  # a valid message: now it may be sent to
             self.stats["received"] += 1
             if self.tlog:
                 self.tlog.write(msg.get_msgbuf())

@@ -4,9 +4,13 @@ A `UdpLink` is bound to a local port and sends to a fixed remote (PX4 SITL:
 18570 -> 14550 for ground stations, 14580 -> 14540 for the offboard API,
 14280 -> 14030 for the onboard payload: the companion computer).
 Unlike PX4 it also answers any client that sends to it, so a client behind
-Docker's port publishing can connect with `udpout://HOST:14580`. `TcpServer`
-accepts any number of clients on 5760. Every peer has its own parser, and a
-slow or vanished peer never blocks the sender: its datagrams are dropped.
+Docker's port publishing can connect with `udpout://HOST:14580`, but as PX4
+keeps its peers: an address becomes a peer, one the link sends to, only once it
+has sent a valid MAVLink message of a known id (the endpoint admits it), so a
+forged datagram draws nothing back; at most MAX_PEERS a link, the one heard
+from longest ago evicted. `TcpServer` accepts up to MAX_TCP_CLIENTS on 5760.
+Every peer has its own parser, and a slow or vanished peer never blocks the
+sender: its datagrams are dropped.
 """
 
 from __future__ import annotations
@@ -21,6 +25,9 @@ from pymavlink.dialects.v20 import common as mavlink
 
 PEER_TIMEOUT_S = 10.0
 TCP_OUT_LIMIT = 1 << 20
+MAX_PEERS = 16  # admitted UDP peers per link (the link's fixed remote not counted)
+MAX_CANDIDATES = 64  # addresses heard from but not (yet) admitted, parsed but never sent to
+MAX_TCP_CLIENTS = 16
 
 
 def new_parser() -> mavlink.MAVLink:
@@ -53,7 +60,9 @@ class UdpLink:
         self.sock.bind(bind)
         self.sock.setblocking(False)
         self.remote = remote
-        self.peers: dict[tuple[str, int], Peer] = {}
+        self.peers: dict[tuple[str, int], Peer] = {}  # sent to
+        self.candidates: dict[tuple[str, int], Peer] = {}  # heard from, not yet admitted: never sent to
+        self.evicted = 0
         if remote is not None:
             self.peers[remote] = Peer(self, remote, last_rx=float("inf"))
 
@@ -68,13 +77,25 @@ class UdpLink:
                 continue  # ICMP port unreachable from an earlier send: nobody listens there (yet)
             except OSError:
                 break
-            peer = self.peers.get(addr)
+            peer = self.peers.get(addr) or self.candidates.get(addr)
             if peer is None:
-                peer = self.peers[addr] = Peer(self, addr)
+                if len(self.candidates) >= MAX_CANDIDATES:
+                    self.candidates.pop(next(iter(self.candidates)))  # the oldest stranger
+                peer = self.candidates[addr] = Peer(self, addr)
             if peer.last_rx != float("inf"):
                 peer.last_rx = time.monotonic()
             got.append((peer, data))
         return got
+
+    def admit(self, peer: Peer) -> None:
+        """A candidate that sent a valid message becomes a peer; past MAX_PEERS the quietest one goes."""
+        if self.candidates.pop(peer.address, None) is None:
+            return  # a peer already (or the fixed remote)
+        admitted = [a for a, p in self.peers.items() if p.last_rx != float("inf")]
+        if len(admitted) >= MAX_PEERS:
+            del self.peers[min(admitted, key=lambda a: self.peers[a].last_rx)]
+            self.evicted += 1
+        self.peers[peer.address] = peer
 
     def send(self, buf: bytes, exclude: Peer | None = None) -> None:
         now = time.monotonic()
@@ -107,6 +128,10 @@ class TcpServer:
         self.sock.listen(8)
         self.sock.setblocking(False)
         self.peers: dict[socket.socket, Peer] = {}
+        self.refused = 0
+
+    def admit(self, peer: Peer) -> None:
+        """TCP clients are peers from their connection on (the cap is at accept)."""
 
     def accept(self) -> list[socket.socket]:
         """Accept every pending connection; returns the new ones."""
@@ -116,6 +141,10 @@ class TcpServer:
                 conn, addr = self.sock.accept()
             except (BlockingIOError, OSError):
                 return new
+            if len(self.peers) >= MAX_TCP_CLIENTS:
+                conn.close()  # full: the newcomer is refused, the connected clients keep their link
+                self.refused += 1
+                continue
             conn.setblocking(False)
             conn.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
             self.peers[conn] = Peer(self, addr, sock=conn)

@@ -58,6 +58,13 @@ PARAMS: tuple[ParamSpec, ...] = (
     _f("RTL_LAND_DELAY", 0.0, -1.0, 300.0, "Hover time above home before landing, s."),
     _f("COM_OF_LOSS_T", 1.0, 0.0, 60.0, "Offboard setpoint timeout before failsafe, s."),
     _i(
+        "CBRK_FLIGHTTERM",
+        121212,
+        0,
+        121212,
+        "Circuit breaker for flight termination: 121212 (PX4's default) disables it; 0 enables it.",
+    ),
+    _i(
         "COM_OBL_RC_ACT",
         5,
         0,

@@ -116,6 +116,8 @@ class Sitl:
         return self.clock.time_s
 
     def _autopilot_step(self) -> None:
+        if self.vehicle.crashed and not self.autopilot.crashed:
+            self.autopilot.report_crash(self.vehicle.crash_reason)
         esc = self.autopilot.update(self.clock.time_us, self.vehicle.estimate())
         self.vehicle.set_esc(esc)
 

@@ -3,7 +3,9 @@ REQUEST_MESSAGE) and the sending of whatever is due."""
 
 from __future__ import annotations
 
+import logging
 import math
+import struct
 
 from pymavlink.dialects.v20 import common as mavlink
 
@@ -16,6 +18,7 @@ from skytrack.sim.geometry import quat_from_euler
 from skytrack.sim.vehicle import VehicleState
 
 M = mavlink
+log = logging.getLogger("skytrack.mavlink")
 
 PX4_VERSION = (1 << 24) | (15 << 16) | (0 << 8) | 0xFF  # reports itself as PX4 v1.15.0
 CAPABILITIES = (
@@ -104,6 +107,7 @@ class TelemetryStreams:
             self._builders[M.MAVLINK_MSG_ID_GIMBAL_MANAGER_INFORMATION] = self._gimbal_manager_information
         self._next_due: dict[int, int] = {}
         self._last_mission_current: tuple[int, bool] | None = None
+        self._stream_errors: set[int] = set()
 
     def _send_due_streams(self, now_us: int) -> None:
         """Each stream's message, where its interval has passed at sim time `now_us`; MISSION_CURRENT
@@ -122,7 +126,12 @@ class TelemetryStreams:
                 self._next_due[msgid] = (
                     max(due + int(interval * 1e6), now_us) if due else now_us + int(interval * 1e6)
                 )
-                self.send(self._builders[msgid]())
+                try:
+                    self.send(self._builders[msgid]())
+                except (ValueError, OverflowError, struct.error) as exc:  # a value the wire cannot carry
+                    if msgid not in self._stream_errors:
+                        self._stream_errors.add(msgid)
+                        log.error("stream %d skipped: %s (logged once; the other streams go on)", msgid, exc)
 
     def _set_interval(self, msgid_f: float, interval_us: float) -> CommandResult:
         if not (math.isfinite(msgid_f) and math.isfinite(interval_us)):
@@ -171,7 +180,7 @@ class TelemetryStreams:
             base |= M.MAV_MODE_FLAG_MANUAL_INPUT_ENABLED
         status = (
             M.MAV_STATE_EMERGENCY
-            if ap.terminated
+            if ap.terminated or ap.crashed
             else M.MAV_STATE_ACTIVE
             if ap.armed
             else M.MAV_STATE_STANDBY

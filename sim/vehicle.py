@@ -10,6 +10,7 @@ front-left, rear-right.
 
 from __future__ import annotations
 
+import math
 import os
 from dataclasses import dataclass
 
@@ -60,8 +61,17 @@ class _Silenced:
         os.close(self._saved)
 
 
+CRASH_SPEED_MPS = 6.0  # touching the ground faster than this breaks the airframe
+MAX_RATE_RPS = 60.0  # body rates beyond this (or a state that is not finite): the physics have diverged
+MAX_SPEED_MPS = 150.0
+
+
 class Multicopter:
-    """The F450 in JSBSim with wind, battery and a noisy state estimate."""
+    """The F450 in JSBSim with wind, battery and a noisy state estimate.
+
+    A hard impact (ground contact faster than CRASH_SPEED_MPS) or physics that diverge leave a wreck: the
+    vehicle lies still on the ground where it hit, `crashed` says so, and JSBSim is no longer stepped, so
+    that no NaN or absurd value ever reaches the autopilot or the telemetry."""
 
     def __init__(self, config: VehicleConfig, seed: int = 0) -> None:
         self.config = config
@@ -119,6 +129,9 @@ class Multicopter:
         }
         self.esc = [0.0] * MOTOR_COUNT
         self.steps = 0
+        self.wreck: VehicleState | None = None
+        self.crash_reason = ""
+        self._last_fix = (config.home_lat_deg, config.home_lon_deg, 0.0)  # lat, lon, yaw: the last good ones
         for _ in range(SETTLE_STEPS):
             fdm.run()
         self._rest_agl_m = self._n["agl"].get_double_value() * FT
@@ -146,7 +159,14 @@ class Multicopter:
             self.esc[i] = u
             node.set_double_value(u)
 
+    @property
+    def crashed(self) -> bool:
+        return self.wreck is not None
+
     def step(self) -> None:
+        if self.wreck is not None:
+            self.steps += 1  # time goes on; the wreck lies still
+            return
         wn, we, wd = self.wind.step()
         nodes = self._wind_nodes
         nodes[0].set_double_value(wn / FT)
@@ -155,11 +175,63 @@ class Multicopter:
         if not self.fdm.run():
             raise RuntimeError("JSBSim stopped integrating")
         shaft_w = sum(p.get_double_value() for p in self._power) * HP_TO_W
-        self.battery.step(shaft_w, self.dt)
+        self.battery.step(shaft_w if math.isfinite(shaft_w) else 0.0, self.dt)
         self.steps += 1
+        self._check_integrity()
+
+    def _check_integrity(self) -> None:
+        n = self._n
+        vn, ve, vd = (n[k].get_double_value() * FT for k in ("vn", "ve", "vd"))
+        rates = [n[k].get_double_value() for k in ("p", "q", "r")]
+        values = (vn, ve, vd, *rates)
+        if not all(math.isfinite(v) for v in values):
+            return self._wrecked("the physics diverged (non-finite state)")
+        if (
+            max(abs(r) for r in rates) > MAX_RATE_RPS
+            or math.sqrt(vn * vn + ve * ve + vd * vd) > MAX_SPEED_MPS
+        ):
+            return self._wrecked("the physics diverged (absurd rates or speed)")
+        on_ground = (
+            n["wow0"].get_double_value() or n["wow1"].get_double_value() or n["wow2"].get_double_value()
+        )
+        if on_ground and vd > CRASH_SPEED_MPS:
+            return self._wrecked(f"ground impact at {vd:.1f} m/s")
+        if self.steps % 25 == 0:
+            lat, lon, yaw = (n[k].get_double_value() for k in ("lat", "lon", "psi"))
+            if math.isfinite(lat) and math.isfinite(lon) and math.isfinite(yaw):
+                self._last_fix = (lat, lon, wrap_pi(yaw))
+
+    def _wrecked(self, reason: str) -> None:
+        lat, lon, yaw = self._last_fix
+        lat_now, lon_now = self._n["lat"].get_double_value(), self._n["lon"].get_double_value()
+        if math.isfinite(lat_now) and math.isfinite(lon_now):
+            lat, lon = lat_now, lon_now
+        alt = self.config.home_alt_m
+        north, east, down = self.frame.to_ned(lat, lon, alt)
+        b = self.battery
+        self.wreck = VehicleState(
+            time_us=self.time_us,
+            position=(north, east, down),
+            velocity=(0.0, 0.0, 0.0),
+            attitude=quat_from_euler(0.0, 0.0, yaw),
+            euler=(0.0, 0.0, yaw),
+            rates=(0.0, 0.0, 0.0),
+            lat_deg=lat,
+            lon_deg=lon,
+            alt_m=alt,
+            on_ground=True,
+            battery_voltage_v=b.voltage_v,
+            battery_current_a=0.0,
+            battery_charge=b.charge,
+            battery_consumed_mah=b.consumed_mah,
+        )
+        self.crash_reason = reason
 
     def state(self) -> VehicleState:
-        """The true state, read from JSBSim."""
+        """The true state, read from JSBSim (the wreck's, once it has crashed)."""
+        if self.wreck is not None:
+            self.wreck.time_us = self.time_us
+            return self.wreck
         n = self._n
         lat = n["lat"].get_double_value()
         lon = n["lon"].get_double_value()

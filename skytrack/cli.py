@@ -243,7 +243,11 @@ def _zenoh(mode, connect, listen, multicast_scouting):
 @app.command()
 def view(
     port: int = typer.Option(8080, help="HTTP port of the viewer page."),
-    host: str = typer.Option("0.0.0.0", help="Address the HTTP server binds to."),
+    host: str = typer.Option(
+        "127.0.0.1",
+        envvar="SKYTRACK_VIEWER_HOST",
+        help="Address the HTTP server binds to (0.0.0.0: every network; the container sets it).",
+    ),
     vehicle: str = typer.Option("vehicle1", help="<vehicle> in the Zenoh keys."),
     record: Path | None = typer.Option(
         None, envvar="SKYTRACK_VIEWER_RECORD", help="Also write the annotated frames to this MP4 file."

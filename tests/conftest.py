@@ -44,6 +44,7 @@ TIERS = {
     "test_demo": "integration",
     "test_dqn": "integration",
     "test_fuzz": "integration",
+    "test_link_security": "integration",
     "test_live_agent": "integration",
     "test_mavlink_pymavlink": "integration",
     "test_mavproxy": "integration",

@@ -1,0 +1,195 @@
+"""Probed as an attacker on the network would: what the SITL binds, who it answers, what it refuses, and
+that a terminated flight ends in a wreck on the ground with the simulator still answering."""
+
+from __future__ import annotations
+
+import math
+import socket
+import struct
+import time
+from pathlib import Path
+
+from pymavlink import mavutil
+from pymavlink.generator.mavcrc import x25crc
+
+from tests.conftest import wait_until
+from tests.test_mavlink_pymavlink import ACCEPTED, DENIED, _param_set, _takeoff
+
+M = mavutil.mavlink
+
+
+def _bound(port: int, proto: str) -> set[str]:
+    """The local addresses a port is bound to, read from /proc/net/{udp,tcp}."""
+    found = set()
+    for line in Path(f"/proc/net/{proto}").read_text().splitlines()[1:]:
+        local = line.split()[1]
+        addr, p = local.split(":")
+        if int(p, 16) == port:
+            found.add(socket.inet_ntoa(struct.pack("<I", int(addr, 16))))
+    return found
+
+
+def _heartbeat_frame(seq: int = 0) -> bytes:
+    mav = M.MAVLink(None, srcSystem=255, srcComponent=190)
+    mav.seq = seq
+    return mav.heartbeat_encode(M.MAV_TYPE_GCS, M.MAV_AUTOPILOT_INVALID, 0, 0, 0).pack(mav)
+
+
+def _unknown_frame(msgid: int = 60000) -> bytes:
+    """A well-formed MAVLink 2 frame of an id the dialect does not know (its CRC can't be checked)."""
+    payload = b"\x01\x02\x03\x04"
+    header = struct.pack("<BBBBBBBHB", 0xFD, len(payload), 0, 0, 7, 255, 190, msgid & 0xFFFF, msgid >> 16)
+    crc = x25crc(header[1:] + payload)
+    crc.accumulate(bytes([0]))
+    return header + payload + struct.pack("<H", crc.crc)
+
+
+def _said(gcs, text: str) -> bool:
+    gcs.recv("STATUSTEXT", 0.3)  # records what arrives
+    return any(text in t for t in gcs.statustexts)
+
+
+def _udp() -> socket.socket:
+    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    s.bind(("127.0.0.1", 0))
+    s.settimeout(0.2)
+    return s
+
+
+def _pending(s: socket.socket) -> int:
+    """Bytes queued on s now, read without waiting."""
+    got = 0
+    s.setblocking(False)
+    try:
+        while True:
+            try:
+                got += len(s.recv(65535))
+            except BlockingIOError:
+                return got
+    finally:
+        s.settimeout(0.2)
+
+
+def _received(s: socket.socket, seconds: float) -> int:
+    """Bytes that arrive on s within `seconds`."""
+    end, got = time.monotonic() + seconds, 0
+    while time.monotonic() < end:
+        try:
+            got += len(s.recv(65535))
+        except TimeoutError:
+            pass
+    return got
+
+
+def test_natively_every_port_binds_to_loopback(sitl_process, client_for):
+    sitl = sitl_process(speed=1.0)
+    client_for(f"udpin:127.0.0.1:{sitl.gcs_port}").wait_ready()
+    for port in (sitl.gcs_local, sitl.api_local, sitl.onboard_local):
+        assert _bound(port, "udp") == {"127.0.0.1"}, port
+    assert _bound(sitl.tcp_port, "tcp") == {"127.0.0.1"}
+
+
+def test_a_stranger_gets_nothing_back_until_it_sends_a_valid_message(sitl_process, client_for):
+    sitl = sitl_process(speed=1.0)
+    client_for(f"udpin:127.0.0.1:{sitl.gcs_port}").wait_ready()
+    target = ("127.0.0.1", sitl.api_local)
+    s = _udp()
+    try:
+        s.sendto(b"\xfd\x09garbage that looks like nothing", target)
+        s.sendto(_unknown_frame(), target)
+        assert _received(s, 2.0) == 0  # no amplification: nothing goes to an address nobody checked
+        s.sendto(_heartbeat_frame(), target)
+        assert _received(s, 2.0) > 1000  # a valid HEARTBEAT: now it is a peer, and telemetry flows
+    finally:
+        s.close()
+
+
+def test_the_peer_table_is_capped_and_the_quietest_peer_goes(sitl_process, client_for):
+    from skytrack.service.links import MAX_PEERS
+
+    sitl = sitl_process(speed=1.0)
+    client_for(f"udpin:127.0.0.1:{sitl.gcs_port}").wait_ready()
+    target = ("127.0.0.1", sitl.api_local)
+    socks = [_udp() for _ in range(MAX_PEERS + 4)]
+    try:
+        for s in socks:
+            s.sendto(_heartbeat_frame(), target)
+            time.sleep(0.02)  # in order: the first ones are the quietest when the last arrive
+        time.sleep(0.5)
+        for s in socks:
+            _pending(s)  # what was sent before the last admissions
+        time.sleep(1.0)  # the kernel's buffers collect a second of telemetry for every socket at once
+        counts = [_pending(s) for s in socks]
+        served = [i for i, n in enumerate(counts) if n > 0]
+        assert len(served) <= MAX_PEERS, served
+        assert set(range(4, MAX_PEERS + 4)) <= set(served)  # the newest are kept
+    finally:
+        for s in socks:
+            s.close()
+
+
+def test_unknown_ids_are_dropped_not_forwarded(sitl_process, client_for):
+    sitl = sitl_process(speed=1.0)
+    gcs = client_for(f"udpin:127.0.0.1:{sitl.gcs_port}")
+    gcs.wait_ready()
+    tcp = socket.create_connection(("127.0.0.1", sitl.tcp_port), timeout=2)
+    tcp.settimeout(0.2)
+    sender = _udp()
+    try:
+        sender.sendto(_heartbeat_frame(), ("127.0.0.1", sitl.api_local))  # a peer, whose frames get forwarded
+        unknown = _unknown_frame()
+        for _ in range(50):
+            sender.sendto(unknown, ("127.0.0.1", sitl.api_local))
+        end, seen = time.monotonic() + 2.0, b""
+        while time.monotonic() < end:
+            try:
+                seen += tcp.recv(65535)
+            except TimeoutError:
+                pass
+        assert seen and unknown not in seen  # telemetry reached the TCP client; the unknown frames did not
+    finally:
+        tcp.close()
+        sender.close()
+    sitl.stop()
+    log = b"".join(p.read_bytes() for p in sitl.tlogs())
+    assert unknown not in log  # nor the flight log
+
+
+def test_nonsense_coordinates_are_refused(sitl_process, client_for):
+    sitl = sitl_process(speed=4.0)
+    gcs = client_for(f"udpin:127.0.0.1:{sitl.gcs_port}")
+    gcs.wait_ready()
+    _takeoff(gcs, 5.0)
+    assert gcs.command(M.MAV_CMD_DO_REPOSITION, -1, 0, 0, float("nan"), 1e30, 1e30, 1e30) == DENIED
+    assert gcs.command(M.MAV_CMD_DO_REPOSITION, -1, 0, 0, float("nan"), 47.4, 8.5, 1e30) == DENIED
+    here = gcs.recv("LOCAL_POSITION_NED", 3)
+    # an offboard position a world away is dropped with a (rate-limited) STATUSTEXT, the vehicle holds
+    position_only = 0b1101_1111_1000
+    far = (1e30, 0, -5, 0, 0, 0, 0, 0, 0, 0, 0)
+    gcs.mav.set_position_target_local_ned_send(0, 1, 1, M.MAV_FRAME_LOCAL_NED, position_only, *far)
+    wait_until(lambda: _said(gcs, "out of range"), 5, "the setpoint's refusal")
+    now = gcs.recv("LOCAL_POSITION_NED", 3)
+    assert math.hypot(now.x - here.x, now.y - here.y) < 1.0
+
+
+def test_flight_termination_is_behind_its_circuit_breaker_and_ends_in_a_wreck_not_a_dead_simulator(
+    sitl_process, client_for
+):
+    sitl = sitl_process(speed=4.0)
+    gcs = client_for(f"udpin:127.0.0.1:{sitl.gcs_port}")
+    gcs.wait_ready()
+    _takeoff(gcs, 20.0)
+    assert gcs.command(M.MAV_CMD_DO_FLIGHTTERMINATION, 1) == DENIED  # CBRK_FLIGHTTERM 121212: PX4's default
+    assert _param_set(gcs, "CBRK_FLIGHTTERM", 0, M.MAV_PARAM_TYPE_INT32) is not None
+    assert gcs.command(M.MAV_CMD_DO_FLIGHTTERMINATION, 1) == ACCEPTED
+    # it falls, hits the ground hard and lies there; the simulator keeps flying its clock and answering
+    wait_until(lambda: _said(gcs, "Crash detected"), 60, "the crash report")
+    start = gcs.recv("HEARTBEAT", 3, cond=lambda m: m.get_srcComponent() == 1)
+    assert start.system_status == M.MAV_STATE_EMERGENCY
+    end = time.monotonic() + 10.0
+    while time.monotonic() < end:  # 40 s of sim time after the crash: every stream still decodes, finite
+        m = gcs.recv(["LOCAL_POSITION_NED", "ATTITUDE", "GLOBAL_POSITION_INT"], 2)
+        assert m is not None, "telemetry stopped after the crash"
+        assert all(math.isfinite(v) for v in m.to_dict().values() if isinstance(v, float)), m
+    assert sitl.proc.poll() is None, sitl.log.read_text()[-2000:]
+    assert gcs.command(M.MAV_CMD_COMPONENT_ARM_DISARM, 1) != ACCEPTED  # a wreck does not arm
