@@ -90,6 +90,7 @@ class OffboardSetpointError(ValueError):
     """A setpoint PX4 would drop: it says which field was bad."""
 
 
+SAY_BURST = 5  # STATUSTEXTs of one cause per second of sim time
 CBRK_FLIGHTTERM_ENGAGED = 121212  # PX4's magic value: flight termination disabled
 MAX_SETPOINT_DISTANCE_M = 10_000.0  # offboard positions and repositions: this far from home at most
 MAX_SETPOINT_SPEED_MPS = 50.0
@@ -142,6 +143,7 @@ class Autopilot:
         self.state: VehicleState | None = None
         self.terminated = False
         self.crashed = False
+        self._said: dict[str, tuple[int, int, int]] = {}  # cause -> (second, said in it, held back)
 
         self._arm_time_us = 0
         self._took_off = False
@@ -174,6 +176,19 @@ class Autopilot:
     # ------------------------------------------------------------------ helpers
 
     def say(self, severity: Severity, text: str) -> None:
+        """A STATUSTEXT, rate-limited per cause (the text before its first colon): SAY_BURST a second at
+        most, and the first one after a quiet spell says how many were held back."""
+        cause = text.split(":", 1)[0]
+        window, count, held = self._said.get(cause, (-1, 0, 0))
+        second = self.time_us // 1_000_000
+        if second != window:
+            window, count = second, 0
+        if count >= SAY_BURST:
+            self._said[cause] = (window, count, held + 1)
+            return
+        if held:
+            text = f"{text} (+{held} held back)"
+        self._said[cause] = (window, count + 1, 0)
         self.statustexts.append((severity, text[:50]))
 
     def params_changed(self) -> None:

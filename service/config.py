@@ -92,6 +92,11 @@ class SitlConfig(BaseSettings):
     params_file: Path | None = Field(
         Path("runs/params.json"), description="Where parameters persist across restarts (none: not saved)."
     )
+    reset_params: bool = Field(
+        False,
+        description="If the parameter file cannot be read, start from its backup (else the defaults) instead "
+        "of stopping.",
+    )
     scenario: str = Field("car-turns", description="Built-in scenario name or path of a scenario TOML file.")
     camera: bool = Field(True, description="Render the gimbal camera and publish it on Zenoh.")
     world_rate_hz: float = Field(

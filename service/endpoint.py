@@ -64,7 +64,7 @@ class MavlinkEndpoint(TelemetryStreams, CommandHandlers, ParamProtocol, MissionP
         self.sysid = config.system_id
         self.compid = 1
         self.mav = M.MAVLink(_Broadcast(self), srcSystem=self.sysid, srcComponent=self.compid)
-        self.tlog = TlogWriter(tlog_path) if tlog_path else None
+        self.tlog: TlogWriter | None = None
         self.links: list[UdpLink | TcpServer] = []
         self.selector = selectors.DefaultSelector()
         host = config.target_host
@@ -80,6 +80,8 @@ class MavlinkEndpoint(TelemetryStreams, CommandHandlers, ParamProtocol, MissionP
             self.tcp = TcpServer("tcp", (config.bind_host, config.tcp_port), on_drop=self._forget_connection)
             self.links.append(self.tcp)
             self.selector.register(self.tcp.sock, selectors.EVENT_READ, "accept")
+        # the flight log opens once every port is bound: a start that fails (a port in use) leaves none behind
+        self.tlog = TlogWriter(tlog_path) if tlog_path else None
         self._init_streams(telemetry, gimbal)
         self._init_params()
         self._init_missions()

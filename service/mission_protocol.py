@@ -59,6 +59,11 @@ class MissionProtocol:
     def _on_mission_count(self, msg: mavlink.MAVLink_message) -> None:
         partner = self._partner(msg)
         mtype = msg.mission_type
+        if self._upload is not None and self._upload.partner != partner:
+            # one transfer at a time, as PX4: another client's upload is refused, the first one goes on
+            self.autopilot.say(Severity.WARNING, "Mission upload refused: another transfer is in progress")
+            self._mission_ack(partner, MissionResult.DENIED, mtype)
+            return
         if mtype not in iter(MissionType):
             self._mission_ack(partner, MissionResult.UNSUPPORTED, mtype)
             return

@@ -13,6 +13,8 @@ import math
 import os
 import struct
 import tempfile
+import threading
+import time
 from dataclasses import dataclass
 from enum import IntEnum
 from pathlib import Path
@@ -145,31 +147,81 @@ def decode_bytewise(wire: float, ptype: ParamType) -> float:
     return float(wire)
 
 
-class ParamStore:
-    """The autopilot's parameters, saved to `path` (if given) on every change."""
+SAVE_COALESCE_S = 0.25  # parameter sets within this time are written to disk once
 
-    def __init__(self, path: Path | None = None) -> None:
+
+class ParamStore:
+    """The autopilot's parameters, saved to `path` (if given) after every change.
+
+    Saving happens off the control loop: a writer thread coalesces the sets of SAVE_COALESCE_S into one
+    write, fsyncs the file and its folder, and keeps the file it replaces as PATH.bak. A saved file that
+    cannot be read, or that holds invalid entries, stops the start with one line naming the file, the
+    entries and the reason; with `reset=True` (`skytrack sitl --reset-params`) the backup is used instead,
+    or the defaults when the backup is broken too (`self.recovered` says which)."""
+
+    def __init__(self, path: Path | None = None, reset: bool = False) -> None:
         self.path = path
         self._values: dict[str, float] = {p.name: float(p.default) for p in PARAMS}
         self.names: tuple[str, ...] = tuple(p.name for p in PARAMS)
+        self.recovered: str | None = None  # "backup" or "defaults" when a broken file was set aside
+        self.unknown: list[str] = []  # saved names this version does not have (kept out, reported)
+        self._lock = threading.Lock()
+        self._dirty = threading.Event()
+        self._closed = False
+        self._writer: threading.Thread | None = None
         if path is not None and path.exists():
-            self._load(path)
+            try:
+                self._values.update(self._read(path))
+            except ParamError:
+                if not reset:
+                    raise
+                self.recovered = "defaults"
+                backup = self.backup_path
+                if backup.exists():
+                    try:
+                        self._values.update(self._read(backup))
+                        self.recovered = "backup"
+                    except ParamError:
+                        pass
+                self._dirty.set()  # the recovered values replace the broken file
+        if path is not None:
+            self._writer = threading.Thread(target=self._write_loop, name="params-writer", daemon=True)
+            self._writer.start()
 
-    def _load(self, path: Path) -> None:
+    @property
+    def backup_path(self) -> Path:
+        assert self.path is not None
+        return self.path.with_name(self.path.name + ".bak")
+
+    def _read(self, path: Path) -> dict[str, float]:
+        hint = "fix it, or start with --reset-params (the backup, else the defaults)"
         try:
-            saved = json.loads(path.read_text())
-        except (OSError, json.JSONDecodeError) as exc:
-            raise ParamError(f"{path}: cannot read saved parameters ({exc})") from exc
+            text = path.read_text()
+        except OSError as exc:
+            raise ParamError(f"{path}: cannot read saved parameters ({exc.strerror}); {hint}") from None
+        try:
+            saved = json.loads(text)
+        except json.JSONDecodeError as exc:
+            what = "empty" if not text.strip() else f"not valid JSON (line {exc.lineno}: {exc.msg})"
+            raise ParamError(f"{path}: {what}; {hint}") from None
         if not isinstance(saved, dict):
-            raise ParamError(f"{path}: expected a JSON object of NAME: value")
+            raise ParamError(f"{path}: expected a JSON object of NAME: value; {hint}")
+        values, bad = {}, []
         for name, value in saved.items():
             spec = SPECS.get(name)
-            if spec is None or not isinstance(value, (int, float)):
-                continue  # a parameter this version no longer has
-            try:
-                self._values[name] = self._validated(spec, float(value))
-            except ParamError:
+            if spec is None:
+                self.unknown.append(name)
                 continue
+            if isinstance(value, bool) or not isinstance(value, (int, float)):
+                bad.append(f"{name}={value!r} (not a number)")
+                continue
+            try:
+                values[name] = self._validated(spec, float(value))
+            except ParamError as exc:
+                bad.append(str(exc))
+        if bad:
+            raise ParamError(f"{path}: invalid entries: {'; '.join(bad)}; {hint}")
+        return values
 
     def __getitem__(self, name: str) -> float:
         return self._values[name]
@@ -194,23 +246,66 @@ class ParamStore:
         return value
 
     def set(self, name: str, value: float) -> float:
-        """Set a parameter (in its natural units); raise ParamError if refused."""
+        """Set a parameter (in its natural units); raise ParamError if refused. Saved shortly after."""
         spec = self.spec(name)
-        self._values[name] = self._validated(spec, float(value))
-        self._save()
+        with self._lock:
+            self._values[name] = self._validated(spec, float(value))
+        self._dirty.set()
         return self._values[name]
 
     def reset_all(self) -> None:
-        self._values = {p.name: float(p.default) for p in PARAMS}
+        with self._lock:
+            self._values = {p.name: float(p.default) for p in PARAMS}
+        self._dirty.set()
+
+    def _write_loop(self) -> None:
+        while not self._closed:
+            self._dirty.wait()
+            if self._closed:
+                break
+            time.sleep(SAVE_COALESCE_S)  # the sets that follow within this time are written together
+            self._dirty.clear()
+            self._save()
+
+    def close(self) -> None:
+        """Write what is pending and stop the writer (the SITL calls it on its way out)."""
+        if self._writer is None or self._closed:
+            return
+        self._closed = True
+        self._dirty.set()
+        self._writer.join(timeout=5)
         self._save()
 
     def _save(self) -> None:
         if self.path is None:
             return
-        changed = {n: v for n, v in self._values.items() if v != SPECS[n].default}
-        self.path.parent.mkdir(parents=True, exist_ok=True)
-        # Write-then-rename so a crash never leaves half a file.
-        fd, tmp = tempfile.mkstemp(dir=self.path.parent, prefix=".params-")
+        with self._lock:
+            changed = {n: v for n, v in self._values.items() if v != SPECS[n].default}
+        text = json.dumps(changed, indent=1, sort_keys=True)
+        folder = self.path.parent
+        folder.mkdir(parents=True, exist_ok=True)
+        try:
+            if self.path.exists() and self.path.read_text() == text:
+                return  # nothing new to write
+        except OSError:
+            pass
+        # write, fsync, keep the old file as .bak (a hard link: the path never goes missing), then rename
+        fd, tmp = tempfile.mkstemp(dir=folder, prefix=".params-")
         with os.fdopen(fd, "w") as f:
-            json.dump(changed, f, indent=1, sort_keys=True)
+            f.write(text)
+            f.flush()
+            os.fsync(f.fileno())
+        if self.path.exists():
+            link = folder / f".params-bak-{os.getpid()}"
+            try:
+                link.unlink(missing_ok=True)
+                os.link(self.path, link)
+                os.replace(link, self.backup_path)
+            except OSError:
+                pass  # a filesystem without hard links: no backup, the save itself still safe
         os.replace(tmp, self.path)
+        dfd = os.open(folder, os.O_RDONLY)
+        try:
+            os.fsync(dfd)
+        finally:
+            os.close(dfd)

@@ -85,7 +85,13 @@ class Sitl:
                     config.vehicle_name,
                     jpeg_quality=self.scenario.camera.jpeg_quality,
                 )
-        self.params = ParamStore(config.params_file)
+        self.params = ParamStore(config.params_file, reset=config.reset_params)
+        if self.params.recovered:
+            log.warning(
+                "%s could not be read: started from %s",
+                config.params_file,
+                "its backup" if self.params.recovered == "backup" else "the defaults",
+            )
         self.autopilot = Autopilot(self.params, config.autopilot_rate_hz, self.vehicle.frame)
         self._ap_every = int(round(config.vehicle.physics_rate_hz / config.autopilot_rate_hz))
         self.endpoint: MavlinkEndpoint | None = None
@@ -195,6 +201,7 @@ class Sitl:
                 time.sleep(wait)
 
     def close(self) -> None:
+        self.params.close()
         if self.endpoint is not None:
             self.endpoint.close()
             self.endpoint = None

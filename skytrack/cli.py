@@ -78,6 +78,7 @@ SITL_FLAGS = {  # flag -> SitlConfig field; type, default, help and validation a
     "autopilot-rate": "autopilot_rate_hz",
     "run-dir": "run_dir",
     "params-file": "params_file",
+    "reset-params": "reset_params",
     "system-id": "mavlink.system_id",
     "bind-host": "mavlink.bind_host",
     "target-host": "mavlink.target_host",
@@ -117,12 +118,15 @@ def sitl(
         cfg = SitlConfig.load(config, **overrides)
     except (ValidationError, FileNotFoundError, ValueError) as exc:
         _fail(f"bad configuration: {exc}")
+    from skytrack.service.params import ParamError
     from skytrack.sim.scenario import ScenarioError
 
     try:
         sim = Sitl(cfg)
     except ScenarioError as exc:
         _fail(f"bad scenario: {exc}")
+    except ParamError as exc:
+        _fail(str(exc))
     except OSError as exc:
         _fail(f"cannot open the MAVLink ports: {exc}")
     except RuntimeError as exc:

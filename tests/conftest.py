@@ -49,6 +49,7 @@ TIERS = {
     "test_mavlink_pymavlink": "integration",
     "test_mavproxy": "integration",
     "test_mavsdk": "integration",
+    "test_params_store": "integration",
     "test_ray_training": "integration",
     "test_zenoh_camera": "integration",
     "test_compose": "e2e",
