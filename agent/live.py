@@ -46,6 +46,19 @@ LINK_TIMEOUT_S = 1.5
 FRAME_TIMEOUT_S = 1.0
 OFFBOARD_CONFIRM_S = 3.0  # a heartbeat must show OFFBOARD this soon after we asked for it
 LOST_AFTER_S = 1.0
+MIN_SIDE, MAX_SIDE = 32, 2048  # frames the agent tracks, pixels a side; others are dropped and counted
+DROP_LOG_S = 5.0
+
+
+def to_bgr(image, encoding):
+    """Any documented raw encoding as the trackers' BGR8 (a copy: the sample's buffer is Zenoh's)."""
+    import cv2
+
+    if encoding is wire.Encoding.RGB8:
+        return cv2.cvtColor(image, cv2.COLOR_RGB2BGR)
+    if encoding is wire.Encoding.MONO8:
+        return cv2.cvtColor(image, cv2.COLOR_GRAY2BGR)
+    return image.copy()
 
 
 class LiveAgent:
@@ -59,6 +72,8 @@ class LiveAgent:
         self._frame_lock = threading.Lock()
         self._frame: tuple[wire.FrameHeader, object] | None = None
         self._frame_rx = 0.0
+        self.frames_dropped = 0
+        self._drop_logged: dict[str, float] = {}
         self.frames_received = 0
         self._last_status_file = 0.0
         self.session = open_session(config.zenoh)
@@ -109,14 +124,26 @@ class LiveAgent:
             autoreconnect=True,
         )
 
+    def _drop(self, reason: str) -> None:
+        """A frame the agent cannot track: counted, and said at most once every DROP_LOG_S per reason."""
+        self.frames_dropped += 1
+        now = time.monotonic()
+        if now - self._drop_logged.get(reason, -DROP_LOG_S) >= DROP_LOG_S:
+            self._drop_logged[reason] = now
+            log.warning("dropping frames: %s (%d dropped so far)", reason, self.frames_dropped)
+
     def _on_frame(self, sample) -> None:
         try:
             header, image = wire.decode_frame(sample.payload.to_bytes(), sample.attachment.to_bytes())
         except (wire.WireError, AttributeError) as exc:
-            log.warning("dropping a frame: %s", exc)
+            self._drop(str(exc).split(":", 1)[-1].strip() if isinstance(exc, wire.WireError) else "no header")
             return
+        if not (MIN_SIDE <= header.width <= MAX_SIDE and MIN_SIDE <= header.height <= MAX_SIDE):
+            self._drop(f"{header.width}x{header.height} is outside {MIN_SIDE}..{MAX_SIDE} pixels a side")
+            return
+        image = to_bgr(image, header.encoding)
         with self._frame_lock:
-            self._frame = (header, image.copy())
+            self._frame = (header, image)
             self._frame_rx = time.monotonic()
             self.frames_received += 1
 
@@ -408,13 +435,23 @@ class LiveAgent:
             args = (status, M.CAMERA_TRACKING_MODE_NONE, 0, nan, nan, nan, nan, nan, nan, nan)
         self.conn.mav.camera_tracking_image_status_send(*args)
 
+    def reported_state(self, now: float, link_ok: bool) -> str:
+        """The state to tell others: never "tracking" without fresh frames and a live autopilot link."""
+        if self.state in ("tracking", "lost"):
+            if now - self._frame_rx >= FRAME_TIMEOUT_S:
+                return "stalled: no frames"
+            if not link_ok:
+                return "stalled: no autopilot link"
+        return self.state
+
     def _write_status_file(self, now: float, link_ok: bool) -> None:
         status = {
             "written": time.time(),
             "frames": self.frames_received,
             "last_frame_age_s": now - self._frame_rx if self.frames_received else None,
             "autopilot_link": link_ok,
-            "state": self.state,
+            "frames_dropped": self.frames_dropped,
+            "state": self.reported_state(now, link_ok),
             "engaged": self.engaged,
             **self.summary(),
         }

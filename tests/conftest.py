@@ -27,6 +27,7 @@ REPO = Path(__file__).resolve().parents[1]
 # integration runs the project's processes and real peers on loopback; e2e the containers on the Docker engine
 # or the browser; slow the long runs. `pytest -m unit` runs a tier; tests/run.sh runs all but slow.
 TIERS = {
+    "test_agent_frames": "unit",
     "test_boxdqn": "unit",
     "test_camera": "unit",
     "test_control_quality": "unit",
