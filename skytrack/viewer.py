@@ -14,7 +14,6 @@ import threading
 import time
 from collections import OrderedDict
 from http import HTTPStatus
-from http.server import BaseHTTPRequestHandler, ThreadingHTTPServer
 from pathlib import Path
 
 import cv2
@@ -229,67 +228,101 @@ class Viewer:
                 self._writer = None
 
 
-def make_handler(viewer: Viewer):
-    class Handler(BaseHTTPRequestHandler):
-        def log_message(self, *args) -> None:  # keep the terminal for the viewer's own lines
-            pass
+MAX_STREAMS = 8  # MJPEG clients at once; more are answered 503, the others keep their stream
+KEEPALIVE_S = 5.0
+STREAM_POLL_S = 1 / 60
 
-        def do_GET(self) -> None:  # noqa: N802 (http.server's name)
-            if self.path == "/":
-                w, h = viewer.size
-                body = PAGE.format(key=viewer.key, w=w, h=h).encode()
-                self._send(HTTPStatus.OK, "text/html; charset=utf-8", body)
-            elif self.path == "/stats":
-                self._send(HTTPStatus.OK, "application/json", json.dumps(viewer.stats()).encode())
-            elif self.path == "/stream.mjpg":
-                self._stream()
-            elif self.path == "/frame.jpg":
-                _, jpg = viewer.next_jpeg(-1, 0.0)
-                if jpg is None:
-                    self._send(HTTPStatus.SERVICE_UNAVAILABLE, "text/plain", b"no frame yet\n")
-                else:
-                    self._send(HTTPStatus.OK, "image/jpeg", jpg)
-            else:
-                self._send(HTTPStatus.NOT_FOUND, "text/plain", b"not found\n")
 
-        def _send(self, status: HTTPStatus, ctype: str, body: bytes) -> None:
-            self.send_response(status)
-            self.send_header("Content-Type", ctype)
-            self.send_header("Content-Length", str(len(body)))
-            self.send_header("Cache-Control", "no-store")
-            self.end_headers()
-            self.wfile.write(body)
+def make_app(viewer: Viewer):
+    """The viewer's HTTP side on aiohttp: one event loop, no thread per connection; an unfinished request
+    costs a coroutine, not a thread, and idle connections close after KEEPALIVE_S."""
+    import asyncio
 
-        def _stream(self) -> None:
-            self.send_response(HTTPStatus.OK)
-            self.send_header("Content-Type", "multipart/x-mixed-replace; boundary=frame")
-            self.send_header("Cache-Control", "no-store")
-            self.end_headers()
+    from aiohttp import web
+
+    streams = 0
+
+    async def index(request: web.Request) -> web.Response:
+        w, h = viewer.size
+        body = PAGE.format(key=viewer.key, w=w, h=h)
+        return web.Response(text=body, content_type="text/html", headers={"Cache-Control": "no-store"})
+
+    async def stats(request: web.Request) -> web.Response:
+        return web.json_response(viewer.stats(), headers={"Cache-Control": "no-store"})
+
+    async def frame(request: web.Request) -> web.Response:
+        _, jpg = viewer.next_jpeg(-1, 0.0)
+        if jpg is None:
+            return web.Response(status=HTTPStatus.SERVICE_UNAVAILABLE, text="no frame yet\n")
+        return web.Response(body=jpg, content_type="image/jpeg", headers={"Cache-Control": "no-store"})
+
+    async def stream(request: web.Request) -> web.StreamResponse:
+        nonlocal streams
+        if streams >= MAX_STREAMS:
+            return web.Response(status=HTTPStatus.SERVICE_UNAVAILABLE, text="too many viewers\n")
+        streams += 1
+        try:
+            response = web.StreamResponse(
+                headers={
+                    "Content-Type": "multipart/x-mixed-replace; boundary=frame",
+                    "Cache-Control": "no-store",
+                }
+            )
+            await response.prepare(request)
             last = -1
-            try:
-                while True:
-                    last, jpg = viewer.next_jpeg(last)
-                    if jpg is None:
-                        continue
-                    self.wfile.write(
-                        b"--frame\r\nContent-Type: image/jpeg\r\nContent-Length: "
-                        + str(len(jpg)).encode()
-                        + b"\r\n\r\n"
-                        + jpg
-                        + b"\r\n"
-                    )
-                    viewer.frames_served += 1
-            except (BrokenPipeError, ConnectionResetError):
-                return
+            while True:
+                if viewer.frame_id == last:
+                    await asyncio.sleep(STREAM_POLL_S)
+                    continue
+                last, jpg = viewer.next_jpeg(last, 0.0)
+                if jpg is None:
+                    continue
+                head = b"--frame\r\nContent-Type: image/jpeg\r\nContent-Length: " + str(len(jpg)).encode()
+                await response.write(head + b"\r\n\r\n" + jpg + b"\r\n")
+                viewer.frames_served += 1
+        except (ConnectionResetError, asyncio.CancelledError):
+            return response
+        finally:
+            streams -= 1
 
-    return Handler
+    app = web.Application()
+    app.router.add_get("/", index)
+    app.router.add_get("/stats", stats)
+    app.router.add_get("/frame.jpg", frame)
+    app.router.add_get("/stream.mjpg", stream)
+    return app
 
 
-def serve(viewer: Viewer, host: str, port: int) -> ThreadingHTTPServer:
-    server = ThreadingHTTPServer((host, port), make_handler(viewer))
-    server.daemon_threads = True
-    threading.Thread(target=server.serve_forever, name="viewer-http", daemon=True).start()
-    return server
+class HttpServer:
+    """The aiohttp app on its own event loop in a thread; shutdown() stops it."""
+
+    def __init__(self, viewer: Viewer, host: str, port: int) -> None:
+        import asyncio
+
+        from aiohttp import web
+
+        self._loop = asyncio.new_event_loop()
+        self._runner = web.AppRunner(
+            make_app(viewer), access_log=None, keepalive_timeout=KEEPALIVE_S, handler_cancellation=True
+        )
+        self._loop.run_until_complete(self._runner.setup())
+        site = web.TCPSite(self._runner, host, port, backlog=64)
+        self._loop.run_until_complete(site.start())  # a port in use raises here, in the caller
+        self._thread = threading.Thread(target=self._loop.run_forever, name="viewer-http", daemon=True)
+        self._thread.start()
+
+    def shutdown(self) -> None:
+        import asyncio
+
+        if not self._loop.is_running():
+            return
+        asyncio.run_coroutine_threadsafe(self._runner.cleanup(), self._loop).result(timeout=10)
+        self._loop.call_soon_threadsafe(self._loop.stop)
+        self._thread.join(timeout=10)
+
+
+def serve(viewer: Viewer, host: str, port: int) -> HttpServer:
+    return HttpServer(viewer, host, port)
 
 
 def run(

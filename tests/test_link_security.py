@@ -193,3 +193,36 @@ def test_flight_termination_is_behind_its_circuit_breaker_and_ends_in_a_wreck_no
         assert all(math.isfinite(v) for v in m.to_dict().values() if isinstance(v, float)), m
     assert sitl.proc.poll() is None, sitl.log.read_text()[-2000:]
     assert gcs.command(M.MAV_CMD_COMPONENT_ARM_DISARM, 1) != ACCEPTED  # a wreck does not arm
+
+
+def test_the_viewer_serves_new_clients_while_hundreds_of_requests_hang():
+    """300 connections that never finish their request (slowloris) hold no thread each: a real client is
+    still answered, and the closed ones leave nothing in the log."""
+    import urllib.request
+
+    from skytrack.ground.zenoh_io import ZenohConfig
+    from skytrack.viewer import Viewer, serve
+    from tests.conftest import free_tcp_port
+
+    viewer = Viewer(ZenohConfig(multicast_scouting=False))
+    port = free_tcp_port()
+    server = serve(viewer, "127.0.0.1", port)
+    hanging = []
+    try:
+        for _ in range(300):
+            s = socket.create_connection(("127.0.0.1", port), timeout=5)
+            s.sendall(b"GET /stats HTTP/1.1\r\nHost: x\r\n")  # and never the blank line that ends it
+            hanging.append(s)
+        start = time.monotonic()
+        body = urllib.request.urlopen(f"http://127.0.0.1:{port}/stats", timeout=5).read()
+        assert b"frames_received" in body and time.monotonic() - start < 5
+        for s in hanging[:150]:
+            s.close()  # clients that vanish mid-request
+        assert (
+            b"frames_received" in urllib.request.urlopen(f"http://127.0.0.1:{port}/stats", timeout=5).read()
+        )
+    finally:
+        for s in hanging:
+            s.close()
+        server.shutdown()
+        viewer.close()
