@@ -15,7 +15,7 @@ from skytrack.agent.flight import N_FLIGHT_ACTIONS, ObservationBuilder
 from skytrack.agent.qnet import RecurrentQNetwork
 from skytrack.agent.replay import SequenceReplayMemory
 from skytrack.cli import app
-from skytrack.training.dqn import linear_schedule
+from skytrack.training.actor import linear_schedule
 
 
 def test_network_is_lstm64_dense32_q():

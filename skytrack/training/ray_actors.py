@@ -1,7 +1,7 @@
 """Training's environment actors and evaluation's sweeps on Ray: one machine or a cluster, the same code.
 
 `connect(address)` joins the Ray cluster at `address` (or RAY_ADDRESS) or, with neither, starts a local Ray
-for this process. `RayActor` is the learner's handle on one environment actor (`dqn.Actor`) in a Ray worker
+for this process. `RayActor` is the learner's handle on one environment actor (`actor.Actor`) in a Ray worker
 process: the actors spread over the cluster's nodes, each round's weights go through the object store once,
 and an actor whose process dies is restarted by Ray (a fresh environment, the same seed stream) and its
 round flown again; the learner reports the restart and goes on.
@@ -82,7 +82,7 @@ class _ActorHost:
     def __init__(self, args, index: int, first_step: int) -> None:
         import cv2
 
-        from skytrack.training.dqn import Actor
+        from skytrack.training.actor import Actor
 
         cv2.setNumThreads(1)  # one core per actor: OpenCV's own threads would fight the other actors
         self.actor = Actor(args, index, first_step)

@@ -396,7 +396,8 @@ def reinforce(net, maker: SequenceMaker, args: TrackerArgs, rng: np.random.Gener
     import torch
 
     from skytrack.agent.replay import SequenceReplayMemory
-    from skytrack.training.dqn import linear_schedule, margin_loss, td_loss
+    from skytrack.training.actor import linear_schedule
+    from skytrack.training.dqn import margin_loss, td_loss
 
     target = copy.deepcopy(net)
     opt = torch.optim.Adam(net.parameters(), lr=args.rl_lr)
