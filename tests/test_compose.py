@@ -26,6 +26,10 @@ from skytrack.scripts.takeoff_hover import run as takeoff_hover
 from skytrack.scripts.track import run as track
 from tests.conftest import REPO, TruthWatch, free_tcp_port, free_udp_port, wait_until
 
+# Building the images and flying the stack takes minutes, more on a loaded machine: the per-test safety net
+# (pyproject's 300 s) is raised here; nothing is asserted on time.
+pytestmark = pytest.mark.timeout(1500)
+
 # A project, image tag and host ports of this run's own, so that two test runs can share a machine.
 PROJECT = f"skytrack-test-{os.getpid()}"
 COMPOSE = ["docker", "compose", "-p", PROJECT, "-f", str(REPO / "docker" / "compose.yaml")]

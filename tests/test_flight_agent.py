@@ -211,7 +211,8 @@ def test_closed_loop_refuses_unknown_policy():
         ["train", "--tracker", "bogus"],
         ["bench", "train", "--tracker", "bogus"],
         ["train", "--num-envs", "0"],
-        ["bench", "train", "--num-envs", "0"],
+        ["bench", "train", "--workers", "0"],
+        ["bench", "train", "--workers", "one,two"],
         ["eval", "closed-loop", "--jobs", "0"],
         ["train", "--setup", "bogus"],
         ["train", "--scenario", "bogus"],
@@ -221,7 +222,8 @@ def test_closed_loop_refuses_unknown_policy():
 def test_training_and_evaluation_refuse_bad_options_before_they_start(args, tmp_path):
     r = CliRunner().invoke(app, args + (["--run-dir", str(tmp_path / "run")] if args[0] == "train" else []))
     assert r.exit_code == 2, r.output
-    assert "bogus" in r.output or "Invalid value" in r.output, r.output
+    named = ("bogus", "Invalid value", "num_envs must be at least 1", "--workers")
+    assert any(text in r.output for text in named), r.output
     assert not (tmp_path / "run").exists()
 
 

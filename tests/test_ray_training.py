@@ -19,6 +19,9 @@ from tests.conftest import free_tcp_port, wait_until
 
 RAY = str(Path(sys.executable).with_name("ray"))
 
+# Ray nodes take tens of seconds to start, more under load: the safety net is raised (no time asserted)
+pytestmark = pytest.mark.timeout(900)
+
 
 # Ray's token authentication, as a cluster should run: one token for every node and for the driver
 AUTH = {"RAY_AUTH_MODE": "token", "RAY_AUTH_TOKEN": secrets.token_hex(32), "RAY_DISABLE_USAGE_STATS": "1"}
@@ -70,7 +73,8 @@ def _actor_pids(nodes: list[subprocess.Popen]) -> list[int]:
 @pytest.fixture
 def two_node_cluster(monkeypatch):
     for key, value in AUTH.items():
-        monkeypatch.setenv(key, value)  # the driver (training, in this process) and `ray status`
+        monkeypatch.setenv(key, value)  # `ray status` and the training process
+
     temp_dir = tempfile.mkdtemp(prefix="ray", dir="/tmp")  # short: Ray's socket paths must stay short
     port = free_tcp_port()
     head = _node(
@@ -103,39 +107,44 @@ def two_node_cluster(monkeypatch):
         wait_until(two_nodes, 90, "the second Ray node to join", every_s=1.0)
         yield address, nodes
     finally:
-        import ray
-
-        if ray.is_initialized():
-            ray.shutdown()
         for node in reversed(nodes):
             _stop(node)
 
 
 def test_training_spreads_its_actors_over_two_nodes_and_survives_a_killed_actor(two_node_cluster, tmp_path):
-    from skytrack.training.config import Args
-    from skytrack.training.dqn import train
-
-    args = Args(
-        run_dir=tmp_path / "run",
-        scenarios=("car-straight",),
-        tracker="kcf",
-        episode_s=2.0,
-        num_envs=2,
-        actor_steps=32,
-        total_timesteps=1500,
-        learning_starts=100,
-        buffer_size=2000,
-        seq_len=8,
-        batch_size=4,
-        checkpoint_every=10_000,
-        progress=False,
-        address=two_node_cluster[0],
-    )
-    nodes = two_node_cluster[1]
-    killed: list[int] = []
-
-    def kill_one_actor_mid_run():
-        episodes = args.run_dir / "episodes.csv"
+    """`skytrack train --address` in a process of its own (as a user runs it; a fresh Ray driver)."""
+    address, nodes = two_node_cluster
+    run = tmp_path / "run"
+    cmd = [
+        sys.executable,
+        "-m",
+        "skytrack",
+        "train",
+        "--address",
+        address,
+        "--run-dir",
+        str(run),
+        "--no-progress",
+    ]
+    cmd += ["--scenario", "car-straight", "--tracker", "kcf", "--episode-s", "2", "--num-envs", "2"]
+    cmd += [
+        "--actor-steps",
+        "32",
+        "--total-timesteps",
+        "1500",
+        "--learning-starts",
+        "100",
+        "--buffer-size",
+        "2000",
+    ]
+    cmd += ["--seq-len", "8", "--batch-size", "4", "--checkpoint-every", "10000"]
+    start = time.monotonic()
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    output: list[str] = []
+    reader = threading.Thread(target=lambda: output.extend(iter(proc.stdout.readline, "")), daemon=True)
+    reader.start()
+    try:
+        episodes = run / "episodes.csv"
         # the run is under way: both actors up, and episodes written
         wait_until(
             lambda: (
@@ -143,27 +152,24 @@ def test_training_spreads_its_actors_over_two_nodes_and_survives_a_killed_actor(
                 and episodes.exists()
                 and len(episodes.read_text().splitlines()) > 2
             ),
-            120,
+            180,
             "two actors flying",
         )
-        pid = _actor_pids(nodes)[0]
-        os.kill(pid, signal.SIGKILL)
-        killed.append(pid)
-
-    killer = threading.Thread(target=kill_one_actor_mid_run, daemon=True)
-    killer.start()
-    start = time.monotonic()
-    result = train(args)
-    killer.join(5)
-    print(
-        f"{result['global_step']} steps in {time.monotonic() - start:.0f} s on {result['nodes']} nodes, "
-        f"{result['actor_restarts']} restart(s) after killing pid {killed}"
-    )
-    assert killed, "the run ended before an actor could be killed"
-    assert result["nodes"] == 2  # one actor on each node
-    assert result["global_step"] == 1500  # training went on to the end
-    assert result["actor_restarts"] >= 1
-    assert (args.run_dir / "flight_dqn.pt").is_file()
+        killed = _actor_pids(nodes)[0]
+        os.kill(killed, signal.SIGKILL)
+        assert proc.wait(timeout=300) == 0, "".join(output[-40:])
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    reader.join(5)
+    text = "".join(output)
+    print(f"{time.monotonic() - start:.0f} s; killed actor pid {killed}")
+    assert "2 actors on 2 Ray node(s)" in text, text[-3000:]  # one actor on each node
+    assert f"died (pid {killed}); Ray restarted it" in text, text[-3000:]
+    assert "trained 1500 steps" in text and "on 2 node(s), 1 actor restart(s)" in text, text[
+        -3000:
+    ]  # to the end
+    assert (run / "flight_dqn.pt").is_file()
 
 
 def test_an_unreachable_ray_address_fails_at_start_with_the_address(tmp_path):
