@@ -31,6 +31,7 @@ from skytrack.agent.trackers import TRACKERS
 from skytrack.cli_options import from_dataclass, from_model
 from skytrack.service.config import SitlConfig
 from skytrack.training.config import Args as TrainArgs
+from skytrack.training.config import TrackerArgs
 
 TRACKER_NAMES = ", ".join(TRACKERS)
 LIVE_POLICIES = ", ".join(name for name, entry in POLICIES.items() if entry.live)
@@ -672,53 +673,24 @@ def train_detector(
     )
 
 
+TRACKER_TRAIN_FIELDS = [
+    "pretrain_sequences", "rl_sequences", "test_sequences", "frames", "epochs", "seed", "out", "pretrained",
+    "loose",
+]  # fmt: skip
+
+
 @app.command("train-tracker")
-def train_tracker(
-    pretrain_sequences: int = typer.Option(240, help="Rendered sequences for supervised pretraining."),
-    rl_sequences: int = typer.Option(120, help="Rendered sequences for deep Q-learning after it."),
-    test_sequences: int = typer.Option(40, help="Held-out sequences (other seeds) for the AUC figures."),
-    frames: int = typer.Option(60, help="Frames per sequence (10 a second)."),
-    epochs: int = typer.Option(30, help="Pretraining passes (the best on held-out states is kept)."),
-    seed: int = typer.Option(
-        0, help="Seed of the sequences, the exploration and the network's initialisation."
-    ),
-    out: Path = typer.Option(
-        WEIGHTS_DIR / "tracker_dqn.npz",
-        help="Where the weights go (the pretrained-only weights and a .json report beside).",
-    ),
-    pretrained: Path | None = typer.Option(
-        None,
-        help="Skip pretraining: Q-learning from these weights (e.g. a run's tracker_dqn_pretrained.npz).",
-    ),
-    loose: float = typer.Option(
-        1.0,
-        min=1.0,
-        help="Grow each training sequence's boxes by its own factor, 1 to this, per axis "
-        "(benchmark annotators' looser boxes; 1: the renderer's tight truth).",
-    ),
-) -> None:
+@from_dataclass(TrackerArgs, TRACKER_TRAIN_FIELDS)
+def train_tracker(*, args: TrackerArgs) -> None:
     """Train the box-action DQN tracker on simulator sequences: pretraining on expert actions, then
     Q-learning.
 
-    See the README for how the shipped agent/weights/tracker_dqn.npz was made.
+    See docs/tracking.md for how the shipped agent/weights/tracker_dqn.npz was made.
     """
-    from skytrack.training.tracker import TrackerArgs
     from skytrack.training.tracker import train as train_trk
 
-    report = train_trk(
-        TrackerArgs(
-            pretrain_sequences=pretrain_sequences,
-            rl_sequences=rl_sequences,
-            test_sequences=test_sequences,
-            frames=frames,
-            epochs=epochs,
-            seed=seed,
-            out=out,
-            pretrained=pretrained,
-            loose=loose,
-        ),
-        progress=lambda line: console.print(line),
-    )
+    out = args.out
+    report = train_trk(args, progress=lambda line: console.print(line))
     for name, r in report["held_out"].items():
         console.print(
             f"{name:>15}: held-out AUC {r['auc']:.3f}, P@20 {r['precision20']:.3f}, {r['fps']:.0f} FPS"

@@ -7,6 +7,8 @@ from __future__ import annotations
 from dataclasses import dataclass
 from pathlib import Path
 
+from skytrack.agent import WEIGHTS_DIR
+
 
 @dataclass
 class Args:
@@ -89,3 +91,67 @@ class Args:
                 raise ValueError(f"{name} must lie in [0, 1], got {getattr(self, name)}")
         if not (self.episode_s > 0 and self.image_scale > 0 and self.learning_rate > 0):
             raise ValueError("episode_s, image_scale and learning_rate must be positive")
+
+
+@dataclass
+class TrackerArgs:
+    """The box-action DQN tracker's training run; `skytrack train-tracker` offers these fields as flags."""
+
+    pretrain_sequences: int = 240
+    """rendered sequences for supervised pretraining"""
+    rl_sequences: int = 120
+    """rendered sequences for deep Q-learning after it"""
+    test_sequences: int = 40
+    """held-out sequences (other seeds) for the AUC figures"""
+    frames: int = 60
+    """frames per sequence (10 a second)"""
+    epochs: int = 30
+    """pretraining passes (the best on held-out states is kept)"""
+    expert_mix: float = 0.7
+    """during data collection, the share of expert actions (the rest are random)"""
+    extra_rollouts: int = 3
+    """per frame, short labelled rollouts from a perturbed start"""
+    window: int = 32
+    """steps per pretraining window"""
+    batch: int = 32
+    """windows per gradient step"""
+    lr: float = 1e-3
+    """pretraining learning rate"""
+    rl_lr: float = 2.5e-4
+    """Q-learning learning rate"""
+    gamma: float = 0.9
+    """discount factor"""
+    start_e: float = 0.2
+    """epsilon at the start of Q-learning"""
+    end_e: float = 0.02
+    """epsilon at its end"""
+    buffer: int = 100_000
+    """replay memory capacity, steps"""
+    learning_starts: int = 2000
+    """steps before Q-learning's updates start"""
+    train_frequency: int = 4
+    """steps between gradient steps"""
+    target_sync: int = 500
+    """updates between target-network syncs"""
+    double: bool = True
+    """Double DQN targets"""
+    expert_margin_weight: float = 1.0
+    """DQfD: keep the expert's margin during Q-learning (0: plain DQN)"""
+    seed: int = 0
+    """seed of the sequences, the exploration and the network's initialisation"""
+    threads: int = 2
+    """torch threads for the network's training"""
+    out: Path = WEIGHTS_DIR / "tracker_dqn.npz"
+    """where the weights go (the pretrained-only weights and a .json report beside)"""
+    pretrained: Path | None = None
+    """skip pretraining: Q-learning from these weights (e.g. a run's tracker_dqn_pretrained.npz)"""
+    loose: float = 1.0
+    """grow each training sequence's boxes by its own factor, 1 to this, per axis (benchmark annotators'
+    looser boxes; 1: the renderer's tight truth)"""
+
+    def __post_init__(self) -> None:
+        if self.loose < 1.0:
+            raise ValueError(f"loose must be at least 1, got {self.loose}")
+        for name in ("pretrain_sequences", "rl_sequences", "test_sequences", "frames", "epochs", "threads"):
+            if getattr(self, name) < 1:
+                raise ValueError(f"{name} must be at least 1, got {getattr(self, name)}")

@@ -54,6 +54,7 @@ from skytrack.agent.metrics import rect_iou
 from skytrack.sim.camera import CameraPose, Renderer, camera_rotation
 from skytrack.sim.scenario import builtin_names
 from skytrack.sim.world import World
+from skytrack.training.config import TrackerArgs
 
 FPS = 10.0
 VISIBLE = 0.25
@@ -191,35 +192,6 @@ class Degradation:
 
 def _iou(box: np.ndarray, gt: np.ndarray) -> float:
     return float(rect_iou(box[None], gt[None])[0])
-
-
-@dataclass
-class TrackerArgs:
-    pretrain_sequences: int = 240
-    rl_sequences: int = 120
-    test_sequences: int = 40
-    frames: int = 60
-    epochs: int = 30
-    expert_mix: float = 0.7  # during data collection, the share of expert actions (the rest are random)
-    extra_rollouts: int = 3  # per frame, short labelled rollouts from a perturbed start
-    window: int = 32
-    batch: int = 32
-    lr: float = 1e-3
-    rl_lr: float = 2.5e-4
-    gamma: float = 0.9
-    start_e: float = 0.2
-    end_e: float = 0.02
-    buffer: int = 100_000
-    learning_starts: int = 2000
-    train_frequency: int = 4
-    target_sync: int = 500
-    double: bool = True
-    expert_margin_weight: float = 1.0  # DQfD: keep the expert's margin during Q-learning (0: plain DQN)
-    seed: int = 0
-    threads: int = 2
-    out: Path = boxdqn.WEIGHTS
-    pretrained: Path | None = None  # skip pretraining: Q-learning from these weights
-    loose: float = 1.0  # training sequences' boxes grown by 1..loose per axis (1: the renderer's tight truth)
 
 
 def _weights(net) -> dict[str, np.ndarray]:
