@@ -971,6 +971,6 @@ def main() -> None:
             raise
         console.print(
             f"[bold red]error:[/] this command needs {exc.name}, part of the training extra: "
-            "pip install 'skytrack[train]'"
+            "pip install 'skytrack\\[train]'"
         )
         raise SystemExit(2) from None

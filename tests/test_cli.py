@@ -72,3 +72,18 @@ def test_bench_prints_a_realtime_factor():
     result = runner.invoke(app, ["bench", "lockstep", "--seconds", "2", "--repeats", "1"])
     assert result.exit_code == 0
     assert "x real time" in result.output
+
+
+def test_a_command_that_needs_the_training_extra_says_so(monkeypatch, capsys):
+    import pytest
+
+    import skytrack.cli as cli
+
+    def needs_gymnasium():
+        raise ModuleNotFoundError("No module named 'gymnasium'", name="gymnasium")
+
+    monkeypatch.setattr(cli, "app", needs_gymnasium)
+    with pytest.raises(SystemExit) as exit_:
+        cli.main()
+    assert exit_.value.code == 2
+    assert "pip install 'skytrack[train]'" in capsys.readouterr().err
