@@ -156,7 +156,12 @@ def demo(
         "weights were trained through).",
     ),
     policy: str = typer.Option("pid", help=f"track: the agent's flight policy: {LIVE_POLICIES}."),
-    viewer_port: int = typer.Option(8080, help="track: HTTP port of the live viewer while it flies."),
+    viewer_port: int | None = typer.Option(
+        None, help="track: HTTP port of the live viewer while it flies (default 8080 + instance)."
+    ),
+    instance: int = typer.Option(
+        0, min=0, max=1000, help="track: move every port by this, as PX4 SITL's -i N (several demos at once)."
+    ),
     run_dir: Path = typer.Option(
         Path("runs/demo"), help="Folder for the flight log, the video, logs and metrics.json."
     ),
@@ -173,13 +178,14 @@ def demo(
         if policy not in POLICIES or not POLICIES[policy].live:
             _fail(f"unknown policy {policy!r}; known: {', '.join(n for n, e in POLICIES.items() if e.live)}")
         tracker = tracker or default_tracker(policy)
+        shown = viewer_port if viewer_port is not None else 8080 + instance
         console.print(
             f"skytrack demo: SITL (car-follow), agent ({tracker}, {policy}) and viewer "
-            f"(http://127.0.0.1:{viewer_port}/); "
+            f"(http://127.0.0.1:{shown}/); "
             f"take off, follow the car for {seconds:.0f} s, land"
         )
         try:
-            figures = run_demo(run_dir, seconds, tracker, policy, viewer_port=viewer_port)
+            figures = run_demo(run_dir, seconds, tracker, policy, viewer_port=viewer_port, instance=instance)
         except (RuntimeError, TimeoutError) as exc:
             _fail(f"demo failed: {exc} (logs in {run_dir})")
     else:

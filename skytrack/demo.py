@@ -22,7 +22,6 @@ import time
 from pathlib import Path
 
 from skytrack.agent.policies import policy_entry
-from skytrack.ground.zenoh_io import DEFAULT_ENDPOINT
 from skytrack.scripts.takeoff_hover import run as takeoff_hover
 from skytrack.scripts.track import run as track
 from skytrack.truth import TruthWatch
@@ -72,9 +71,18 @@ def run(
     seconds: float = 60.0,
     tracker: str = "dqn",
     policy: str = "pid",
-    viewer_port: int = 8080,
+    viewer_port: int | None = None,
     scenario: str = "car-follow",
+    instance: int = 0,
 ) -> dict:
+    """The stack on PX4 SITL's ports, each moved by `instance` as PX4's `-i N` moves them (so that several
+    demos, or test runs, share a machine); the viewer on 8080 + instance unless told otherwise."""
+    n = instance
+    ports = {"gcs": 14550 + n, "gcs-local": 18570 + n, "api": 14540 + n, "api-local": 14580 + n,
+             "onboard": 14030 + n, "onboard-local": 14280 + n, "tcp": 5760 + n}  # fmt: skip
+    zenoh = f"tcp/127.0.0.1:{7447 + n}"
+    viewer_port = 8080 + n if viewer_port is None else viewer_port
+    mavsdk = f"udpin://0.0.0.0:{ports['api']}"
     altitude_m = policy_entry(
         policy
     ).altitude_m  # where the policy flies best (the DQN: the 25 m it was trained at)
@@ -92,6 +100,9 @@ def run(
                 str(run_dir),
                 "--params-file",
                 str(run_dir / "params.json"),
+                "--zenoh-listen",
+                zenoh,
+                *(arg for name, port in ports.items() for arg in (f"--{name}-port", str(port))),
             ],
             run_dir / "sitl.log",
         )
@@ -111,19 +122,25 @@ def run(
                 str(altitude_m),
                 "--status-file",
                 str(run_dir / "agent-status.json"),
+                "--mavlink",
+                f"udpin:127.0.0.1:{ports['onboard']}",
+                "--zenoh-connect",
+                zenoh,
             ],
             run_dir / "agent.log",
         )
         viewer = _Proc(
-            "viewer", ["view", "--port", str(viewer_port), "--record", str(video)], run_dir / "viewer.log"
+            "viewer",
+            ["view", "--port", str(viewer_port), "--record", str(video), "--zenoh-connect", zenoh],
+            run_dir / "viewer.log",
         )
         procs += [agent, viewer]
-        truth = TruthWatch(DEFAULT_ENDPOINT)
+        truth = TruthWatch(zenoh)
         try:
-            lift = asyncio.run(takeoff_hover(altitude_m=altitude_m, hover_s=1.0, land=False))
+            lift = asyncio.run(takeoff_hover(mavsdk, altitude_m=altitude_m, hover_s=1.0, land=False))
             rect = truth.wait_box(30)
             start = time.monotonic()
-            flown = asyncio.run(track(rect=rect, altitude_m=altitude_m, seconds=seconds, land=True))
+            flown = asyncio.run(track(mavsdk, rect=rect, altitude_m=altitude_m, seconds=seconds, land=True))
             until = start + flown["offboard_s"] + flown["tracked_s"]
             seen = truth.metrics(start, until)
         finally:

@@ -161,8 +161,9 @@ def test_compose_stack_tracks_from_the_host_survives_an_agent_crash_and_comes_do
         )
         assert frames > 300 and in_view > 0.9
         assert flown["tracked_fraction"] > 0.9 and flown["tracked_s"] < 60
-        held = modes.first(HOLD, killed)
-        assert held is not None, modes.log[-10:]
+        # the ground station's thread logs the heartbeat showing Hold, under load a little after
+        # the MAVSDK script saw it
+        held = wait_until(lambda: modes.first(HOLD, killed), 10, f"Hold after the kill ({modes.log[-5:]})")
         figures["hold_after_kill_s"] = held - killed
         print(f"agent killed: Hold {held - killed:.2f} s later (COM_OF_LOSS_T 1.0 s; heartbeats at 1 Hz)")
         assert held - killed < 1.0 + 1.5

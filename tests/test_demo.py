@@ -11,6 +11,28 @@ import cv2
 from tests.conftest import REPO, free_tcp_port
 
 
+def _free_instance() -> int:
+    """A PX4-style instance number whose ports (every MAVLink port + N, Zenoh 7447 + N) are all free here."""
+    import random
+    import socket
+
+    for _ in range(200):
+        n = random.randint(1, 1000)
+        try:
+            for port, kind in [
+                (p + n, socket.SOCK_DGRAM) for p in (14550, 18570, 14540, 14580, 14030, 14280)
+            ] + [
+                (5760 + n, socket.SOCK_STREAM),
+                (7447 + n, socket.SOCK_STREAM),
+            ]:
+                with socket.socket(socket.AF_INET, kind) as s:
+                    s.bind(("127.0.0.1", port))
+            return n
+        except OSError:
+            continue
+    raise RuntimeError("no free instance")
+
+
 def test_demo_follows_the_car_and_writes_metrics_video_and_log(tmp_path):
     run_dir = tmp_path / "demo"
     r = subprocess.run(
@@ -25,6 +47,8 @@ def test_demo_follows_the_car_and_writes_metrics_video_and_log(tmp_path):
             str(run_dir),
             "--viewer-port",
             str(free_tcp_port()),
+            "--instance",
+            str(_free_instance()),  # ports of its own: two test runs can share the machine
         ],
         cwd=REPO,
         capture_output=True,
