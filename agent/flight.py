@@ -119,6 +119,7 @@ class Telemetry:
     pitch: float
     yaw: float
     yaw_rate: float
+    time_s: float | None = None  # when the frame the box comes from was taken (sim or camera time), if known
 
 
 def box_features(box: Box | None, confidence: float, width: int, height: int) -> np.ndarray:

@@ -17,6 +17,7 @@ for a second it stops commanding (PX4 then holds) and reconnects.
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import logging
 import math
@@ -325,7 +326,8 @@ class LiveAgent:
         if self.state == "lost":
             cmd = VelocityCommand(0.0, 0.0, 0.0, SEARCH_YAW_RATE)  # hold and search
         else:
-            cmd = self.policy.act(self.box if conf > 0 else None, conf, self.telemetry)
+            seen = dataclasses.replace(self.telemetry, time_s=header.time_us / 1e6)  # the frame's time
+            cmd = self.policy.act(self.box if conf > 0 else None, conf, seen)
         self._track_pub.put(
             json.dumps(
                 {

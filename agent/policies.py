@@ -65,11 +65,19 @@ class PidVisualServo:
 
     def reset(self) -> None:
         self._integral = 0.0
+        self._last_t: float | None = None  # the previous frame's time, when telemetry carries one
         self._last_ey: float | None = None
         self._last = (0.0, 0.0)  # forward speed, yaw rate
         self._lost_steps = 0
 
     def act(self, box: Box | None, confidence: float, telemetry: Telemetry) -> VelocityCommand:
+        # the step since the previous frame: the frames' own times when known (a live agent that falls behind
+        # skips frames, and its integral and derivative must see the time that passed), else the nominal rate
+        dt = self.dt
+        if telemetry.time_s is not None:
+            if self._last_t is not None and telemetry.time_s > self._last_t:
+                dt = min(telemetry.time_s - self._last_t, 0.5)
+            self._last_t = telemetry.time_s
         down = self.k_alt * (telemetry.altitude_m - self.altitude)
         if box is None or confidence <= 0.0:
             self._last_ey = None
@@ -82,8 +90,8 @@ class PidVisualServo:
         ex = (x + w / 2 - self.width / 2) / (self.width / 2)
         ey = (y + h / 2 - self.height / 2) / (self.height / 2)
         # box above centre (ey < 0): the target is farther ahead than the optical axis meets the ground
-        self._integral = max(-MAX_XY, min(MAX_XY, self._integral - self.ki_fwd * ey * self.dt * 10.0))
-        d = 0.0 if self._last_ey is None else (ey - self._last_ey) / self.dt
+        self._integral = max(-MAX_XY, min(MAX_XY, self._integral - self.ki_fwd * ey * dt * 10.0))
+        d = 0.0 if self._last_ey is None else (ey - self._last_ey) / dt
         self._last_ey = ey
         forward = max(-MAX_XY, min(MAX_XY, -self.k_fwd * ey + self._integral - self.kd_fwd * d))
         yaw_rate = max(-MAX_YAW_RATE, min(MAX_YAW_RATE, self.k_yaw * ex))
