@@ -17,6 +17,9 @@ class AgentConfig:
     mavlink: str = "udpin:127.0.0.1:14030"
     """autopilot link: udpin:HOST:PORT, udpout:HOST:PORT, tcp:HOST:PORT or a serial device,baud (PX4 SITL's
     onboard-payload link, 14280 -> 14030)"""
+    signing_key: Path | None = None
+    """MAVLink 2 signing key file (64 hex characters), the SITL's or the autopilot's: the agent signs what it
+    sends and acts only on signed messages"""
     zenoh: ZenohConfig = field(default_factory=ZenohConfig)
     vehicle: str = "vehicle1"
     """<vehicle> in the Zenoh keys"""

@@ -37,6 +37,7 @@ from skytrack.agent.interfaces import Policy  # noqa: E402
 from skytrack.agent.policies import policy_entry, require_weights  # noqa: E402
 from skytrack.agent.trackers import make_tracker  # noqa: E402
 from skytrack.ground import wire  # noqa: E402
+from skytrack.ground.signing import load_key, now_timestamp  # noqa: E402
 from skytrack.ground.zenoh_io import open_session  # noqa: E402
 
 log = logging.getLogger("skytrack.agent")
@@ -70,6 +71,7 @@ class LiveAgent:
         if entry.weights is not None:
             require_weights(entry.weights)
         self.config = config
+        self._signing_key = load_key(config.signing_key) if config.signing_key is not None else None
         self._frame_lock = threading.Lock()
         self._frame: tuple[wire.FrameHeader, object] | None = None
         self._frame_rx = 0.0
@@ -117,13 +119,16 @@ class LiveAgent:
     # ------------------------------------------------------------------ links
 
     def _connect(self):
-        return mavutil.mavlink_connection(
+        conn = mavutil.mavlink_connection(
             self.config.mavlink,
             source_system=1,
             source_component=self.config.component_id,
             dialect="common",
             autoreconnect=True,
         )
+        if self._signing_key is not None:
+            conn.setup_signing(self._signing_key, sign_outgoing=True, initial_timestamp=now_timestamp())
+        return conn
 
     def _drop(self, reason: str) -> None:
         """A frame the agent cannot track: counted, and said at most once every DROP_LOG_S per reason."""

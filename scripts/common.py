@@ -9,24 +9,47 @@ from __future__ import annotations
 import asyncio
 import time
 from dataclasses import dataclass, field
+from pathlib import Path
 
 from mavsdk.asyncio import ComponentType, Configuration, Mavsdk, System
 from mavsdk.asyncio.plugins.telemetry import TelemetryAsync
 
+from skytrack.scripts.signing_relay import SigningRelay, read_key
+
 DEFAULT_ADDRESS = "udpin://0.0.0.0:14540"
+_relays: dict[int, SigningRelay] = {}  # id(Mavsdk) -> the signing relay it talks through
 
 
-async def connect(address: str = DEFAULT_ADDRESS, timeout_s: float = 30.0) -> tuple[Mavsdk, System]:
-    """Open `address` and return the first autopilot that shows up there."""
+async def connect(
+    address: str = DEFAULT_ADDRESS, timeout_s: float = 30.0, signing_key: Path | None = None
+) -> tuple[Mavsdk, System]:
+    """Open `address` and return the first autopilot that shows up there. With `signing_key` (a key file)
+    MAVSDK talks through a signing relay (scripts/signing_relay.py); `disconnect` closes both."""
+    relay = SigningRelay(address, read_key(signing_key)).start() if signing_key is not None else None
     mavsdk = Mavsdk(Configuration.create_with_component_type(ComponentType.GROUND_STATION))
-    await mavsdk.add_any_connection(address)
-    print(f"Waiting for a drone on {address} ...")
+    if relay is not None:
+        _relays[id(mavsdk)] = relay
+    await mavsdk.add_any_connection(relay.client_url if relay else address)
+    print(f"Waiting for a drone on {address}{' (signed)' if relay else ''} ...")
     drone = await mavsdk.first_autopilot(timeout_s)
     if drone is None:
-        mavsdk.destroy()
+        disconnect(mavsdk)
         raise TimeoutError(f"no autopilot answered on {address} within {timeout_s:.0f} s")
     print(f"-- Connected to system {await drone.get_system_id()}")
     return mavsdk, drone
+
+
+def disconnect(mavsdk: Mavsdk) -> None:
+    mavsdk.destroy()
+    relay = _relays.pop(id(mavsdk), None)
+    if relay is not None:
+        relay.close()
+
+
+def add_signing_flag(parser) -> None:
+    parser.add_argument(
+        "--signing-key", type=Path, default=None, help="MAVLink 2 signing key file of the vehicle (64 hex)"
+    )
 
 
 async def wait_healthy(telemetry: TelemetryAsync, timeout_s: float = 30.0) -> None:

@@ -15,12 +15,21 @@ import argparse
 import asyncio
 import math
 import time
+from pathlib import Path
 
 from mavsdk.asyncio.plugins.action import ActionAsync
 from mavsdk.asyncio.plugins.mission import MissionAsync, MissionItem, MissionPlan
 from mavsdk.asyncio.plugins.telemetry import TelemetryAsync
 
-from skytrack.scripts.common import DEFAULT_ADDRESS, Watch, connect, print_figures, wait_healthy
+from skytrack.scripts.common import (
+    DEFAULT_ADDRESS,
+    Watch,
+    add_signing_flag,
+    connect,
+    disconnect,
+    print_figures,
+    wait_healthy,
+)
 
 EARTH_RADIUS_M = 6_371_000.0
 
@@ -52,10 +61,14 @@ def _item(lat: float, lon: float, altitude_m: float, speed_mps: float) -> Missio
 
 
 async def run(
-    address: str = DEFAULT_ADDRESS, altitude_m: float = 15.0, side_m: float = 30.0, speed_mps: float = 5.0
+    address: str = DEFAULT_ADDRESS,
+    altitude_m: float = 15.0,
+    side_m: float = 30.0,
+    speed_mps: float = 5.0,
+    signing_key: Path | None = None,
 ) -> dict:
     """Fly the box mission and RTL; returns the figures it measured."""
-    mavsdk, drone = await connect(address)
+    mavsdk, drone = await connect(address, signing_key=signing_key)
     telemetry, action, mission = TelemetryAsync(drone), ActionAsync(drone), MissionAsync(drone)
     figures: dict[str, float | str] = {}
     try:
@@ -89,7 +102,7 @@ async def run(
             figures["home_error_m"] = math.hypot(w.north, w.east)
             figures["disarmed"] = "yes"
     finally:
-        mavsdk.destroy()
+        disconnect(mavsdk)
     print_figures(figures)
     return figures
 
@@ -100,8 +113,9 @@ def main() -> None:
     parser.add_argument("--altitude", type=float, default=15.0, help="mission altitude above home, m")
     parser.add_argument("--side", type=float, default=30.0, help="side of the box, m")
     parser.add_argument("--speed", type=float, default=5.0, help="speed between waypoints, m/s")
+    add_signing_flag(parser)
     args = parser.parse_args()
-    asyncio.run(run(args.address, args.altitude, args.side, args.speed))
+    asyncio.run(run(args.address, args.altitude, args.side, args.speed, signing_key=args.signing_key))
 
 
 if __name__ == "__main__":

@@ -15,6 +15,7 @@ import argparse
 import asyncio
 import math
 import time
+from pathlib import Path
 
 from mavsdk.asyncio.plugins.action import ActionAsync
 from mavsdk.asyncio.plugins.offboard import OffboardAsync, OffboardError, VelocityBodyYawspeed, VelocityNedYaw
@@ -23,7 +24,9 @@ from mavsdk.asyncio.plugins.telemetry import TelemetryAsync
 from skytrack.scripts.common import (
     DEFAULT_ADDRESS,
     Watch,
+    add_signing_flag,
     connect,
+    disconnect,
     land_and_disarm,
     print_figures,
     wait_healthy,
@@ -31,10 +34,14 @@ from skytrack.scripts.common import (
 
 
 async def run(
-    address: str = DEFAULT_ADDRESS, altitude_m: float = 10.0, side_m: float = 10.0, speed_mps: float = 2.0
+    address: str = DEFAULT_ADDRESS,
+    altitude_m: float = 10.0,
+    side_m: float = 10.0,
+    speed_mps: float = 2.0,
+    signing_key: Path | None = None,
 ) -> dict:
     """Fly the square; returns the figures it measured."""
-    mavsdk, drone = await connect(address)
+    mavsdk, drone = await connect(address, signing_key=signing_key)
     telemetry, action, offboard = TelemetryAsync(drone), ActionAsync(drone), OffboardAsync(drone)
     figures: dict[str, float | str] = {}
     try:
@@ -94,7 +101,7 @@ async def run(
             figures["disarmed"] = "yes"
             figures["flight_s"] = time.monotonic() - start
     finally:
-        mavsdk.destroy()
+        disconnect(mavsdk)
     print_figures(figures)
     return figures
 
@@ -105,8 +112,9 @@ def main() -> None:
     parser.add_argument("--altitude", type=float, default=10.0, help="takeoff altitude, m")
     parser.add_argument("--side", type=float, default=10.0, help="side of the square, m")
     parser.add_argument("--speed", type=float, default=2.0, help="speed along each side, m/s")
+    add_signing_flag(parser)
     args = parser.parse_args()
-    asyncio.run(run(args.address, args.altitude, args.side, args.speed))
+    asyncio.run(run(args.address, args.altitude, args.side, args.speed, signing_key=args.signing_key))
 
 
 if __name__ == "__main__":

@@ -12,6 +12,7 @@ import argparse
 import asyncio
 import math
 import time
+from pathlib import Path
 
 from mavsdk.asyncio.plugins.action import ActionAsync
 from mavsdk.asyncio.plugins.telemetry import TelemetryAsync
@@ -19,7 +20,9 @@ from mavsdk.asyncio.plugins.telemetry import TelemetryAsync
 from skytrack.scripts.common import (
     DEFAULT_ADDRESS,
     Watch,
+    add_signing_flag,
     connect,
+    disconnect,
     land_and_disarm,
     print_figures,
     take_off,
@@ -28,10 +31,14 @@ from skytrack.scripts.common import (
 
 
 async def run(
-    address: str = DEFAULT_ADDRESS, altitude_m: float = 10.0, hover_s: float = 10.0, land: bool = True
+    address: str = DEFAULT_ADDRESS,
+    altitude_m: float = 10.0,
+    hover_s: float = 10.0,
+    land: bool = True,
+    signing_key: Path | None = None,
 ) -> dict:
     """Fly it; returns the figures it measured (takeoff time, worst hover drift, landing time)."""
-    mavsdk, drone = await connect(address)
+    mavsdk, drone = await connect(address, signing_key=signing_key)
     telemetry, action = TelemetryAsync(drone), ActionAsync(drone)
     figures: dict[str, float | str] = {}
     try:
@@ -52,7 +59,7 @@ async def run(
                 figures["land_s"] = await land_and_disarm(action, w)
                 figures["disarmed"] = "yes"
     finally:
-        mavsdk.destroy()
+        disconnect(mavsdk)
     print_figures(figures)
     return figures
 
@@ -65,8 +72,9 @@ def main() -> None:
     parser.add_argument(
         "--no-land", dest="land", action="store_false", help="stay in the air (Hold) at the end"
     )
+    add_signing_flag(parser)
     args = parser.parse_args()
-    asyncio.run(run(args.address, args.altitude, args.hover, args.land))
+    asyncio.run(run(args.address, args.altitude, args.hover, args.land, signing_key=args.signing_key))
 
 
 if __name__ == "__main__":

@@ -21,6 +21,7 @@ import asyncio
 import json
 import time
 from dataclasses import dataclass, field
+from pathlib import Path
 
 from mavsdk.asyncio.plugins.action import ActionAsync
 from mavsdk.asyncio.plugins.camera import CameraAsync, CameraError
@@ -30,7 +31,9 @@ from mavsdk.asyncio.plugins.telemetry import TelemetryAsync
 from skytrack.scripts.common import (
     DEFAULT_ADDRESS,
     Watch,
+    add_signing_flag,
     connect,
+    disconnect,
     land_and_disarm,
     print_figures,
     take_off,
@@ -70,11 +73,12 @@ async def run(
     altitude_m: float = 20.0,
     seconds: float = 60.0,
     land: bool = True,
+    signing_key: Path | None = None,
 ) -> dict:
     """Fly the tracking flight; returns the figures it measured."""
     if (rect is None) == (point is None):
         raise ValueError("give exactly one of rect or point")
-    mavsdk, drone = await connect(address)
+    mavsdk, drone = await connect(address, signing_key=signing_key)
     telemetry, action, camera = TelemetryAsync(drone), ActionAsync(drone), CameraAsync(drone)
     direct = MavlinkDirectAsync(drone)
     status = TrackingStatus()
@@ -131,7 +135,7 @@ async def run(
     finally:
         status_task.cancel()
         await asyncio.gather(status_task, return_exceptions=True)
-        mavsdk.destroy()
+        disconnect(mavsdk)
     print_figures(figures)
     return figures
 
@@ -157,8 +161,20 @@ def main() -> None:
     parser.add_argument(
         "--no-land", dest="land", action="store_false", help="stay in the air (Hold) at the end"
     )
+    add_signing_flag(parser)
     args = parser.parse_args()
-    asyncio.run(run(args.address, args.rect, args.point, args.radius, args.altitude, args.seconds, args.land))
+    asyncio.run(
+        run(
+            args.address,
+            args.rect,
+            args.point,
+            args.radius,
+            args.altitude,
+            args.seconds,
+            args.land,
+            signing_key=args.signing_key,
+        )
+    )
 
 
 if __name__ == "__main__":

@@ -48,6 +48,12 @@ class MavlinkConfig(_Model):
         14280, ge=1, le=65535, description="Local port of the onboard-payload link."
     )
     tcp_port: int = Field(5760, ge=0, le=65535, description="TCP server port (0: no TCP server).")
+    signing_key: Path | None = Field(
+        None,
+        description="MAVLink 2 signing key file (64 hex characters; make one with `skytrack signing-key "
+        "FILE`): every message sent is signed, and only signed ones are acted on. SETUP_SIGNING from "
+        "this machine writes its new key here.",
+    )
 
 
 class TelemetryConfig(_Model):

@@ -7,29 +7,33 @@ other components (the companion computer's camera-tracking commands), and
 records every packet in both directions to a `.tlog`.
 
 Bad input never escapes this module: a packet that fails to parse, has a bad
-CRC or an unknown id is counted and dropped; a command with bad parameters is
-answered with the MAVLink refusal (DENIED, UNSUPPORTED, ...).
+CRC or an unknown id is counted and dropped; with signing on (service/signing.py)
+an unsigned, badly signed or replayed one is counted and refused; a command
+with bad parameters is answered with the MAVLink refusal (DENIED, UNSUPPORTED, ...).
 """
 
 from __future__ import annotations
 
 import logging
 import selectors
+import time
 from pathlib import Path
 
 from pymavlink.dialects.v20 import common as mavlink
 
-from skytrack.service.autopilot import Autopilot
+from skytrack.service.autopilot import Autopilot, Severity
 from skytrack.service.command_handlers import CommandHandlers
 from skytrack.service.config import MavlinkConfig, TelemetryConfig
 from skytrack.service.links import Peer, TcpServer, UdpLink
 from skytrack.service.mission_protocol import MissionProtocol
 from skytrack.service.param_protocol import ParamProtocol
+from skytrack.service.signing import SigningGate
 from skytrack.service.telemetry import TelemetryStreams
 from skytrack.service.tlog import TlogWriter
 from skytrack.sim.camera import Gimbal
 
 log = logging.getLogger("skytrack.mavlink")
+REFUSED_LOG_S = 5.0
 M = mavlink
 
 
@@ -64,6 +68,7 @@ class MavlinkEndpoint(TelemetryStreams, CommandHandlers, ParamProtocol, MissionP
         self.sysid = config.system_id
         self.compid = 1
         self.mav = M.MAVLink(_Broadcast(self), srcSystem=self.sysid, srcComponent=self.compid)
+        self.signing = SigningGate(config.signing_key, self.mav)  # a bad key file stops the start here
         self.tlog: TlogWriter | None = None
         self.links: list[UdpLink | TcpServer] = []
         self.selector = selectors.DefaultSelector()
@@ -85,7 +90,8 @@ class MavlinkEndpoint(TelemetryStreams, CommandHandlers, ParamProtocol, MissionP
         self._init_streams(telemetry, gimbal)
         self._init_params()
         self._init_missions()
-        self.stats = {"received": 0, "bad": 0, "forwarded": 0, "sent": 0}
+        self.stats = {"received": 0, "bad": 0, "refused": 0, "forwarded": 0, "sent": 0}
+        self._refused_logged: dict[str, float] = {}
 
     # ------------------------------------------------------------------ plumbing
 
@@ -146,11 +152,19 @@ class MavlinkEndpoint(TelemetryStreams, CommandHandlers, ParamProtocol, MissionP
         for msg in msgs:
             if msg.get_type() == "BAD_DATA" or msg.get_type().startswith("UNKNOWN"):
                 # a bad CRC, or an id this dialect does not know (its CRC cannot be checked): counted,
-                # dropped,
-                # never logged as a message or forwarded
+                # dropped, never logged as a message or forwarded
                 self.stats["bad"] += 1
                 continue
-            peer.link.admit(peer)  # a valid message: now it may be sent to
+            if msg.get_msgId() == M.MAVLINK_MSG_ID_SETUP_SIGNING:
+                self._on_setup_signing(peer, msg)  # carries a secret: never logged or forwarded
+                continue
+            verdict = self.signing.check(msg)
+            if not verdict.accept:
+                self.stats["refused"] += 1
+                self._say_refused(peer, verdict.reason)
+                continue
+            if verdict.admit:
+                peer.link.admit(peer)  # a valid (and, with signing on, signed) message: now it may be sent to
             self.stats["received"] += 1
             if self.tlog:
                 self.tlog.write(msg.get_msgbuf())
@@ -160,6 +174,25 @@ class MavlinkEndpoint(TelemetryStreams, CommandHandlers, ParamProtocol, MissionP
                 log.exception("error handling %s from %s", msg.get_type(), peer.name)
             n += 1
         return n
+
+    def _say_refused(self, peer: Peer, reason: str) -> None:
+        """A message refused by signing: logged at most once every REFUSED_LOG_S per reason."""
+        now = time.monotonic()
+        if now - self._refused_logged.get(reason, -REFUSED_LOG_S) >= REFUSED_LOG_S:
+            self._refused_logged[reason] = now
+            log.warning(
+                "signing: refused a message from %s (%s; %d refused so far)",
+                peer.name,
+                reason,
+                sum(self.signing.refused.values()),
+            )
+
+    def _on_setup_signing(self, peer: Peer, msg: mavlink.MAVLink_message) -> None:
+        if (msg.target_system, msg.target_component) not in ((self.sysid, self.compid), (self.sysid, 0)):
+            return
+        text = self.signing.setup(msg, peer.address[0], self.autopilot.armed)
+        log.info("%s (SETUP_SIGNING from %s)", text, peer.name)
+        self.autopilot.say(Severity.INFO if "refused" not in text else Severity.WARNING, text)
 
     def _route(self, peer: Peer, msg: mavlink.MAVLink_message) -> None:
         if msg.get_srcSystem() == self.sysid and msg.get_srcComponent() == self.compid:
@@ -181,6 +214,7 @@ class MavlinkEndpoint(TelemetryStreams, CommandHandlers, ParamProtocol, MissionP
     def service(self, now_us: int) -> None:
         """Send what is due at sim time `now_us`: streams, statustexts, protocol retries."""
         ap = self.autopilot
+        self.signing.tick()
         while ap.statustexts:
             severity, text = ap.statustexts.popleft()
             self.send(self.mav.statustext_encode(severity, text.encode()[:50]))

@@ -90,6 +90,7 @@ SITL_FLAGS = {  # flag -> SitlConfig field; type, default, help and validation a
     "onboard-port": "mavlink.onboard_port",
     "onboard-local-port": "mavlink.onboard_local_port",
     "tcp-port": "mavlink.tcp_port",
+    "signing-key": "mavlink.signing_key",
     "zenoh-mode": "zenoh.mode",
     "zenoh-connect": "zenoh.connect",
     "zenoh-listen": "zenoh.listen",
@@ -119,6 +120,7 @@ def sitl(
         cfg = SitlConfig.load(config, **overrides)
     except (ValidationError, FileNotFoundError, ValueError) as exc:
         _fail(f"bad configuration: {exc}")
+    from skytrack.ground.signing import KeyFileError
     from skytrack.service.params import ParamError
     from skytrack.sim.scenario import ScenarioError
 
@@ -126,7 +128,7 @@ def sitl(
         sim = Sitl(cfg)
     except ScenarioError as exc:
         _fail(f"bad scenario: {exc}")
-    except ParamError as exc:
+    except (ParamError, KeyFileError) as exc:
         _fail(str(exc))
     except OSError as exc:
         _fail(f"cannot open the MAVLink ports: {exc}")
@@ -142,6 +144,20 @@ def sitl(
     )
     sim.run(duration)
     console.print(f"skytrack sitl: stopped at t={sim.time_s:.1f} s; flight log {sim.tlog_path}")
+
+
+@app.command("signing-key")
+def signing_key(
+    file: Path = typer.Argument(..., help="Where to write the new key (64 hex characters, mode 0600)."),
+    force: bool = typer.Option(False, "--force", help="Replace a key file that exists."),
+) -> None:
+    """Make a random MAVLink 2 signing key for `sitl --signing-key`, the agent and the MAVSDK scripts."""
+    from skytrack.ground.signing import new_key, write_key
+
+    if file.exists() and not force:
+        _fail(f"{file} exists: keep it, or replace it with --force")
+    write_key(file, new_key())
+    console.print(f"signing key written to {file}")
 
 
 @app.command()
@@ -165,6 +181,9 @@ def demo(
     run_dir: Path = typer.Option(
         Path("runs/demo"), help="Folder for the flight log, the video, logs and metrics.json."
     ),
+    signing_key: Path | None = typer.Option(
+        None, help="track: sign every MAVLink link with this key file (make one: skytrack signing-key FILE)."
+    ),
 ) -> None:
     """The whole stack natively: the SITL, the agent and the viewer; take off, follow a car, land; print
     the metrics."""
@@ -185,7 +204,15 @@ def demo(
             f"take off, follow the car for {seconds:.0f} s, land"
         )
         try:
-            figures = run_demo(run_dir, seconds, tracker, policy, viewer_port=viewer_port, instance=instance)
+            figures = run_demo(
+                run_dir,
+                seconds,
+                tracker,
+                policy,
+                viewer_port=viewer_port,
+                instance=instance,
+                signing_key=signing_key,
+            )
         except (RuntimeError, TimeoutError) as exc:
             _fail(f"demo failed: {exc} (logs in {run_dir})")
     else:
@@ -576,6 +603,7 @@ AGENT_FIELDS = [
     "tracker",
     "policy",
     "altitude_m",
+    "signing_key",
     "status_file",
     "detector",
     "auto_acquire",
@@ -619,11 +647,14 @@ app.add_typer(health_app, name="health")
 def health_sitl(
     url: str = typer.Option("tcp:127.0.0.1:5760", help="MAVLink URL of the SITL."),
     timeout: float = typer.Option(3.0, help="Seconds to wait for the autopilot's status."),
+    signing_key: Path | None = typer.Option(
+        None, envvar="SKYTRACK_MAVLINK__SIGNING_KEY", help="The SITL's signing key file, if it has one."
+    ),
 ) -> None:
     """Healthy when the autopilot is ready to arm (its pre-arm checks pass, as SYS_STATUS reports)."""
     from skytrack.health import sitl_ready
 
-    ok, why = sitl_ready(url, timeout)
+    ok, why = sitl_ready(url, timeout, signing_key)
     print(why)
     raise typer.Exit(0 if ok else 1)
 

@@ -74,9 +74,11 @@ def run(
     viewer_port: int | None = None,
     scenario: str = "car-follow",
     instance: int = 0,
+    signing_key: Path | None = None,
 ) -> dict:
     """The stack on PX4 SITL's ports, each moved by `instance` as PX4's `-i N` moves them (so that several
-    demos, or test runs, share a machine); the viewer on 8080 + instance unless told otherwise."""
+    demos, or test runs, share a machine); the viewer on 8080 + instance unless told otherwise. With
+    `signing_key` every MAVLink link is signed with it: the SITL's, the agent's and the scripts'."""
     n = instance
     ports = {"gcs": 14550 + n, "gcs-local": 18570 + n, "api": 14540 + n, "api-local": 14580 + n,
              "onboard": 14030 + n, "onboard-local": 14280 + n, "tcp": 5760 + n}  # fmt: skip
@@ -89,6 +91,7 @@ def run(
     run_dir.mkdir(parents=True, exist_ok=True)
     video = run_dir / "demo.mp4"
     procs: list[_Proc] = []
+    signed = ["--signing-key", str(signing_key)] if signing_key is not None else []
     try:
         sitl = _Proc(
             "sitl",
@@ -103,6 +106,7 @@ def run(
                 "--zenoh-listen",
                 zenoh,
                 *(arg for name, port in ports.items() for arg in (f"--{name}-port", str(port))),
+                *signed,
             ],
             run_dir / "sitl.log",
         )
@@ -126,6 +130,7 @@ def run(
                 f"udpin:127.0.0.1:{ports['onboard']}",
                 "--zenoh-connect",
                 zenoh,
+                *signed,
             ],
             run_dir / "agent.log",
         )
@@ -137,10 +142,21 @@ def run(
         procs += [agent, viewer]
         truth = TruthWatch(zenoh)
         try:
-            lift = asyncio.run(takeoff_hover(mavsdk, altitude_m=altitude_m, hover_s=1.0, land=False))
+            lift = asyncio.run(
+                takeoff_hover(mavsdk, altitude_m=altitude_m, hover_s=1.0, land=False, signing_key=signing_key)
+            )
             rect = truth.wait_box(30)
             start = time.monotonic()
-            flown = asyncio.run(track(mavsdk, rect=rect, altitude_m=altitude_m, seconds=seconds, land=True))
+            flown = asyncio.run(
+                track(
+                    mavsdk,
+                    rect=rect,
+                    altitude_m=altitude_m,
+                    seconds=seconds,
+                    land=True,
+                    signing_key=signing_key,
+                )
+            )
             until = start + flown["offboard_s"] + flown["tracked_s"]
             seen = truth.metrics(start, until)
         finally:

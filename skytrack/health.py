@@ -11,12 +11,21 @@ os.environ.setdefault("MAVLINK20", "1")
 from pymavlink import mavutil  # noqa: E402
 
 
-def sitl_ready(url: str, timeout_s: float = 3.0) -> tuple[bool, str]:
-    """Connect to `url` and read one SYS_STATUS from the autopilot: healthy when its pre-arm check passes."""
+def sitl_ready(url: str, timeout_s: float = 3.0, signing_key: Path | None = None) -> tuple[bool, str]:
+    """Connect to `url` and read one SYS_STATUS from the autopilot: healthy when its pre-arm check passes.
+    With `signing_key` (the SITL's key file) the heartbeat it sends is signed."""
+    from skytrack.ground.signing import KeyFileError, load_key, now_timestamp
+
+    try:
+        key = load_key(signing_key) if signing_key is not None else None
+    except KeyFileError as exc:
+        return False, str(exc)
     try:
         conn = mavutil.mavlink_connection(url, source_system=254, source_component=191, dialect="common")
     except OSError as exc:
         return False, f"cannot connect to {url}: {exc}"
+    if key is not None:
+        conn.setup_signing(key, sign_outgoing=True, initial_timestamp=now_timestamp())
     try:
         conn.mav.heartbeat_send(mavutil.mavlink.MAV_TYPE_GCS, mavutil.mavlink.MAV_AUTOPILOT_INVALID, 0, 0, 0)
         msg = conn.recv_match(type="SYS_STATUS", blocking=True, timeout=timeout_s)

@@ -52,6 +52,7 @@ TIERS = {
     "test_mavsdk": "integration",
     "test_params_store": "integration",
     "test_ray_training": "integration",
+    "test_signing": "integration",
     "test_zenoh_camera": "integration",
     "test_compose": "e2e",
 }
