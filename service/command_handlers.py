@@ -22,6 +22,7 @@ from skytrack.service.autopilot import (
 )
 from skytrack.service.modes import FlightMode
 from skytrack.sim.camera import Gimbal
+from skytrack.sim.faults import MOTORS, Faults
 
 M = mavlink
 
@@ -40,6 +41,7 @@ class CommandHandlers:
 
     autopilot: Autopilot
     gimbal: Gimbal | None
+    faults: Faults | None
     mav: mavlink.MAVLink
 
     def _ack(self, msg: mavlink.MAVLink_message, result: int) -> None:
@@ -127,6 +129,33 @@ class CommandHandlers:
         if not math.isfinite(p[0]):
             return CommandResult.DENIED
         return self.autopilot.terminate() if p[0] > 0.5 else CommandResult.ACCEPTED
+
+    def _inject_failure(self, p: Params) -> CommandResult:
+        """PX4's failure injection, behind SYS_FAILURE_EN: motors off or back on (instance 1..4, 0 all),
+        the battery empty or back to normal; other units and failure types are UNSUPPORTED, as PX4
+        answers those its simulation does not model."""
+        ap = self.autopilot
+        if int(ap.params["SYS_FAILURE_EN"]) != 1:
+            ap.say(Severity.CRITICAL, "Failure injection disabled")
+            return CommandResult.DENIED
+        if not all(math.isfinite(v) for v in p[:3]) or self.faults is None:
+            return CommandResult.DENIED if self.faults is not None else CommandResult.UNSUPPORTED
+        unit, kind, instance = (int(round(v)) for v in p[:3])
+        if kind not in (M.FAILURE_TYPE_OK, M.FAILURE_TYPE_OFF):
+            return CommandResult.UNSUPPORTED
+        off = kind == M.FAILURE_TYPE_OFF
+        if unit == M.FAILURE_UNIT_SYSTEM_MOTOR:
+            if not 0 <= instance <= MOTORS:
+                return CommandResult.DENIED
+            self.faults.set_motors(instance, off)
+            which = "all motors" if instance == 0 else f"motor {instance}"
+            ap.say(Severity.WARNING, f"Failure injected: {which} {'off' if off else 'ok'}")
+            return CommandResult.ACCEPTED
+        if unit == M.FAILURE_UNIT_SYSTEM_BATTERY:
+            self.faults.battery_empty = off
+            ap.say(Severity.WARNING, f"Failure injected: battery {'empty' if off else 'ok'}")
+            return CommandResult.ACCEPTED
+        return CommandResult.UNSUPPORTED
 
     def _gimbal_pitchyaw(self, p: Params) -> CommandResult:
         flags = int(p[4]) if math.isfinite(p[4]) else 0
@@ -240,6 +269,7 @@ COMMANDS: dict[int, Callable[[CommandHandlers, Params], CommandResult]] = {
     M.MAV_CMD_DO_SET_MISSION_CURRENT: CommandHandlers._set_mission_current,
     M.MAV_CMD_DO_CHANGE_SPEED: CommandHandlers._change_speed,
     M.MAV_CMD_DO_FLIGHTTERMINATION: CommandHandlers._flight_termination,
+    M.MAV_CMD_INJECT_FAILURE: CommandHandlers._inject_failure,
     M.MAV_CMD_DO_GIMBAL_MANAGER_PITCHYAW: CommandHandlers._gimbal_pitchyaw,
     M.MAV_CMD_DO_MOUNT_CONTROL: CommandHandlers._mount_control,
     M.MAV_CMD_SET_MESSAGE_INTERVAL: CommandHandlers._set_message_interval,

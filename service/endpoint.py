@@ -31,6 +31,7 @@ from skytrack.service.signing import SigningGate
 from skytrack.service.telemetry import TelemetryStreams
 from skytrack.service.tlog import TlogWriter
 from skytrack.sim.camera import Gimbal
+from skytrack.sim.faults import Faults
 
 log = logging.getLogger("skytrack.mavlink")
 REFUSED_LOG_S = 5.0
@@ -60,9 +61,11 @@ class MavlinkEndpoint(TelemetryStreams, CommandHandlers, ParamProtocol, MissionP
         tlog_path: Path | None = None,
         battery_cells: int = 3,
         gimbal: Gimbal | None = None,
+        faults: Faults | None = None,
     ) -> None:
         self.autopilot = autopilot
         self.gimbal = gimbal
+        self.faults = faults  # the simulator's injected failures (MAV_CMD_INJECT_FAILURE sets them)
         self.battery_cells = battery_cells
         self.config = config
         self.sysid = config.system_id

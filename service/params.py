@@ -67,6 +67,14 @@ PARAMS: tuple[ParamSpec, ...] = (
         "Circuit breaker for flight termination: 121212 (PX4's default) disables it; 0 enables it.",
     ),
     _i(
+        "SYS_FAILURE_EN",
+        0,
+        0,
+        1,
+        "Failure injection: 1 lets MAV_CMD_INJECT_FAILURE stop motors and empty the battery (PX4's "
+        "default 0).",
+    ),
+    _i(
         "COM_OBL_RC_ACT",
         5,
         0,

@@ -108,6 +108,7 @@ class Sitl:
                 tlog_path,
                 config.vehicle.battery.cells,
                 gimbal=self.gimbal,
+                faults=self.vehicle.faults,
             )
         self.world_paused = False  # setup code (training resets) may hold the targets still
         self.camera_paused = False  # ... and skip rendering frames nobody looks at

@@ -19,6 +19,7 @@ import numpy as np
 
 from skytrack.sim.config import VehicleConfig
 from skytrack.sim.environment import HP_TO_W, Battery, Wind
+from skytrack.sim.faults import Faults
 from skytrack.sim.geometry import LocalFrame, Quat, quat_from_euler, wrap_pi
 
 FT = 0.3048
@@ -81,6 +82,7 @@ class Multicopter:
         self._noise_rng = np.random.default_rng([seed, 1])
         self.wind = Wind(config.wind, self._rng, self.dt)
         self.battery = Battery(config.battery)
+        self.faults = Faults()  # injected failures (MAV_CMD_INJECT_FAILURE), honoured here
 
         with _Silenced():
             fdm = jsbsim.FGFDMExec(None)
@@ -152,10 +154,11 @@ class Multicopter:
         return self.steps * int(round(self.dt * 1e6))
 
     def set_esc(self, commands: list[float]) -> None:
-        """Set the four ESC inputs, each clipped to 0..1 (NaN counts as 0)."""
+        """Set the four ESC inputs, each clipped to 0..1 (NaN counts as 0); a motor failed off stays at 0."""
+        off = self.faults.motors_off
         for i, node in enumerate(self._esc):
             u = commands[i]
-            u = 0.0 if not (u > 0.0) else (1.0 if u > 1.0 else u)
+            u = 0.0 if not (u > 0.0) or off >> i & 1 else (1.0 if u > 1.0 else u)
             self.esc[i] = u
             node.set_double_value(u)
 
@@ -288,8 +291,12 @@ class Multicopter:
             lon,
             alt,
             s.on_ground,
-            s.battery_voltage_v,
-            s.battery_current_a,
-            s.battery_charge,
-            s.battery_consumed_mah,
+            *self._battery_reading(s),
         )
+
+    def _battery_reading(self, s: VehicleState) -> tuple[float, float, float, float]:
+        """Voltage, current, charge and consumption as the battery monitor reads them (empty once failed)."""
+        if self.faults.battery_empty:
+            cells = self.config.battery.cells
+            return cells * Battery.CELL_EMPTY_V, s.battery_current_a, 0.0, s.battery_consumed_mah
+        return s.battery_voltage_v, s.battery_current_a, s.battery_charge, s.battery_consumed_mah

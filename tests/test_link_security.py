@@ -13,7 +13,7 @@ from pymavlink import mavutil
 from pymavlink.generator.mavcrc import x25crc
 
 from tests.conftest import wait_until
-from tests.test_mavlink_pymavlink import ACCEPTED, DENIED, _param_set, _takeoff
+from tests.test_mavlink_pymavlink import ACCEPTED, DENIED, UNSUPPORTED, _param_set, _takeoff
 
 M = mavutil.mavlink
 
@@ -226,3 +226,48 @@ def test_the_viewer_serves_new_clients_while_hundreds_of_requests_hang():
             s.close()
         server.shutdown()
         viewer.close()
+
+
+def test_failures_injected_behind_sys_failure_en_a_drained_battery_lands_a_dead_motor_wrecks(
+    sitl_process, client_for
+):
+    """PX4's failure injection: refused until SYS_FAILURE_EN is 1; an empty battery brings the vehicle
+    down by the battery failsafe; a stopped motor brings it down hard, a wreck; the simulator answers
+    throughout."""
+    sitl = sitl_process(speed=4.0)
+    gcs = client_for(f"udpin:127.0.0.1:{sitl.gcs_port}")
+    gcs.wait_ready()
+    inject = M.MAV_CMD_INJECT_FAILURE
+    battery, motor, off, ok = (
+        M.FAILURE_UNIT_SYSTEM_BATTERY,
+        M.FAILURE_UNIT_SYSTEM_MOTOR,
+        M.FAILURE_TYPE_OFF,
+        M.FAILURE_TYPE_OK,
+    )
+    assert gcs.command(inject, battery, off, 0) == DENIED  # SYS_FAILURE_EN 0: PX4's default
+    assert _param_set(gcs, "SYS_FAILURE_EN", 1, M.MAV_PARAM_TYPE_INT32) is not None
+    assert gcs.command(inject, M.FAILURE_UNIT_SENSOR_AIRSPEED, off, 0) == UNSUPPORTED
+    assert gcs.command(inject, motor, off, 9) == DENIED  # a quadcopter has motors 1..4
+    _takeoff(gcs, 15.0)
+    assert gcs.command(inject, battery, off, 0) == ACCEPTED
+    status = gcs.recv("BATTERY_STATUS", 5)
+    assert status.battery_remaining == 0
+    wait_until(lambda: _said(gcs, "Emergency battery"), 20, "the battery failsafe")
+    gcs.wait_for(lambda m: m.z > -0.5, 60, "the landing the failsafe commands")
+    gcs.wait_for(
+        lambda m: m.get_srcComponent() == 1 and not m.base_mode & M.MAV_MODE_FLAG_SAFETY_ARMED,
+        30,
+        "the disarm after landing",
+        types="HEARTBEAT",
+    )
+    assert gcs.command(inject, battery, ok, 0) == ACCEPTED
+    _takeoff(gcs, 15.0)
+    assert gcs.command(inject, motor, off, 1) == ACCEPTED
+    wait_until(lambda: _said(gcs, "Crash detected"), 60, "the fall of a quadcopter with a dead motor")
+    end = time.monotonic() + 5.0
+    while time.monotonic() < end:  # the wreck's telemetry keeps coming, every value finite
+        m = gcs.recv(["LOCAL_POSITION_NED", "ATTITUDE", "BATTERY_STATUS"], 2)
+        assert m is not None, "telemetry stopped after the crash"
+        assert all(math.isfinite(v) for v in m.to_dict().values() if isinstance(v, float)), m
+    assert sitl.proc.poll() is None, sitl.log.read_text()[-2000:]
+    assert gcs.command(M.MAV_CMD_REQUEST_MESSAGE, 148) == ACCEPTED  # still answering commands
