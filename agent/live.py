@@ -48,8 +48,10 @@ LINK_TIMEOUT_S = 1.5
 FRAME_TIMEOUT_S = 1.0
 OFFBOARD_CONFIRM_S = 3.0  # a heartbeat must show OFFBOARD this soon after we asked for it
 LOST_AFTER_S = 1.0
+SOURCE_LOCK_S = 2.0  # frames from the publisher followed; another one is taken only after this much silence
 MIN_SIDE, MAX_SIDE = 32, 2048  # frames the agent tracks, pixels a side; others are dropped and counted
 DROP_LOG_S = 5.0
+ZENOH_RETRY_S = 2.0
 
 
 def to_bgr(image, encoding):
@@ -61,6 +63,10 @@ def to_bgr(image, encoding):
     if encoding is wire.Encoding.MONO8:
         return cv2.cvtColor(image, cv2.COLOR_GRAY2BGR)
     return image.copy()
+
+
+def _describe(source: tuple[str, int] | None) -> str:
+    return "a publisher without a source id" if source is None else f"publisher {source[0][:8]}/{source[1]}"
 
 
 class LiveAgent:
@@ -78,8 +84,14 @@ class LiveAgent:
         self.frames_dropped = 0
         self._drop_logged: dict[str, float] = {}
         self.frames_received = 0
+        self._source: tuple[str, int] | None = None  # the camera publisher followed: Zenoh id, entity id
+        self._source_seq = -1
+        self._source_rx = 0.0
         self._last_status_file = 0.0
-        self.session = open_session(config.zenoh)
+        self.session = self._open_zenoh(config)
+        self._zenoh_ok: bool | None = None  # None: not yet known
+        self._zenoh_checked = 0.0
+        self._link_said: bool | None = None
         self._sub = self.session.declare_subscriber(wire.image_key(config.vehicle), self._on_frame)
         self._track_pub = self.session.declare_publisher(wire.track_key(config.vehicle))
         self.conn = self._connect()
@@ -118,6 +130,54 @@ class LiveAgent:
 
     # ------------------------------------------------------------------ links
 
+    def _open_zenoh(self, config: AgentConfig):
+        """The Zenoh session; in client mode a router that cannot be reached is said at once and retried
+        every ZENOH_RETRY_S (the agent starts once it answers), never a traceback."""
+        attempt = 0
+        while True:
+            try:
+                return open_session(config.zenoh)
+            except Exception as exc:  # zenoh.ZError: nothing listens there (yet), a bad locator
+                if attempt % 5 == 0:
+                    log.warning(
+                        "Zenoh: cannot reach %s (%s); retrying every %.0f s",
+                        ", ".join(config.zenoh.connect) or "a router",
+                        str(exc).split(" at ", 1)[0],
+                        ZENOH_RETRY_S,
+                    )
+                attempt += 1
+                time.sleep(ZENOH_RETRY_S)
+
+    def _watch_links(self, now: float, link_ok: bool) -> None:
+        """Say at once when the autopilot or every Zenoh peer is unreachable, and when they come back."""
+        started = now - self._started > LINK_TIMEOUT_S
+        if started and link_ok != self._link_said:
+            if link_ok:
+                log.info("autopilot link up on %s", self.config.mavlink)
+            else:
+                log.warning(
+                    "no autopilot on %s (no HEARTBEAT for %.1f s); still listening",
+                    self.config.mavlink,
+                    LINK_TIMEOUT_S,
+                )
+            self._link_said = link_ok
+        if started and now - self._zenoh_checked > 1.0:
+            self._zenoh_checked = now
+            info = self.session.info
+            ok = bool(list(info.peers_zid()) or list(info.routers_zid()))
+            if ok != self._zenoh_ok:
+                if ok:
+                    log.info("Zenoh: connected")
+                elif self.config.zenoh.connect:
+                    log.warning(
+                        "Zenoh: no peer reached at %s; retrying", ", ".join(self.config.zenoh.connect)
+                    )
+                else:
+                    log.warning(
+                        "Zenoh: no peer found yet (listening on %s)", ", ".join(self.config.zenoh.listen)
+                    )
+                self._zenoh_ok = ok
+
     def _connect(self):
         conn = mavutil.mavlink_connection(
             self.config.mavlink,
@@ -147,11 +207,33 @@ class LiveAgent:
         if not (MIN_SIDE <= header.width <= MAX_SIDE and MIN_SIDE <= header.height <= MAX_SIDE):
             self._drop(f"{header.width}x{header.height} is outside {MIN_SIDE}..{MAX_SIDE} pixels a side")
             return
+        refused = self._check_source(getattr(sample, "source_info", None), header.seq)
+        if refused:
+            self._drop(refused)
+            return
         image = to_bgr(image, header.encoding)
         with self._frame_lock:
             self._frame = (header, image)
             self._frame_rx = time.monotonic()
             self.frames_received += 1
+
+    def _check_source(self, source_info, seq: int) -> str | None:
+        """Frames come from the one publisher the agent locked onto, in order: another publisher on the
+        camera key (the Zenoh source id differs) or a frame number that does not count up is refused. The
+        lock moves to a new publisher only once the followed one has been silent for SOURCE_LOCK_S (a
+        restarted simulator is followed again)."""
+        source = None if source_info is None else (str(source_info.source_id.zid), source_info.source_id.eid)
+        now = time.monotonic()
+        if self._source_rx and now - self._source_rx < SOURCE_LOCK_S:
+            if source != self._source:
+                followed = _describe(self._source)
+                return f"frames from another publisher ({_describe(source)}; following {followed})"
+            if seq <= self._source_seq:
+                return f"a frame out of order or repeated (#{seq} after #{self._source_seq})"
+        elif source != self._source or not self._source_rx:
+            log.info("camera: following frames from %s", _describe(source))
+        self._source, self._source_seq, self._source_rx = source, seq, now
+        return None
 
     def _take_frame(self):
         with self._frame_lock:
@@ -282,6 +364,7 @@ class LiveAgent:
             self._last_hb_tx = now
             self.conn.mav.heartbeat_send(M.MAV_TYPE_CAMERA, M.MAV_AUTOPILOT_INVALID, 0, 0, M.MAV_STATE_ACTIVE)
         link_ok = now - self._autopilot_seen < LINK_TIMEOUT_S
+        self._watch_links(now, link_ok)
         frames_ok = now - self._frame_rx < FRAME_TIMEOUT_S
         frame = self._take_frame()
         if frame is not None:

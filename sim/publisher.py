@@ -38,6 +38,7 @@ class FramePublisher:
                 f"cannot open Zenoh (listen {config.listen}, connect {config.connect}): {exc}"
             ) from None
         drop = zenoh.CongestionControl.DROP
+        self._source_info = zenoh.SourceInfo
         self.k = intrinsics
         self.rate_hz = rate_hz
         self.jpeg_quality = jpeg_quality
@@ -95,7 +96,10 @@ class FramePublisher:
             pitch,
             yaw,
         ).pack()
-        self._image.put(image.tobytes(), attachment=header)
+        # the source (this publisher, this frame's number) lets a subscriber lock onto one camera
+        self._image.put(
+            image.tobytes(), attachment=header, source_info=self._source_info(self._image.id, self.seq)
+        )
         if self._jpeg.matching_status.matching:
             ok, jpg = cv2.imencode(".jpg", image, [cv2.IMWRITE_JPEG_QUALITY, self.jpeg_quality])
             if ok:

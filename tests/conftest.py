@@ -28,6 +28,7 @@ REPO = Path(__file__).resolve().parents[1]
 # or the browser; slow the long runs. `pytest -m unit` runs a tier; tests/run.sh runs all but slow.
 TIERS = {
     "test_agent_frames": "unit",
+    "test_agent_links": "integration",
     "test_boxdqn": "unit",
     "test_camera": "unit",
     "test_control_quality": "unit",

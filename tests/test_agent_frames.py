@@ -20,14 +20,25 @@ class _Bytes:
         return self.data
 
 
+class _Source:
+    """What zenoh.SourceInfo carries: the publisher's global id (session id, entity id) and a number."""
+
+    def __init__(self, zid: str, eid: int, sn: int) -> None:
+        self.source_id = type("EntityGlobalId", (), {"zid": zid, "eid": eid})()
+        self.source_sn = sn
+
+
 class _Sample:
-    def __init__(self, image: np.ndarray, encoding: wire.Encoding, width=None, height=None) -> None:
+    def __init__(
+        self, image: np.ndarray, encoding: wire.Encoding, width=None, height=None, seq=1, source=None
+    ) -> None:
         h, w = image.shape[:2]
         nan = float("nan")
         size = (width or w, height or h)
         lens = (100.0, 100.0, w / 2, h / 2)
-        header = wire.FrameHeader(1, 0, 0, *size, encoding, *lens, (nan,) * 3, (1.0, 0, 0, 0), nan, nan)
+        header = wire.FrameHeader(seq, 0, 0, *size, encoding, *lens, (nan,) * 3, (1.0, 0, 0, 0), nan, nan)
         self.payload, self.attachment = _Bytes(image.tobytes()), _Bytes(header.pack())
+        self.source_info = None if source is None else _Source(*source, seq)
 
 
 def _agent() -> LiveAgent:
@@ -35,6 +46,7 @@ def _agent() -> LiveAgent:
     agent._frame_lock, agent._frame, agent._frame_rx = threading.Lock(), None, 0.0
     agent.frames_received, agent.frames_dropped, agent._drop_logged = 0, 0, {}
     agent.state = "idle"
+    agent._source, agent._source_seq, agent._source_rx = None, -1, 0.0
     return agent
 
 
@@ -76,3 +88,24 @@ def test_the_reported_state_never_claims_tracking_on_stale_frames_or_a_dead_link
     assert agent.reported_state(now, link_ok=True) == "tracking"
     assert agent.reported_state(now, link_ok=False) == "stalled: no autopilot link"
     assert agent.reported_state(now + 5.0, link_ok=True) == "stalled: no frames"
+
+
+def test_frames_come_only_from_the_publisher_it_locked_onto_and_in_order():
+    image = np.zeros((48, 64, 3), np.uint8)
+    camera, intruder = ("a1b2c3", 7), ("ffee00", 3)
+    agent = _agent()
+    for seq in (1, 2):
+        agent._on_frame(_Sample(image, wire.Encoding.BGR8, seq=seq, source=camera))
+    agent._on_frame(_Sample(image, wire.Encoding.BGR8, seq=99, source=intruder))  # another publisher
+    agent._on_frame(_Sample(image, wire.Encoding.BGR8, seq=2, source=camera))  # a repeat
+    agent._on_frame(_Sample(image, wire.Encoding.BGR8, seq=1, source=camera))  # a step back
+    agent._on_frame(_Sample(image, wire.Encoding.BGR8, seq=3))  # no source id at all
+    assert agent.frames_received == 2 and agent.frames_dropped == 4
+    agent._on_frame(_Sample(image, wire.Encoding.BGR8, seq=3, source=camera))
+    assert agent.frames_received == 3
+    # the followed camera falls silent (a simulator restarting): after SOURCE_LOCK_S the new one is followed
+    from skytrack.agent.live import SOURCE_LOCK_S
+
+    agent._source_rx -= SOURCE_LOCK_S + 0.1
+    agent._on_frame(_Sample(image, wire.Encoding.BGR8, seq=0, source=intruder))
+    assert agent.frames_received == 4 and agent._source == intruder
