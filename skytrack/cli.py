@@ -95,6 +95,7 @@ SITL_FLAGS = {  # flag -> SitlConfig field; type, default, help and validation a
     "zenoh-connect": "zenoh.connect",
     "zenoh-listen": "zenoh.listen",
     "multicast-scouting": "zenoh.multicast_scouting",
+    "zenoh-config": "zenoh.config_file",
 }
 
 
@@ -258,6 +259,11 @@ ZENOH_CONNECT = typer.Option(
     help="Zenoh endpoint to connect to, repeatable (default tcp/127.0.0.1:7447).",
 )
 ZENOH_LISTEN = typer.Option(None, help="Zenoh endpoint to listen on (repeatable).")
+ZENOH_CONFIG = typer.Option(
+    None,
+    envvar="SKYTRACK_ZENOH_CONFIG",
+    help="Zenoh configuration file (JSON5: TLS, authentication, access control); the flags above win.",
+)
 ZENOH_MULTICAST = typer.Option(
     False,
     "--multicast-scouting/--no-multicast-scouting",
@@ -265,14 +271,18 @@ ZENOH_MULTICAST = typer.Option(
 )
 
 
-def _zenoh(mode, connect, listen, multicast_scouting):
+def _zenoh(mode, connect, listen, multicast_scouting, config_file=None):
     from skytrack.ground.zenoh_io import DEFAULT_ENDPOINT, ZenohConfig
 
-    if not connect and not listen and not multicast_scouting:
+    if not connect and not listen and not multicast_scouting and config_file is None:
         connect = [DEFAULT_ENDPOINT]  # where `skytrack sitl` listens by default
     try:
         return ZenohConfig(
-            mode=mode, connect=connect or [], listen=listen or [], multicast_scouting=multicast_scouting
+            mode=mode,
+            connect=connect or [],
+            listen=listen or [],
+            multicast_scouting=multicast_scouting,
+            config_file=config_file,
         )
     except ValidationError as exc:
         _fail(f"bad Zenoh configuration: {exc}")
@@ -294,12 +304,13 @@ def view(
     zenoh_connect: list[str] | None = ZENOH_CONNECT,
     zenoh_listen: list[str] | None = ZENOH_LISTEN,
     multicast_scouting: bool = ZENOH_MULTICAST,
+    zenoh_config: Path | None = ZENOH_CONFIG,
     duration: float | None = typer.Option(None, help="Stop after this many seconds."),
 ) -> None:
     """Serve the live camera (MJPEG over HTTP) with truth and agent boxes drawn on top."""
     from skytrack.viewer import run
 
-    zc = _zenoh(zenoh_mode, zenoh_connect, zenoh_listen, multicast_scouting)
+    zc = _zenoh(zenoh_mode, zenoh_connect, zenoh_listen, multicast_scouting, zenoh_config)
     console.print(f"skytrack view: http://{host}:{port}/ (Ctrl-C stops)")
     stats = run(zc, host, port, vehicle, record, duration)
     console.print(
@@ -330,6 +341,7 @@ def camera(
         None, help="Zenoh endpoint to listen on (default tcp/127.0.0.1:7447)."
     ),
     multicast_scouting: bool = ZENOH_MULTICAST,
+    zenoh_config: Path | None = ZENOH_CONFIG,
     duration: float | None = typer.Option(None, help="Stop after this many seconds."),
 ) -> None:
     """Publish a real camera's frames on the simulator's Zenoh keys (the agent and viewer take them
@@ -343,6 +355,7 @@ def camera(
         zenoh_connect,
         zenoh_listen or ([] if zenoh_connect else [DEFAULT_ENDPOINT]),
         multicast_scouting,
+        zenoh_config,
     )
     try:
         stats = run(CameraSource(source, width, fov, rate, loop), zc, vehicle, name, duration)
@@ -360,11 +373,12 @@ def probe(
     zenoh_connect: list[str] | None = ZENOH_CONNECT,
     zenoh_listen: list[str] | None = ZENOH_LISTEN,
     multicast_scouting: bool = ZENOH_MULTICAST,
+    zenoh_config: Path | None = ZENOH_CONFIG,
 ) -> None:
     """Subscribe to the camera and print one JSON line: frames, rate, header checks, latency."""
     from skytrack.probe import main_json
 
-    zc = _zenoh(zenoh_mode, zenoh_connect, zenoh_listen, multicast_scouting)
+    zc = _zenoh(zenoh_mode, zenoh_connect, zenoh_listen, multicast_scouting, zenoh_config)
     print(main_json(zenoh=zc, seconds=seconds, vehicle=vehicle, stall_s=stall))
 
 
@@ -617,6 +631,7 @@ def agent(
     zenoh_connect: list[str] | None = ZENOH_CONNECT,
     zenoh_listen: list[str] | None = ZENOH_LISTEN,
     multicast_scouting: bool = ZENOH_MULTICAST,
+    zenoh_config: Path | None = ZENOH_CONFIG,
     duration: float | None = typer.Option(None, help="Stop after this many seconds."),
     *,
     args: AgentConfig,
@@ -627,7 +642,7 @@ def agent(
     from skytrack.agent.live import LiveAgent
 
     logging.basicConfig(level=logging.INFO, format="%(name)s: %(message)s")
-    zc = _zenoh(zenoh_mode, zenoh_connect, zenoh_listen, multicast_scouting)
+    zc = _zenoh(zenoh_mode, zenoh_connect, zenoh_listen, multicast_scouting, zenoh_config)
     try:
         live = LiveAgent(dataclasses.replace(args, zenoh=zc))
     except (ValueError, RuntimeError) as exc:

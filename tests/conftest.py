@@ -41,6 +41,7 @@ TIERS = {
     "test_tracker_eval": "unit",
     "test_viewer": "unit",
     "test_wire_enums": "unit",
+    "test_zenoh_security": "integration",
     "test_camera_source": "integration",
     "test_cli": "integration",
     "test_demo": "integration",

@@ -7,6 +7,7 @@ them take the same flags and `SKYTRACK_ZENOH__*` variables.
 from __future__ import annotations
 
 import json
+from pathlib import Path
 
 from pydantic import BaseModel, ConfigDict, Field, field_validator
 
@@ -29,6 +30,19 @@ class ZenohConfig(BaseModel):
         "host meet at the SITL's endpoint (DEFAULT_ENDPOINT), and nothing is sent off the machine.",
     )
 
+    config_file: Path | None = Field(
+        None,
+        description="A Zenoh configuration file (JSON5) under these settings: Zenoh's own TLS, "
+        "authentication and access control (see docs/architecture.md); the fields above win.",
+    )
+
+    @field_validator("config_file")
+    @classmethod
+    def _readable(cls, v: Path | None) -> Path | None:
+        if v is not None and not Path(v).is_file():
+            raise ValueError(f"Zenoh configuration file {v} does not exist")
+        return v
+
     @field_validator("mode")
     @classmethod
     def _mode(cls, v: str) -> str:
@@ -48,7 +62,10 @@ class ZenohConfig(BaseModel):
     def to_zenoh(self):
         import zenoh
 
-        conf = zenoh.Config()
+        try:
+            conf = zenoh.Config.from_file(str(self.config_file)) if self.config_file else zenoh.Config()
+        except Exception as exc:  # zenoh.ZError: not JSON5, an unknown key
+            raise ValueError(f"Zenoh configuration file {self.config_file}: {exc}") from None
         conf.insert_json5("mode", json.dumps(self.mode))
         if self.connect:
             conf.insert_json5("connect/endpoints", json.dumps(self.connect))
