@@ -906,6 +906,49 @@ def bench_lockstep(
     )
 
 
+@bench_app.command("flood")
+def bench_flood(
+    frames: int = typer.Option(1_000_000, min=1, help="Malformed frames to throw."),
+    seed: int = typer.Option(0, help="Seed of the frames drawn."),
+) -> None:
+    """A flood of malformed MAVLink at a hovering vehicle: crashes, memory growth, drift."""
+    from skytrack.service.flood import flood
+
+    r = flood(frames, seed)
+    kinds = ", ".join(f"{k} {v}" for k, v in r["by_kind"].items())
+    print(
+        f"flood: {r['frames']} frames ({kinds}) in {r['wall_seconds']:.0f} s "
+        f"({r['frames_per_second']:.0f}/s), "
+        f"{r['sim_seconds']:.0f} s simulated; crashes {r['crashes']}"
+        + (f" ({r['crash']})" if r["crash"] else "")
+        + f"; memory {r['rss_warm_mb']:.1f} -> {r['rss_end_mb']:.1f} MB ({r['memory_growth_pct']:+.1f} %); "
+        f"drift {r['drift_horizontal_m']:.3f} m horizontal, {r['drift_vertical_m']:.3f} m vertical; "
+        f"{'still holding' if r['still_holding'] else 'NOT holding'}; endpoint {r['endpoint']} [{_machine()}]"
+    )
+    raise typer.Exit(0 if r["crashes"] == 0 and r["still_holding"] else 1)
+
+
+@bench_app.command("soak")
+def bench_soak(
+    sim_seconds: float = typer.Option(3600.0, min=60.0, help="Simulated seconds to fly."),
+    speed: float = typer.Option(10.0, help="Real-time factor of the SITL."),
+    run_dir: Path = typer.Option(Path("runs/soak"), help="Folder for its flight log."),
+) -> None:
+    """`skytrack sitl` flying an offboard square for a long time: memory growth and the flight log."""
+    from skytrack.service.flood import soak
+
+    r = soak(sim_seconds, speed, run_dir)
+    print(
+        f"soak: {r['sim_seconds']:.0f} s simulated in {r['wall_seconds']:.0f} s (x{r['speed_achieved']:.1f}, "
+        f"{r['offboard_pct']:.0f} % of it in OFFBOARD); "
+        f"memory {r['rss_warm_mb']:.1f} -> {r['rss_end_mb']:.1f} MB ({r['memory_growth_pct']:+.1f} %); "
+        f"flight log {r['log_messages']} messages over {r['log_covers_s']:.0f} s, longest gap "
+        f"{r['log_longest_gap_s']:.2f} s, {r['log_bad_frames']} bad frames: "
+        f"{'complete' if r['log_complete'] else 'INCOMPLETE'} [{_machine()}]"
+    )
+    raise typer.Exit(0 if r["log_complete"] and r["memory_growth_pct"] < 5.0 else 1)
+
+
 @bench_app.command("train")
 @from_dataclass(
     TrainArgs, ["tracker", "image_scale", "scenarios", "setup", "address"], rename={"scenarios": "scenario"}

@@ -46,6 +46,7 @@ TIERS = {
     "test_cli": "integration",
     "test_demo": "integration",
     "test_dqn": "integration",
+    "test_endurance": "integration",
     "test_fuzz": "integration",
     "test_link_security": "integration",
     "test_live_agent": "integration",
