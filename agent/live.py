@@ -95,6 +95,7 @@ class LiveAgent:
         self._sub = self.session.declare_subscriber(wire.image_key(config.vehicle), self._on_frame)
         self._track_pub = self.session.declare_publisher(wire.track_key(config.vehicle))
         self.conn = self._connect()
+        self._reconnect_tried = self._reconnect_said = -1e9
         self.detector = None
         if config.detector != "none":
             from skytrack.agent.detector import make_detector
@@ -190,6 +191,32 @@ class LiveAgent:
             conn.setup_signing(self._signing_key, sign_outgoing=True, initial_timestamp=now_timestamp())
         return conn
 
+    def _reconnect(self, error: Exception) -> None:
+        now = time.monotonic()
+        if now - self._reconnect_tried < 1.0:
+            return
+        self._reconnect_tried = now
+        try:
+            conn = self._connect()
+        except (
+            Exception
+        ) as exc:  # the autopilot's host does not resolve, the network is down: try again later
+            if now - self._reconnect_said > 10.0:
+                self._reconnect_said = now
+                log.warning(
+                    "MAVLink link error (%s); cannot reopen %s (%s), retrying",
+                    error,
+                    self.config.mavlink,
+                    exc,
+                )
+            return
+        log.warning("MAVLink link error (%s); reopened %s", error, self.config.mavlink)
+        try:
+            self.conn.close()
+        except Exception:  # the broken link may not close cleanly
+            pass
+        self.conn = conn
+
     def _drop(self, reason: str) -> None:
         """A frame the agent cannot track: counted, and said at most once every DROP_LOG_S per reason."""
         self.frames_dropped += 1
@@ -246,9 +273,8 @@ class LiveAgent:
         while True:
             try:
                 msg = self.conn.recv_match(blocking=False)
-            except Exception as exc:  # a link that broke: reconnect next round
-                log.warning("MAVLink link error: %s", exc)
-                self.conn = self._connect()
+            except Exception as exc:  # a link that broke (a network gone): reopen it, once a second at most
+                self._reconnect(exc)
                 return
             if msg is None:
                 return

@@ -6,9 +6,12 @@ the base image and the wheels). From outside the containers, over the published
 ports only: the MAVSDK scripts take off and ask the agent to track the car
 (the operator's rectangle is read from the simulator's truth on Zenoh, as a
 person would draw it on the video); the car must stay in view. Then the agent
-container is killed mid-flight: the vehicle must go to Hold within the offboard
-loss timeout. The agent is restarted and tracks again on command; the vehicle
-lands; `docker compose down` leaves nothing running.
+container is killed mid-flight: the vehicle must go to Hold. The agent is
+restarted and tracks again on command, until its network is cut (`docker
+network disconnect`): Hold again. Reconnected, it tracks again on command; the
+vehicle lands. Both failsafes are timed on the vehicle's clock from the flight
+log: within COM_OF_LOSS_T + 0.2 s of the agent's last setpoint. `docker compose
+down` leaves nothing running.
 """
 
 from __future__ import annotations
@@ -18,6 +21,7 @@ import os
 import subprocess
 import threading
 import time
+from pathlib import Path
 
 import pytest
 from pymavlink import mavutil
@@ -46,6 +50,34 @@ PORTS = {
 ADDRESS = f"udpout://127.0.0.1:{PORTS['SKYTRACK_HOST_API_PORT']}"
 HOLD = (4, 3)  # PX4 AUTO.LOITER
 OFFBOARD = (6, 0)
+
+
+def _docker(*args: str) -> None:
+    r = subprocess.run(["docker", *args], capture_output=True, text=True, timeout=120)
+    assert r.returncode == 0, f"docker {' '.join(args)} failed: {r.stderr[-2000:]}"
+
+
+def compose_ok(env: dict[str, str], *args: str) -> bool:
+    return (
+        subprocess.run([*COMPOSE, *args], cwd=REPO, env=env, capture_output=True, timeout=60).returncode == 0
+    )
+
+
+def offboard_loss_delays(tlog: Path) -> list[float]:
+    """Sim seconds from the agent's last offboard setpoint to each "offboard signal lost" failsafe, read from
+    a flight log (the vehicle's ATTITUDE stamps give its clock, at 20 Hz)."""
+    reader = mavutil.mavlink_connection(str(tlog), dialect="common")
+    now = last_setpoint = None
+    delays = []
+    while (msg := reader.recv_match()) is not None:
+        t = msg.get_type()
+        if t == "ATTITUDE" and msg.get_srcSystem() == 1 and msg.get_srcComponent() == 1:
+            now = msg.time_boot_ms / 1000.0
+        elif t == "SET_POSITION_TARGET_LOCAL_NED" and msg.get_srcComponent() == 100:
+            last_setpoint = now
+        elif t == "STATUSTEXT" and "offboard signal lost" in msg.text and None not in (now, last_setpoint):
+            delays.append(now - last_setpoint)
+    return delays
 
 
 def compose(env: dict[str, str], *args: str, timeout: float = 900) -> subprocess.CompletedProcess:
@@ -124,7 +156,9 @@ def stack(tmp_path_factory):
         )
 
 
-def test_compose_stack_tracks_from_the_host_survives_an_agent_crash_and_comes_down_clean(stack):
+def test_compose_stack_tracks_from_the_host_survives_an_agent_crash_and_a_network_cut_and_comes_down_clean(
+    stack, tmp_path
+):
     env, figures = stack
     truth = TruthWatch(
         f"tcp/127.0.0.1:{PORTS['SKYTRACK_HOST_ZENOH_PORT']}"
@@ -170,22 +204,55 @@ def test_compose_stack_tracks_from_the_host_survives_an_agent_crash_and_comes_do
         # delay seen here is the failsafe's 1 s, up to 1 s to the next 1 Hz heartbeat and this host's load.
         assert held - killed < 10.0
 
-        # 3. restarted, it waits for a command, then tracks again; then land
+        # 3. restarted, it waits for a command, then tracks again ...
         t0 = time.monotonic()
         compose(env, "up", "-d", "--wait", "--no-deps", "agent")
         figures["agent_restart_s"] = time.monotonic() - t0
         print(f"agent restarted and healthy in {figures['agent_restart_s']:.1f} s")
         assert modes.log[-1][1] == HOLD, "a restarted agent must not take control before it is asked"
+        agent_id = compose(env, "ps", "-q", "agent").stdout.strip()
+        network = f"{PROJECT}_default"
+
+        # 4. ... until its network goes (docker network disconnect): the failsafe holds the vehicle again
+        async def track_then_cut() -> tuple[dict, float]:
+            task = asyncio.create_task(track(ADDRESS, rect=truth.wait_box(20), seconds=120.0, land=False))
+            while modes.log[-1][1] != OFFBOARD:
+                await asyncio.sleep(0.1)
+            await asyncio.sleep(10.0)
+            cut = time.monotonic()
+            await asyncio.get_running_loop().run_in_executor(
+                None, lambda: _docker("network", "disconnect", network, agent_id)
+            )
+            return await asyncio.wait_for(task, 60), cut
+
+        flown, cut = asyncio.run(track_then_cut())
+        assert flown["tracked_fraction"] > 0.8
+        wait_until(lambda: modes.first(HOLD, cut), 10, f"Hold after the network cut ({modes.log[-5:]})")
+
+        # 5. the network comes back: the agent finds its peers again and tracks when asked; then land
+        _docker("network", "connect", network, agent_id)
+        healthy = lambda: compose_ok(env, "exec", "-T", "agent", "skytrack", "health", "agent")  # noqa: E731
+        wait_until(healthy, 90, "the agent receiving frames again after the network came back")
+        assert modes.log[-1][1] == HOLD, "a reconnected agent must not take control before it is asked"
         start = time.monotonic()
         again = asyncio.run(track(ADDRESS, rect=truth.wait_box(20), seconds=15.0, land=True))
         in_view, frames = truth.in_view_since(
             start, until=start + again["offboard_s"] + again["tracked_s"]
         )  # not the landing
         print(
-            f"after the restart: car in view {in_view:.1%} of {frames} frames; landed in "
+            f"after the network came back: car in view {in_view:.1%} of {frames} frames; landed in "
             f"{again['land_s']:.1f} s"
         )
         assert in_view > 0.8 and again["tracked_fraction"] > 0.8
+
+        # the failsafe's delays, on the vehicle's clock from its flight log: the agent's last setpoint to the
+        # switch to Hold, after the kill and after the network cut
+        runs = tmp_path / "runs"
+        compose(env, "cp", "sitl:/runs", str(runs))
+        delays = [d for log in sorted(runs.glob("*.tlog")) for d in offboard_loss_delays(log)]
+        print(f"offboard loss to Hold on the vehicle's clock: {', '.join(f'{d:.2f} s' for d in delays)}")
+        assert len(delays) >= 2 and all(d <= 1.0 + 0.2 for d in delays), delays  # COM_OF_LOSS_T + 0.2 s
+        figures["offboard_loss_to_hold_sim_s"] = max(delays)
 
         # the run folder on the volume has the flight log
         ls = compose(env, "exec", "-T", "sitl", "sh", "-c", "ls /runs")
