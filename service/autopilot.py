@@ -23,7 +23,7 @@ from skytrack.service.control import (
     TrajectorySetpoint,
     esc_from_thrust,
 )
-from skytrack.service.mission import Cmd, Frame, MissionItem, MissionType
+from skytrack.service.mission import POSITION_COMMANDS, Cmd, Frame, MissionItem, MissionType
 from skytrack.service.modes import FlightMode
 from skytrack.service.params import ParamStore
 from skytrack.sim.geometry import LocalFrame, Vec3, wrap_pi
@@ -314,6 +314,9 @@ class Autopilot:
         if mode is FlightMode.MISSION and not self.missions[MissionType.MISSION]:
             self.say(Severity.CRITICAL, "Mode switch rejected: no valid mission")
             return CommandResult.TEMPORARILY_REJECTED
+        if mode is FlightMode.MISSION and (why := self._mission_infeasible()) is not None:
+            self.say(Severity.CRITICAL, f"Mission rejected: {why}")
+            return CommandResult.DENIED
         if mode is self.mode and mode is not FlightMode.TAKEOFF:
             return CommandResult.ACCEPTED
         self._enter(mode)
@@ -352,6 +355,9 @@ class Autopilot:
         if not self.landed and self.mode is not FlightMode.TAKEOFF:
             self.say(Severity.WARNING, "Takeoff denied: already in air")
             return CommandResult.TEMPORARILY_REJECTED
+        if math.isfinite(altitude_amsl) and altitude_amsl - self.home.alt_m > MAX_HEIGHT_M:
+            self.say(Severity.CRITICAL, f"Takeoff denied: {altitude_amsl - self.home.alt_m:.0f} m above home")
+            return CommandResult.DENIED
         self._enter(FlightMode.TAKEOFF)
         # as PX4: an altitude below a safe minimum above home (0 or NaN from many clients) means
         # MIS_TAKEOFF_ALT
@@ -757,6 +763,19 @@ class Autopilot:
         else:
             d = self.home.alt_m - item.z
         return (n, e, d)
+
+    def _mission_infeasible(self) -> str | None:
+        """Why the mission cannot be flown (PX4's feasibility check): a position out of the range every
+        setpoint is held to, MAX_SETPOINT_DISTANCE_M from home and MIN_HEIGHT_M..MAX_HEIGHT_M above it."""
+        for i, item in enumerate(self.missions[MissionType.MISSION]):
+            if item.command not in POSITION_COMMANDS or not item.has_position:
+                continue  # RTL, speed changes, a take-off or landing "here": nothing to range-check
+            n, e, d = self._item_target(item)
+            if math.hypot(n, e) > MAX_SETPOINT_DISTANCE_M:
+                return f"item {i} is {math.hypot(n, e) / 1000:.0f} km from home"
+            if not MIN_HEIGHT_M <= -d <= MAX_HEIGHT_M:
+                return f"item {i} is {-d:.0f} m above home"
+        return None
 
     def _start_item(self) -> None:
         self._item_arrived_us = None

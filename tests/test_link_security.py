@@ -13,7 +13,7 @@ from pymavlink import mavutil
 from pymavlink.generator.mavcrc import x25crc
 
 from tests.conftest import wait_until
-from tests.test_mavlink_pymavlink import ACCEPTED, DENIED, UNSUPPORTED, _param_set, _takeoff
+from tests.test_mavlink_pymavlink import ACCEPTED, DENIED, UNSUPPORTED, _item, _param_set, _takeoff, _upload
 
 M = mavutil.mavlink
 
@@ -170,6 +170,26 @@ def test_nonsense_coordinates_are_refused(sitl_process, client_for):
     wait_until(lambda: _said(gcs, "out of range"), 5, "the setpoint's refusal")
     now = gcs.recv("LOCAL_POSITION_NED", 3)
     assert math.hypot(now.x - here.x, now.y - here.y) < 1.0
+
+
+def test_a_mission_or_a_takeoff_out_of_range_is_refused_before_it_flies(sitl_process, client_for):
+    sitl = sitl_process(speed=4.0)
+    gcs = client_for(f"udpin:127.0.0.1:{sitl.gcs_port}")
+    gcs.wait_ready()
+    gcs.command(M.MAV_CMD_GET_HOME_POSITION)
+    home = gcs.recv("HOME_POSITION", 5)
+    assert gcs.command(M.MAV_CMD_COMPONENT_ARM_DISARM, 1) == ACCEPTED
+    nan = float("nan")
+    assert gcs.command(M.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, nan, nan, nan, home.altitude / 1000 + 5e4) == DENIED
+    far = [_item(home, M.MAV_CMD_NAV_WAYPOINT, dn=50_000.0, alt=10.0)]  # valid coordinates, 50 km away
+    assert _upload(gcs, far) == M.MAV_MISSION_ACCEPTED  # (stored, as PX4 stores it) ...
+    assert gcs.command(M.MAV_CMD_MISSION_START) == DENIED  # ... but never flown
+    wait_until(lambda: _said(gcs, "Mission rejected: item 0 is 50 km from home"), 5, "the refusal's text")
+    high = [_item(home, M.MAV_CMD_NAV_WAYPOINT, dn=10.0, alt=5_000.0)]
+    assert _upload(gcs, high) == M.MAV_MISSION_ACCEPTED
+    assert gcs.command(M.MAV_CMD_MISSION_START) == DENIED
+    hb = gcs.recv("HEARTBEAT", 3, cond=lambda m: m.get_srcComponent() == 1)
+    assert (hb.custom_mode >> 16) & 0xFF != 4 or (hb.custom_mode >> 24) & 0xFF != 4  # not in AUTO.MISSION
 
 
 def test_flight_termination_is_behind_its_circuit_breaker_and_ends_in_a_wreck_not_a_dead_simulator(
