@@ -334,3 +334,67 @@ def test_compose_train_profile_trains_over_a_ray_head_and_worker_and_serves_tens
     finally:
         subprocess.run([*cmd, "down", "-v", "--rmi", "all", "--timeout", "20"], env=env, capture_output=True,
                        timeout=300)  # fmt: skip
+
+
+@pytest.mark.slow
+def test_compose_signing_override_signs_every_link_and_refuses_the_unsigned(tmp_path):
+    """`docker/compose.signing.yaml`: the SITL and the agent get one key as a secret; the healthchecks pass
+    (they sign), the MAVSDK script flies through its signing relay, the agent tracks (its setpoints are
+    signed), and an unsigned command from the host is refused (slow: a second stack)."""
+    from skytrack.ground.signing import new_key, write_key
+
+    base = os.environ.get("SKYTRACK_TEST_BASE_IMAGE")
+    if not base:
+        pytest.fail("no local base image: run the tests with `bash tests/run.sh` (tests/docker_engine.sh)")
+    key = tmp_path / "mavlink.key"
+    write_key(key, new_key())
+    project = f"{PROJECT}-signed"
+    udp = (
+        "SKYTRACK_HOST_API_PORT",
+        "SKYTRACK_HOST_GCS_PORT",
+        "SKYTRACK_MAVLINK__GCS_PORT",
+        "SKYTRACK_MAVLINK__API_PORT",
+    )
+    ports = {k: str(free_udp_port() if k in udp else free_tcp_port()) for k in PORTS}
+    env = {**os.environ, "BASE_IMAGE": base, "SKYTRACK_TAG": project, "SKYTRACK_SIGNING_KEY_FILE": str(key)}
+    env.update(ports)
+    cmd = ["docker", "compose", "-p", project, "-f", str(REPO / "docker" / "compose.yaml"),
+           "-f", str(REPO / "docker" / "compose.signing.yaml")]  # fmt: skip
+
+    def run(*args: str, timeout: float = 900) -> subprocess.CompletedProcess:
+        r = subprocess.run([*cmd, *args], cwd=REPO, env=env, capture_output=True, text=True, timeout=timeout)
+        assert r.returncode == 0, f"{' '.join(args)}: {r.stdout[-2000:]}{r.stderr[-2000:]}"
+        return r
+
+    address = f"udpout://127.0.0.1:{ports['SKYTRACK_HOST_API_PORT']}"
+    truth = None
+    try:
+        run("build")
+        run("up", "-d", "--wait", "--wait-timeout", "300")  # healthy: the SITL's healthcheck signs
+        truth = TruthWatch(f"tcp/127.0.0.1:{ports['SKYTRACK_HOST_ZENOH_PORT']}")
+        lift = asyncio.run(takeoff_hover(address, altitude_m=20.0, hover_s=1.0, land=False, signing_key=key))
+        assert lift["altitude_m"] > 19.0
+        flown = asyncio.run(track(address, rect=truth.wait_box(40), seconds=15.0, land=True, signing_key=key))
+        assert flown["tracked_fraction"] > 0.8  # the agent's signed setpoints flew it
+        # an unsigned ground station on the published TCP port: its arm command gets no answer
+        gcs = mavutil.mavlink_connection(
+            f"tcp:127.0.0.1:{ports['SKYTRACK_HOST_TCP_PORT']}", source_system=250
+        )
+        try:
+            hb = gcs.wait_heartbeat(timeout=10)
+            assert (
+                hb is not None and hb.get_signed() is False
+            )  # (it holds no key: signed frames read as such)
+            gcs.mav.command_long_send(
+                1, 1, mavutil.mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 0, 1, 0, 0, 0, 0, 0, 0
+            )
+            assert gcs.recv_match(type="COMMAND_ACK", blocking=True, timeout=3) is None
+        finally:
+            gcs.close()
+        logs = run("logs", "--no-color", "sitl").stdout
+        assert "signing: refused a message from tcp:" in logs
+    finally:
+        if truth is not None:
+            truth.close()
+        subprocess.run([*cmd, "down", "-v", "--rmi", "all", "--timeout", "20"], cwd=REPO, env=env,
+                       capture_output=True, timeout=300)  # fmt: skip
