@@ -281,6 +281,9 @@ def test_failures_injected_behind_sys_failure_en_a_drained_battery_lands_a_dead_
         types="HEARTBEAT",
     )
     assert gcs.command(inject, battery, ok, 0) == ACCEPTED
+    # the restored reading reaches the autopilot at its next step, and the ground station by BATTERY_STATUS:
+    # an arm sent before it is rightly refused (one loaded run did: "Arming denied: low battery (0%)")
+    gcs.wait_for(lambda m: m.battery_remaining > 15, 10, "the battery reading back", types="BATTERY_STATUS")
     _takeoff(gcs, 15.0)
     assert gcs.command(inject, motor, off, 1) == ACCEPTED
     wait_until(lambda: _said(gcs, "Crash detected"), 60, "the fall of a quadcopter with a dead motor")
