@@ -29,10 +29,10 @@ def test_an_unreachable_zenoh_endpoint_and_autopilot_are_said_at_once_and_retrie
     agent, log = _agent(tmp_path, zenoh, mode)
     said = {"client": f"Zenoh: cannot reach {zenoh}", "peer": f"Zenoh: no peer reached at {zenoh}"}[mode]
     try:
-        wait_until(lambda: said in log.read_text(), 20, f"the agent saying {said!r}")
+        wait_until(lambda: said in log.read_text(), 60, f"the agent saying {said!r}")
         if mode == "peer":  # (in client mode the agent waits for its router before anything else)
             wait_until(
-                lambda: "no autopilot on udpin:127.0.0.1:" in log.read_text(), 20, "the missing autopilot"
+                lambda: "no autopilot on udpin:127.0.0.1:" in log.read_text(), 60, "the missing autopilot"
             )
         time.sleep(3.0)  # a few retries
         assert agent.poll() is None, log.read_text()
@@ -42,7 +42,7 @@ def test_an_unreachable_zenoh_endpoint_and_autopilot_are_said_at_once_and_retrie
         router = open_session(ZenohConfig(mode="peer", listen=[zenoh], multicast_scouting=False))
         try:
             wait_until(
-                lambda: "Zenoh: connected" in log.read_text(), 30, "the agent connecting once it answers"
+                lambda: "Zenoh: connected" in log.read_text(), 60, "the agent connecting once it answers"
             )
         finally:
             router.close()

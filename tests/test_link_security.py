@@ -184,7 +184,7 @@ def test_a_mission_or_a_takeoff_out_of_range_is_refused_before_it_flies(sitl_pro
     far = [_item(home, M.MAV_CMD_NAV_WAYPOINT, dn=50_000.0, alt=10.0)]  # valid coordinates, 50 km away
     assert _upload(gcs, far) == M.MAV_MISSION_ACCEPTED  # (stored, as PX4 stores it) ...
     assert gcs.command(M.MAV_CMD_MISSION_START) == DENIED  # ... but never flown
-    wait_until(lambda: _said(gcs, "Mission rejected: item 0 is 50 km from home"), 5, "the refusal's text")
+    wait_until(lambda: _said(gcs, "Mission rejected: item 0 is 50 km from home"), 15, "the refusal's text")
     high = [_item(home, M.MAV_CMD_NAV_WAYPOINT, dn=10.0, alt=5_000.0)]
     assert _upload(gcs, high) == M.MAV_MISSION_ACCEPTED
     assert gcs.command(M.MAV_CMD_MISSION_START) == DENIED

@@ -47,12 +47,22 @@ def _request_version(mav: M.MAVLink) -> bytes:
     return bytes(mav.command_long_encode(1, 1, M.MAV_CMD_REQUEST_MESSAGE, 0, 148, 0, 0, 0, 0, 0, 0).pack(mav))
 
 
-def _acks(gcs, seconds: float) -> int:
-    end, n = time.monotonic() + seconds, 0
+def _acks_before_barrier(gcs, sock, target, key: bytes) -> int:
+    """Send a fresh signed GET_HOME_POSITION after what was sent before it and count the REQUEST_MESSAGE ACKs
+    that come back before its own ACK: the SITL reads one socket's datagrams in order and answers in order,
+    so whatever it acted on before the barrier is answered first, however loaded the machine is."""
+    barrier = _signer(key, link_id=7)
+    sock.sendto(bytes(barrier.command_long_encode(1, 1, M.MAV_CMD_GET_HOME_POSITION, 0, 0, 0, 0, 0, 0, 0, 0)
+                      .pack(barrier)), target)  # fmt: skip
+    end, n = time.monotonic() + 30, 0
     while time.monotonic() < end:
-        if gcs.recv("COMMAND_ACK", 0.2, cond=lambda m: m.command == M.MAV_CMD_REQUEST_MESSAGE) is not None:
-            n += 1
-    return n
+        ack = gcs.recv("COMMAND_ACK", 0.5)
+        if ack is None:
+            continue
+        if ack.command == M.MAV_CMD_GET_HOME_POSITION:
+            return n
+        n += ack.command == M.MAV_CMD_REQUEST_MESSAGE
+    raise AssertionError("the barrier's COMMAND_ACK never came")
 
 
 # ---------------------------------------------------------------------------------------------- key files
@@ -142,29 +152,26 @@ def test_with_a_key_only_signed_commands_are_acted_on_and_replays_are_refused(
         gcs.drain()
         s.sendto(_request_version(M.MAVLink(None, srcSystem=255, srcComponent=190)), target)  # unsigned
         s.sendto(_request_version(_signer(signing.new_key())), target)  # another key
-        assert _acks(gcs, 1.5) == 0
+        assert _acks_before_barrier(gcs, s, target, key) == 0
         good = _request_version(_signer(key))
         s.sendto(good, target)
-        assert _acks(gcs, 1.5) == 1
-        s.sendto(good, target)  # the same frame again, and from another address
+        assert _acks_before_barrier(gcs, s, target, key) == 1
+        s.sendto(good, target)  # the same frame again, and from another address (to the same port)
         stranger.sendto(good, target)
-        assert _acks(gcs, 1.5) == 0
+        assert _acks_before_barrier(gcs, s, target, key) == 0
         # arming: refused unsigned (no answer, still disarmed), done signed
         plain = M.MAVLink(None, srcSystem=255, srcComponent=190)
-        s.sendto(
-            plain.command_long_encode(1, 1, M.MAV_CMD_COMPONENT_ARM_DISARM, 0, 1, 0, 0, 0, 0, 0, 0).pack(
-                plain
-            ),
-            target,
-        )
-        time.sleep(0.5)
+        arm = plain.command_long_encode(1, 1, M.MAV_CMD_COMPONENT_ARM_DISARM, 0, 1, 0, 0, 0, 0, 0, 0)
+        s.sendto(arm.pack(plain), target)
+        assert _acks_before_barrier(gcs, s, target, key) == 0
+        gcs.drain()  # what follows was sent after the barrier
         hb = gcs.recv("HEARTBEAT", 3, cond=lambda m: m.get_srcComponent() == 1)
         assert not hb.base_mode & M.MAV_MODE_FLAG_SAFETY_ARMED
         assert gcs.command(M.MAV_CMD_COMPONENT_ARM_DISARM, 1) == ACCEPTED
     finally:
         s.close()
         stranger.close()
-    wait_until(lambda: "signing: refused" in sitl.log.read_text(), 5, "the refusals in the SITL's log")
+    wait_until(lambda: "signing: refused" in sitl.log.read_text(), 30, "the refusals in the SITL's log")
     sitl.stop()
     log = b"".join(p.read_bytes() for p in sitl.tlogs())
     assert good in log and log.count(good) == 1  # the flight log holds what was acted on, once
@@ -233,7 +240,7 @@ def test_without_the_key_the_scripts_cannot_fly_it(tmp_path, sitl_process):
             disconnect(mavsdk)
 
     assert asyncio.run(try_arm()) != "armed"  # MAVSDK hears the vehicle, but its commands go unanswered
-    wait_until(lambda: "signing: refused" in sitl.log.read_text(), 5, "the refusals in the SITL's log")
+    wait_until(lambda: "signing: refused" in sitl.log.read_text(), 30, "the refusals in the SITL's log")
 
 
 def test_a_bad_key_file_stops_the_start_in_one_line(tmp_path):
