@@ -66,6 +66,31 @@ class _Proc:
         return self.proc.returncode
 
 
+def _wait_ready(agent: _Proc, viewer: _Proc, status_file: Path, viewer_port: int, deadline_s: float = 180.0):
+    """Fly only once the agent receives frames and the viewer answers: their start-up (imports, the
+    tracker's weights) is a burst of CPU that, on a small machine, would otherwise land on the flight."""
+    import urllib.request
+
+    end = time.monotonic() + deadline_s
+    agent_ok = viewer_ok = False
+    while not (agent_ok and viewer_ok):
+        for p in (agent, viewer):
+            if not p.alive():
+                raise RuntimeError(f"the {p.name} exited at start:\n" + "\n".join(p.lines[-10:]))
+        if time.monotonic() > end:
+            raise TimeoutError(f"the agent ({agent_ok}) and the viewer ({viewer_ok}) were not ready in time")
+        try:
+            agent_ok = agent_ok or json.loads(status_file.read_text()).get("frames", 0) > 0
+        except (OSError, ValueError):
+            pass
+        try:
+            with urllib.request.urlopen(f"http://127.0.0.1:{viewer_port}/", timeout=2):
+                viewer_ok = True
+        except OSError:
+            pass
+        time.sleep(0.2)
+
+
 def run(
     run_dir: Path,
     seconds: float = 60.0,
@@ -140,6 +165,7 @@ def run(
             run_dir / "viewer.log",
         )
         procs += [agent, viewer]
+        _wait_ready(agent, viewer, run_dir / "agent-status.json", viewer_port)
         truth = TruthWatch(zenoh)
         try:
             lift = asyncio.run(
