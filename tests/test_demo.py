@@ -16,8 +16,11 @@ def _free_instance() -> int:
     import random
     import socket
 
+    # from the OS's entropy, not the global generator: earlier tests seed that one, and two runs at once then
+    # drew the same instance (865 in both) and collided on its Zenoh port
+    rng = random.SystemRandom()
     for _ in range(200):
-        n = random.randint(1, 1000)
+        n = rng.randint(1, 1000)
         try:
             for port, kind in [
                 (p + n, socket.SOCK_DGRAM) for p in (14550, 18570, 14540, 14580, 14030, 14280)
