@@ -86,35 +86,24 @@ def _free_port(kind=socket.SOCK_STREAM) -> int:
 class _SitlProcess:
     """`skytrack sitl` in real time on private ports, for the process-level benchmarks."""
 
-    def __init__(self, run_dir: Path, scenario: str = "car-turns") -> None:
+    def __init__(
+        self,
+        run_dir: Path,
+        scenario: str = "car-turns",
+        args: tuple[str, ...] = (),
+        env: dict[str, str] | None = None,
+    ) -> None:
         self.zenoh = f"tcp/127.0.0.1:{_free_port()}"
-        ports = [str(_free_port(socket.SOCK_DGRAM)) for _ in range(4)]
-        cmd = [
-            sys.executable,
-            "-m",
-            "skytrack",
-            "sitl",
-            "--scenario",
-            scenario,
-            "--run-dir",
-            str(run_dir),
-            "--params-file",
-            str(run_dir / "params.json"),
-            "--gcs-port",
-            ports[0],
-            "--api-port",
-            ports[1],
-            "--gcs-local-port",
-            ports[2],
-            "--api-local-port",
-            ports[3],
-            "--tcp-port",
-            "0",
-            "--zenoh-listen",
-            self.zenoh,
-            "--no-multicast-scouting",
-        ]
-        self.proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+        self.gcs_port = _free_port(socket.SOCK_DGRAM)  # where the SITL sends ground-station traffic
+        udp = ("gcs-local", "api", "api-local", "onboard", "onboard-local")
+        ports = [arg for name in udp for arg in (f"--{name}-port", str(_free_port(socket.SOCK_DGRAM)))]
+        cmd = [sys.executable, "-m", "skytrack", "sitl", "--scenario", scenario,
+               "--run-dir", str(run_dir), "--params-file", str(run_dir / "params.json"),
+               "--gcs-port", str(self.gcs_port), *ports, "--tcp-port", "0",
+               "--zenoh-listen", self.zenoh, "--no-multicast-scouting", *args]  # fmt: skip
+        self.proc = subprocess.Popen(
+            cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, env={**os.environ, **(env or {})}
+        )
 
     def cpu_seconds(self) -> float:
         fields = Path(f"/proc/{self.proc.pid}/stat").read_text().rsplit(")", 1)[1].split()

@@ -27,7 +27,6 @@ import signal
 import socket
 import struct
 import subprocess
-import sys
 import tempfile
 import time
 from pathlib import Path
@@ -211,23 +210,19 @@ def soak(sim_seconds: float = 3600.0, speed: float = 10.0, run_dir: Path = Path(
     """Fly `skytrack sitl` (camera off) for `sim_seconds` at `speed`; see the module's docstring."""
     from pymavlink import mavutil
 
-    from skytrack.service.bench import _free_port
+    from skytrack.service.bench import _SitlProcess
 
     run_dir.mkdir(parents=True, exist_ok=True)
     for old in run_dir.glob("*.tlog"):
         old.unlink()
-    gcs, api = _free_port(socket.SOCK_DGRAM), _free_port(socket.SOCK_DGRAM)
-    cmd = [sys.executable, "-m", "skytrack", "sitl", "--no-camera", "--speed", str(speed),
-           "--run-dir", str(run_dir), "--params-file", str(run_dir / "params.json"),
-           "--gcs-port", str(gcs), "--gcs-local-port", str(_free_port(socket.SOCK_DGRAM)),
-           "--api-port", str(api), "--api-local-port", str(_free_port(socket.SOCK_DGRAM)),
-           "--onboard-port", str(_free_port(socket.SOCK_DGRAM)),
-           "--onboard-local-port", str(_free_port(socket.SOCK_DGRAM)), "--tcp-port", "0",
-           "--zenoh-listen", f"tcp/127.0.0.1:{_free_port()}", "--no-multicast-scouting"]  # fmt: skip
     # a battery that lasts the whole soak (the battery failsafe is tested elsewhere)
-    env = {**os.environ, "SKYTRACK_VEHICLE__BATTERY__CAPACITY_MAH": str(10_000_000)}
-    proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, env=env)
-    conn = mavutil.mavlink_connection(f"udpin:127.0.0.1:{gcs}", source_system=255, dialect="common")
+    sitl = _SitlProcess(
+        run_dir,
+        args=("--no-camera", "--speed", str(speed)),
+        env={"SKYTRACK_VEHICLE__BATTERY__CAPACITY_MAH": str(10_000_000)},
+    )
+    proc = sitl.proc
+    conn = mavutil.mavlink_connection(f"udpin:127.0.0.1:{sitl.gcs_port}", source_system=255, dialect="common")
     try:
         hb = conn.wait_heartbeat(timeout=60)
         if hb is None:

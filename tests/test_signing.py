@@ -5,7 +5,6 @@ the key."""
 from __future__ import annotations
 
 import asyncio
-import json
 import os
 import socket
 import subprocess
@@ -18,6 +17,7 @@ from pymavlink import mavutil
 from skytrack.ground import signing
 from skytrack.service.signing import SIGNED, SigningGate
 from tests.conftest import REPO, free_udp_port, wait_until
+from tests.test_live_agent import _wait_status
 from tests.test_mavlink_pymavlink import ACCEPTED
 
 M = mavutil.mavlink
@@ -206,11 +206,7 @@ def test_the_agent_and_the_mavsdk_scripts_carry_the_key(tmp_path, sitl_process):
         stderr=subprocess.STDOUT,
     )
     try:
-        wait_until(
-            lambda: status.exists() and json.loads(status.read_text())["autopilot_link"],
-            60,
-            "the agent's signed autopilot link",
-        )
+        _wait_status(status, lambda s: s["autopilot_link"], 60, "the agent's signed autopilot link")
         figures = asyncio.run(
             takeoff_hover(f"udpin://127.0.0.1:{sitl.api_port}", altitude_m=5.0, hover_s=1.0, signing_key=path)
         )
