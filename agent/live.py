@@ -138,7 +138,9 @@ class LiveAgent:
         while True:
             try:
                 return open_session(config.zenoh)
-            except Exception as exc:  # zenoh.ZError: nothing listens there (yet), a bad locator
+            except ValueError:  # a Zenoh configuration file that cannot be read: no retry mends that
+                raise
+            except Exception as exc:  # zenoh.ZError: nothing listens there (yet)
                 if attempt % 5 == 0:
                     log.warning(
                         "Zenoh: cannot reach %s (%s); retrying every %.0f s",
