@@ -43,6 +43,7 @@ class CommandResult(IntEnum):
     UNSUPPORTED = 3
     FAILED = 4
     IN_PROGRESS = 5
+    CANCELLED = 6
 
 
 class Severity(IntEnum):
@@ -131,7 +132,8 @@ class Autopilot:
         self.params = params
         self.rate_hz = rate_hz
         self.dt = 1.0 / rate_hz
-        self.home = home
+        self.home = home  # the local frame's origin, where the vehicle boots
+        self.home_ned: Vec3 = (0.0, 0.0, 0.0)  # home in that frame: MAV_CMD_DO_SET_HOME moves it
         self.controller = MulticopterController(ControlGains.from_params(params), self.dt)
         self.statustexts: deque[tuple[Severity, str]] = deque(maxlen=64)
         self.reached: deque[int] = deque(maxlen=64)
@@ -368,6 +370,33 @@ class Autopilot:
     def land(self) -> CommandResult:
         return self.set_mode(FlightMode.LAND)
 
+    @property
+    def home_global(self) -> Vec3:
+        """Home as latitude, longitude (degrees) and altitude AMSL (m)."""
+        return self.home.to_global(*self.home_ned)
+
+    def set_home(self, lat_deg: float, lon_deg: float, alt_amsl: float, use_current: bool) -> CommandResult:
+        """MAV_CMD_DO_SET_HOME as PX4's commander takes it: here, or a given finite position (DENIED
+        otherwise, and beyond the range every setpoint is held to). Return and the geofence use it; the
+        local frame's origin stays where the vehicle booted, as PX4's does."""
+        if use_current:
+            if self.state is None:
+                return CommandResult.TEMPORARILY_REJECTED
+            self.home_ned = self._here()
+        else:
+            if not all(math.isfinite(v) for v in (lat_deg, lon_deg, alt_amsl)):
+                return CommandResult.DENIED
+            if not (-90.0 <= lat_deg <= 90.0 and -180.0 <= lon_deg <= 180.0):
+                return CommandResult.DENIED
+            n, e, d = self.home.to_ned(lat_deg, lon_deg, alt_amsl)
+            if math.hypot(n, e) > MAX_SETPOINT_DISTANCE_M or not -MAX_HEIGHT_M <= d <= -MIN_HEIGHT_M:
+                self.say(Severity.CRITICAL, "Home denied: too far from where the vehicle started")
+                return CommandResult.DENIED
+            self.home_ned = (n, e, d)
+        lat, lon, alt = self.home_global
+        self.say(Severity.INFO, f"Home position: {lat:.7f}, {lon:.7f}, {alt:.2f}")
+        return CommandResult.ACCEPTED
+
     def return_to_launch(self) -> CommandResult:
         return self.set_mode(FlightMode.RTL)
 
@@ -462,6 +491,34 @@ class Autopilot:
             self._start_item()
         return CommandResult.ACCEPTED
 
+    def land_start(self) -> CommandResult:
+        """MAV_CMD_DO_LAND_START as PX4's navigator takes it: fly the mission from its DO_LAND_START marker
+        (the planned landing), or CANCELLED when the mission has none."""
+        items = self.missions[MissionType.MISSION]
+        start = next((i for i, item in enumerate(items) if item.command == Cmd.DO_LAND_START), None)
+        if start is None:
+            self.say(Severity.WARNING, "Planned mission landing not available")
+            return CommandResult.CANCELLED
+        self.mission_current = start
+        self.mission_finished = False
+        if self.mode is FlightMode.MISSION:
+            self._start_item()
+            return CommandResult.ACCEPTED
+        return self.set_mode(FlightMode.MISSION)
+
+    def pause_continue(self, resume: bool) -> CommandResult:
+        """MAV_CMD_DO_PAUSE_CONTINUE as MAVLink defines it (PX4 itself leaves it out): pause holds where the
+        vehicle is; continue resumes the mission it paused, from its current item."""
+        if not resume:
+            if not self.armed or self.landed:
+                return CommandResult.TEMPORARILY_REJECTED
+            return self.set_mode(FlightMode.HOLD)
+        items = self.missions[MissionType.MISSION]
+        if self.mode is not FlightMode.HOLD or not items or self.mission_finished:
+            self.say(Severity.WARNING, "Continue rejected: no paused mission")
+            return CommandResult.DENIED
+        return self.set_mode(FlightMode.MISSION)
+
     def _offboard_fresh(self) -> bool:
         return (
             self._offboard_rx_us is not None
@@ -538,6 +595,8 @@ class Autopilot:
                 if self.mode in (FlightMode.LAND, FlightMode.RTL):
                     self._enter(FlightMode.HOLD)
                     self._hold = (s.position[0], s.position[1], s.position[2])
+                elif self.mode is FlightMode.MISSION and self._flying_item(Cmd.NAV_LAND):
+                    self._advance_item()  # a land item is reached on touchdown: the mission is done
         else:
             self._land_candidate_us = None
 
@@ -588,8 +647,9 @@ class Autopilot:
 
         # Geofence: a cylinder around home (GF_MAX_HOR_DIST, GF_MAX_VER_DIST).
         hor, ver = p["GF_MAX_HOR_DIST"], p["GF_MAX_VER_DIST"]
-        dist = math.hypot(s.position[0], s.position[1])
-        height = -s.position[2]
+        hn, he, hd = self.home_ned
+        dist = math.hypot(s.position[0] - hn, s.position[1] - he)
+        height = hd - s.position[2]
         breach = (hor > 0 and dist > hor) or (ver > 0 and height > ver)
         if breach and not self._fence_breached and not self.landed:
             self._fence_breached = True
@@ -727,28 +787,29 @@ class Autopilot:
     def _rtl_setpoint(self, s: VehicleState) -> tuple[TrajectorySetpoint, float | None]:
         p = self.params
         phase = self._rtl_phase
+        hn, he, hd = self.home_ned
         if phase is RtlPhase.CLIMB:
             if s.position[2] <= self._rtl_alt + 0.5:
                 self._rtl_phase = RtlPhase.RETURN
             return self._climb_to(s, (self._hold[0], self._hold[1]), self._rtl_alt), None
         if phase is RtlPhase.RETURN:
-            self._yaw_towards(s, (0.0, 0.0))
-            if math.hypot(s.position[0], s.position[1]) < p["NAV_ACC_RAD"]:
+            self._yaw_towards(s, (hn, he))
+            if math.hypot(s.position[0] - hn, s.position[1] - he) < p["NAV_ACC_RAD"]:
                 self._rtl_phase = RtlPhase.DESCEND
-                self._rtl_alt = max(self._rtl_alt, -p["RTL_DESCEND_ALT"])
-            return TrajectorySetpoint(position=(0.0, 0.0, self._rtl_alt)), p["MPC_XY_CRUISE"]
+                self._rtl_alt = max(self._rtl_alt, hd - p["RTL_DESCEND_ALT"])
+            return TrajectorySetpoint(position=(hn, he, self._rtl_alt)), p["MPC_XY_CRUISE"]
         if phase is RtlPhase.DESCEND:
-            down = max(self._rtl_alt, -p["RTL_DESCEND_ALT"])
+            down = max(self._rtl_alt, hd - p["RTL_DESCEND_ALT"])
             if abs(s.position[2] - down) < 0.5:
                 self._rtl_phase = RtlPhase.LOITER
                 self._phase_since_us = self.time_us
-            return TrajectorySetpoint(position=(0.0, 0.0, down)), p["MPC_XY_CRUISE"]
+            return TrajectorySetpoint(position=(hn, he, down)), p["MPC_XY_CRUISE"]
         if phase is RtlPhase.LOITER:
             delay = p["RTL_LAND_DELAY"]
             if delay >= 0 and self.time_us - self._phase_since_us >= delay * 1e6:
                 self._rtl_phase = RtlPhase.LAND
-            return TrajectorySetpoint(position=(0.0, 0.0, s.position[2])), None
-        return self._land_setpoint(s, (0.0, 0.0)), None
+            return TrajectorySetpoint(position=(hn, he, s.position[2])), None
+        return self._land_setpoint(s, (hn, he)), None
 
     # ------------------------------------------------------------------ mission
 
@@ -759,7 +820,7 @@ class Autopilot:
         else:
             n, e = here[0], here[1]
         if item.frame in (Frame.GLOBAL_RELATIVE_ALT, Frame.GLOBAL_RELATIVE_ALT_INT):
-            d = -item.z
+            d = self.home_ned[2] - item.z
         else:
             d = self.home.alt_m - item.z
         return (n, e, d)
@@ -793,10 +854,19 @@ class Autopilot:
         here = self._here()
         self._latch_hold()
         self._rtl_phase = RtlPhase.CLIMB
-        self._rtl_alt = min(here[2], -self.params["RTL_RETURN_ALT"])
-        if math.hypot(here[0], here[1]) < self.params["NAV_ACC_RAD"]:
+        hn, he, hd = self.home_ned
+        self._rtl_alt = min(here[2], hd - self.params["RTL_RETURN_ALT"])
+        if math.hypot(here[0] - hn, here[1] - he) < self.params["NAV_ACC_RAD"]:
             self._rtl_phase = RtlPhase.DESCEND  # already home: no climb
             self._rtl_alt = here[2]
+
+    def _flying_item(self, command: int) -> bool:
+        items = self.missions[MissionType.MISSION]
+        return (
+            not self.mission_finished
+            and self.mission_current < len(items)
+            and (items[self.mission_current].command == command)
+        )
 
     def _advance_item(self) -> None:
         items = self.missions[MissionType.MISSION]
@@ -817,6 +887,9 @@ class Autopilot:
         item = items[self.mission_current]
         cmd = item.command
         speed = self._mission_speed or p["MPC_XY_CRUISE"]
+        if cmd == Cmd.DO_LAND_START:  # a marker: where DO_LAND_START jumps to
+            self._advance_item()
+            return TrajectorySetpoint(position=self._here()), speed
         if cmd == Cmd.DO_CHANGE_SPEED:
             if item.param2 > 0:
                 self._mission_speed = item.param2

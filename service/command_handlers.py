@@ -20,6 +20,7 @@ from skytrack.service.autopilot import (
     OffboardSetpointError,
     Severity,
 )
+from skytrack.service.identity import MSG_ID_AVAILABLE_MODES, available_modes, protocol_version
 from skytrack.service.modes import FlightMode
 from skytrack.sim.camera import Gimbal
 from skytrack.sim.faults import MOTORS, Faults
@@ -60,7 +61,7 @@ class CommandHandlers:
         lat, lon = (nan, nan) if msg.x == 0 and msg.y == 0 else (msg.x * 1e-7, msg.y * 1e-7)
         alt = msg.z
         if msg.frame in (M.MAV_FRAME_GLOBAL_RELATIVE_ALT, M.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT):
-            alt = msg.z + self.autopilot.home.alt_m
+            alt = msg.z + self.autopilot.home_global[2]
         elif (
             msg.frame not in (M.MAV_FRAME_GLOBAL, M.MAV_FRAME_GLOBAL_INT)
             and msg.command == M.MAV_CMD_DO_REPOSITION
@@ -157,6 +158,22 @@ class CommandHandlers:
             return CommandResult.ACCEPTED
         return CommandResult.UNSUPPORTED
 
+    def _set_home(self, p: Params) -> CommandResult:
+        use_current = math.isfinite(p[0]) and p[0] > 0.5
+        return self.autopilot.set_home(p[4], p[5], p[6], use_current)
+
+    def _land_start(self, p: Params) -> CommandResult:
+        return self.autopilot.land_start()
+
+    def _pause_continue(self, p: Params) -> CommandResult:
+        if p[0] not in (0.0, 1.0):
+            return CommandResult.DENIED
+        return self.autopilot.pause_continue(resume=p[0] == 1.0)
+
+    def _request_protocol_version(self, p: Params) -> CommandResult:
+        self.send(protocol_version())
+        return CommandResult.ACCEPTED
+
     def _gimbal_pitchyaw(self, p: Params) -> CommandResult:
         flags = int(p[4]) if math.isfinite(p[4]) else 0
         return self._point_gimbal(
@@ -175,7 +192,13 @@ class CommandHandlers:
     def _request_message(self, p: Params) -> CommandResult:
         if not math.isfinite(p[0]):
             return CommandResult.DENIED
-        builder = self._builders.get(int(p[0]))
+        msgid = int(p[0])
+        if msgid == MSG_ID_AVAILABLE_MODES:  # param2: the mode's index, 0 for all of them
+            modes = available_modes(int(p[1]) if math.isfinite(p[1]) else -1)
+            for message in modes:
+                self.send(message)
+            return CommandResult.ACCEPTED if modes else CommandResult.DENIED
+        builder = self._builders.get(msgid)
         if builder is None:
             return CommandResult.UNSUPPORTED
         self.send(builder())
@@ -270,6 +293,10 @@ COMMANDS: dict[int, Callable[[CommandHandlers, Params], CommandResult]] = {
     M.MAV_CMD_DO_CHANGE_SPEED: CommandHandlers._change_speed,
     M.MAV_CMD_DO_FLIGHTTERMINATION: CommandHandlers._flight_termination,
     M.MAV_CMD_INJECT_FAILURE: CommandHandlers._inject_failure,
+    M.MAV_CMD_DO_SET_HOME: CommandHandlers._set_home,
+    M.MAV_CMD_DO_LAND_START: CommandHandlers._land_start,
+    M.MAV_CMD_DO_PAUSE_CONTINUE: CommandHandlers._pause_continue,
+    M.MAV_CMD_REQUEST_PROTOCOL_VERSION: CommandHandlers._request_protocol_version,
     M.MAV_CMD_DO_GIMBAL_MANAGER_PITCHYAW: CommandHandlers._gimbal_pitchyaw,
     M.MAV_CMD_DO_MOUNT_CONTROL: CommandHandlers._mount_control,
     M.MAV_CMD_SET_MESSAGE_INTERVAL: CommandHandlers._set_message_interval,

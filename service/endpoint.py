@@ -25,6 +25,7 @@ from skytrack.service.autopilot import Autopilot, Severity
 from skytrack.service.command_handlers import CommandHandlers
 from skytrack.service.config import MavlinkConfig, TelemetryConfig
 from skytrack.service.links import Peer, TcpServer, UdpLink
+from skytrack.service.log_protocol import LogProtocol
 from skytrack.service.mission_protocol import MissionProtocol
 from skytrack.service.param_protocol import ParamProtocol
 from skytrack.service.signing import SigningGate
@@ -48,10 +49,9 @@ class _Broadcast:
         self.endpoint._send_raw(bytes(buf))
 
 
-class MavlinkEndpoint(TelemetryStreams, CommandHandlers, ParamProtocol, MissionProtocol):
+class MavlinkEndpoint(TelemetryStreams, CommandHandlers, ParamProtocol, MissionProtocol, LogProtocol):
     """All of the autopilot's MAVLink: the links, routing and logging here; the streams, the command
-    handlers and
-    the parameter and mission micro-services from the mixins, one module each."""
+    handlers and the parameter, mission and log micro-services from the mixins, one module each."""
 
     def __init__(
         self,
@@ -93,6 +93,7 @@ class MavlinkEndpoint(TelemetryStreams, CommandHandlers, ParamProtocol, MissionP
         self._init_streams(telemetry, gimbal)
         self._init_params()
         self._init_missions()
+        self._init_logs(tlog_path.parent if tlog_path else None)
         self.stats = {"received": 0, "bad": 0, "refused": 0, "forwarded": 0, "sent": 0}
         self._refused_logged: dict[str, float] = {}
 
@@ -226,6 +227,7 @@ class MavlinkEndpoint(TelemetryStreams, CommandHandlers, ParamProtocol, MissionP
         self._send_due_streams(now_us)
         self._send_param_burst()
         self._retry_upload()
+        self._send_log_chunks()
         if self.tcp:
             for conn in list(self.tcp.peers):
                 self.tcp.flush(conn)

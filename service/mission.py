@@ -46,6 +46,7 @@ class Cmd(IntEnum):
     NAV_LAND = 21
     NAV_TAKEOFF = 22
     DO_CHANGE_SPEED = 178
+    DO_LAND_START = 189  # marks where the planned landing starts (MAV_CMD_DO_LAND_START jumps there)
 
 
 class Frame(IntEnum):

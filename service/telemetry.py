@@ -11,6 +11,14 @@ from pymavlink.dialects.v20 import common as mavlink
 
 from skytrack.service.autopilot import Autopilot, CommandResult
 from skytrack.service.config import TelemetryConfig
+from skytrack.service.identity import (
+    MSG_ID_CURRENT_MODE,
+    MSG_ID_PROTOCOL_VERSION,
+    current_mode,
+    custom_version_bytes,
+    git_hash,
+    protocol_version,
+)
 from skytrack.service.mission import MissionType
 from skytrack.service.modes import FlightMode, MainMode
 from skytrack.sim.camera import Gimbal
@@ -79,6 +87,7 @@ class TelemetryStreams:
             M.MAVLINK_MSG_ID_VFR_HUD: interval_of(telemetry.vfr_hud_hz),
             M.MAVLINK_MSG_ID_ALTITUDE: interval_of(telemetry.altitude_hz),
             M.MAVLINK_MSG_ID_MISSION_CURRENT: interval_of(telemetry.mission_current_hz),
+            MSG_ID_CURRENT_MODE: interval_of(0.5),  # and on every change, as PX4 sends it
         }
         if gimbal is not None:
             self._default_intervals[M.MAVLINK_MSG_ID_GIMBAL_DEVICE_ATTITUDE_STATUS] = interval_of(
@@ -100,13 +109,17 @@ class TelemetryStreams:
             M.MAVLINK_MSG_ID_ALTITUDE: self._altitude,
             M.MAVLINK_MSG_ID_MISSION_CURRENT: self._mission_current,
             M.MAVLINK_MSG_ID_AUTOPILOT_VERSION: self._autopilot_version,
+            MSG_ID_PROTOCOL_VERSION: protocol_version,
+            MSG_ID_CURRENT_MODE: lambda: current_mode(self.autopilot.mode),
         }
         if gimbal is not None:
             self._builders[M.MAVLINK_MSG_ID_GIMBAL_DEVICE_ATTITUDE_STATUS] = self._gimbal_attitude
             self._builders[M.MAVLINK_MSG_ID_GIMBAL_MANAGER_STATUS] = self._gimbal_manager_status
             self._builders[M.MAVLINK_MSG_ID_GIMBAL_MANAGER_INFORMATION] = self._gimbal_manager_information
+            self._builders[M.MAVLINK_MSG_ID_GIMBAL_DEVICE_INFORMATION] = self._gimbal_device_information
         self._next_due: dict[int, int] = {}
         self._last_mission_current: tuple[int, bool] | None = None
+        self._last_mode: FlightMode | None = None
         self._stream_errors: set[int] = set()
 
     def _send_due_streams(self, now_us: int) -> None:
@@ -117,6 +130,9 @@ class TelemetryStreams:
         if mc != self._last_mission_current:
             self._last_mission_current = mc
             self.send(self._mission_current())
+        if ap.mode is not self._last_mode:
+            self._last_mode = ap.mode
+            self.send(current_mode(ap.mode))
         for msgid, default in self._default_intervals.items():
             interval = self._intervals.get(msgid, default)
             if interval <= 0:
@@ -154,10 +170,10 @@ class TelemetryStreams:
         """MAV_CMD_GET_MESSAGE_INTERVAL: answers MESSAGE_INTERVAL."""
         if not math.isfinite(msgid_f) or int(msgid_f) not in self._builders:
             return CommandResult.DENIED
-            msgid = int(msgid_f)
-            interval = self._intervals.get(msgid, self._default_intervals.get(msgid, 0.0))
-            self.send(self.mav.message_interval_encode(msgid, int(interval * 1e6) if interval > 0 else -1))
-            return CommandResult.ACCEPTED
+        msgid = int(msgid_f)
+        interval = self._intervals.get(msgid, self._default_intervals.get(msgid, 0.0))
+        self.send(self.mav.message_interval_encode(msgid, int(interval * 1e6) if interval > 0 else -1))
+        return CommandResult.ACCEPTED
 
     @property
     def _s(self) -> VehicleState:
@@ -265,14 +281,15 @@ class TelemetryStreams:
         )
 
     def _home_position(self) -> mavlink.MAVLink_message:
-        h = self.autopilot.home
+        lat, lon, alt = self.autopilot.home_global
+        n, e, d = self.autopilot.home_ned
         return self.mav.home_position_encode(
-            int(round(h.lat_deg * 1e7)),
-            int(round(h.lon_deg * 1e7)),
-            int(round(h.alt_m * 1000)),
-            0.0,
-            0.0,
-            0.0,
+            int(round(lat * 1e7)),
+            int(round(lon * 1e7)),
+            int(round(alt * 1000)),
+            n,
+            e,
+            d,
             [1.0, 0.0, 0.0, 0.0],
             0.0,
             0.0,
@@ -346,7 +363,7 @@ class TelemetryStreams:
             PX4_VERSION,
             0,
             0,
-            [0] * 8,
+            custom_version_bytes(git_hash()),
             [0] * 8,
             [0] * 8,
             0x26AC,
@@ -382,4 +399,32 @@ class TelemetryStreams:
         )
         return self.mav.gimbal_manager_information_encode(
             self._boot_ms(), caps, 1, 0.0, 0.0, math.radians(-90), math.radians(30), -math.pi, math.pi
+        )
+
+    def _gimbal_device_information(self) -> mavlink.MAVLink_message:
+        """The simulated two-axis gimbal, as the device attached to the autopilot (device id 1)."""
+        caps = (
+            M.GIMBAL_DEVICE_CAP_FLAGS_HAS_PITCH_AXIS
+            | M.GIMBAL_DEVICE_CAP_FLAGS_HAS_YAW_AXIS
+            | M.GIMBAL_DEVICE_CAP_FLAGS_HAS_YAW_FOLLOW
+            | M.GIMBAL_DEVICE_CAP_FLAGS_HAS_YAW_LOCK
+            | M.GIMBAL_DEVICE_CAP_FLAGS_HAS_ROLL_LOCK
+        )
+        return self.mav.gimbal_device_information_encode(
+            self._boot_ms(),
+            b"skytrack",
+            b"sim gimbal 2-axis",
+            b"",
+            PX4_VERSION,
+            0,
+            0x5359_5452_4143_4B00 | self.sysid,
+            caps,
+            0,
+            0.0,
+            0.0,
+            math.radians(-90),
+            math.radians(30),
+            -math.pi,
+            math.pi,
+            1,
         )

@@ -23,6 +23,11 @@ class TlogWriter:
             self._f.flush()
             self._last_flush = now
 
+    def flush(self) -> None:
+        if not self._f.closed:
+            self._f.flush()
+            self._last_flush = time.monotonic()
+
     def close(self) -> None:
         if not self._f.closed:
             self._f.flush()

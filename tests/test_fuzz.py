@@ -181,7 +181,7 @@ def test_commands_with_out_of_range_params_are_acked(rig, command, params, targe
     replies = rig.send(rig.pack(msg), steps=5)
     acks = [m for m in replies if m.get_type() == "COMMAND_ACK" and m.command == command]
     assert acks, f"no COMMAND_ACK for command {command}"
-    assert acks[0].result in (0, 1, 2, 3, 4)
+    assert acks[0].result in (0, 1, 2, 3, 4, 6)  # 6: CANCELLED, PX4's DO_LAND_START without a landing
     assert rig.flying()
 
 

@@ -11,6 +11,9 @@ def test_enums_match_mavlink():
     for e in MissionResult:
         assert getattr(M, "MAV_MISSION_" + e.name) == e.value, e
     for e in CommandResult:
+        if e is CommandResult.CANCELLED:  # PX4 still answers 6 (DO_LAND_START); common.xml dropped it
+            assert e.value == 6 and not hasattr(M, "MAV_RESULT_CANCELLED")
+            continue
         assert getattr(M, "MAV_RESULT_" + e.name) == e.value, e
     for e in Severity:
         assert getattr(M, "MAV_SEVERITY_" + e.name) == e.value, e

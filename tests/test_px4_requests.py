@@ -1,0 +1,193 @@
+"""What ground stations ask an autopilot when they connect, and the commands QGroundControl, MAVProxy and
+MAVSDK's examples send, against a real `skytrack sitl` over loopback with pymavlink.
+
+Identity (AUTOPILOT_VERSION's git hash, PROTOCOL_VERSION, AVAILABLE_MODES, CURRENT_MODE,
+GIMBAL_DEVICE_INFORMATION, MESSAGE_INTERVAL), then one flight: DO_SET_HOME, DO_PAUSE_CONTINUE,
+DO_LAND_START, and Return to the moved home."""
+
+from __future__ import annotations
+
+import math
+import subprocess
+
+import pytest
+from pymavlink import mavutil
+
+from skytrack.service.identity import ProtocolVersionMessage
+from skytrack.service.modes import FlightMode
+from tests.conftest import REPO
+from tests.test_mavlink_pymavlink import _gcs, _item, _param_set, _upload
+
+M = mavutil.mavlink
+ACCEPTED, DENIED, CANCELLED = 0, 2, 6
+AUTO, MISSION, LOITER = 4, 4, 3
+NAN = float("nan")
+
+
+def _payload(gcs, msgid: int, timeout: float = 3.0) -> bytes:
+    """The payload of a message the client's `common` dialect does not know (PROTOCOL_VERSION), seen
+    already or within `timeout` (MAVLink 2 trims its trailing zeros)."""
+    msg = gcs.last.get(f"UNKNOWN_{msgid}") or gcs.recv(f"UNKNOWN_{msgid}", timeout)
+    assert msg is not None, f"no message {msgid}"
+    frame = bytes(msg.data)  # the whole MAVLink 2 frame: a 10-byte header, its length at [1]
+    return frame[10 : 10 + frame[1]]
+
+
+def _head_hash() -> str:
+    out = subprocess.run(["git", "rev-parse", "HEAD"], cwd=REPO, capture_output=True, text=True)
+    return out.stdout.strip() if out.returncode == 0 else ""
+
+
+def test_identity_a_ground_station_asks_for_at_connect(sitl_process, client_for):
+    _, gcs = _gcs(sitl_process, client_for)
+
+    # AUTOPILOT_VERSION: the git hash as MAVSDK's info plugin reads it (the bytes back to front, as hex)
+    head = _head_hash()
+    if not head:
+        pytest.skip("not a git checkout: the SITL reports no hash")
+    assert gcs.command(M.MAV_CMD_REQUEST_MESSAGE, M.MAVLINK_MSG_ID_AUTOPILOT_VERSION) == ACCEPTED
+    version = gcs.last["AUTOPILOT_VERSION"]
+    assert bytes(reversed(version.flight_custom_version)).hex() == head[:16]
+
+    # PROTOCOL_VERSION, by its own command and by REQUEST_MESSAGE (it comes before the ACK)
+    for command, params in ((M.MAV_CMD_REQUEST_PROTOCOL_VERSION, (1,)), (M.MAV_CMD_REQUEST_MESSAGE, (300,))):
+        gcs.last.pop("UNKNOWN_300", None)
+        assert gcs.command(command, *params) == ACCEPTED
+        data = _payload(gcs, 300)
+        size = ProtocolVersionMessage.unpacker.size
+        assert ProtocolVersionMessage.unpacker.unpack(data.ljust(size, b"\0"))[:3] == (200, 100, 200)
+
+    # AVAILABLE_MODES: every mode flown here, named; one by index; an index out of range DENIED
+    gcs.drain()
+    assert gcs.command(M.MAV_CMD_REQUEST_MESSAGE, 435, 0) == ACCEPTED
+    assert gcs.command(M.MAV_CMD_REQUEST_MESSAGE, 435, 99) == DENIED
+
+    # MESSAGE_INTERVAL answers GET_MESSAGE_INTERVAL
+    assert gcs.command(M.MAV_CMD_GET_MESSAGE_INTERVAL, M.MAVLINK_MSG_ID_ATTITUDE) == ACCEPTED
+    interval = gcs.last["MESSAGE_INTERVAL"]  # sent before the ACK, as every reply here
+    assert interval.message_id == M.MAVLINK_MSG_ID_ATTITUDE and interval.interval_us > 0
+
+    # GIMBAL_DEVICE_INFORMATION: the simulated gimbal, with a vendor and a model
+    assert gcs.command(M.MAV_CMD_REQUEST_MESSAGE, M.MAVLINK_MSG_ID_GIMBAL_DEVICE_INFORMATION) == ACCEPTED
+    gimbal = gcs.last["GIMBAL_DEVICE_INFORMATION"]
+    assert gimbal.vendor_name == "skytrack" and gimbal.model_name
+    assert gimbal.pitch_min < 0 < gimbal.pitch_max and gimbal.gimbal_device_id == 1
+
+
+def test_available_and_current_modes(sitl_process, client_for):
+    from pymavlink.dialects.v20 import development
+
+    _, gcs = _gcs(sitl_process, client_for)
+    gcs.conn.mav = development.MAVLink(gcs.conn, srcSystem=255, srcComponent=190)  # decodes them
+    gcs.mav = gcs.conn.mav
+    gcs.mav.command_long_send(1, 1, M.MAV_CMD_REQUEST_MESSAGE, 0, 435, 0, 0, 0, 0, 0, 0)
+    names = {}
+    while len(names) < len(FlightMode):
+        m = gcs.recv("AVAILABLE_MODES", 3)
+        assert m is not None, names
+        assert m.number_modes == len(FlightMode)
+        names[m.mode_index] = (m.mode_name, m.custom_mode)
+    assert {n for n, _ in names.values()} == {mode.label for mode in FlightMode}
+    assert (FlightMode.MISSION.label, FlightMode.MISSION.custom_mode) in names.values()
+    # CURRENT_MODE: streamed, and on a change at once
+    now = gcs.recv("CURRENT_MODE", 5)
+    assert now is not None and now.custom_mode == FlightMode.HOLD.custom_mode
+    gcs.mav.command_long_send(1, 1, M.MAV_CMD_DO_SET_MODE, 0, 1, 3, 0, 0, 0, 0, 0)  # Position
+    changed = gcs.recv("CURRENT_MODE", 3, cond=lambda m: m.custom_mode == FlightMode.POSCTL.custom_mode)
+    assert changed is not None and changed.standard_mode == development.MAV_STANDARD_MODE_POSITION_HOLD
+
+
+def _ned(home, item) -> tuple[float, float]:
+    return ((item[8] - home.latitude) * 1e-7 * 111_200, (item[9] - home.longitude) * 1e-7 * 75_300)
+
+
+def test_set_home_pause_continue_land_start_and_return(sitl_process, client_for):
+    _, gcs = _gcs(sitl_process, client_for)
+    gcs.command(M.MAV_CMD_GET_HOME_POSITION)
+    home = gcs.recv("HOME_POSITION", 5)
+    assert _param_set(gcs, "RTL_RETURN_ALT", 8.0, M.MAV_PARAM_TYPE_REAL32) is not None
+
+    # no mission landing planned yet: DO_LAND_START is CANCELLED, as PX4's navigator answers it
+    assert gcs.command(M.MAV_CMD_DO_LAND_START) == CANCELLED
+
+    # DO_SET_HOME: a non-finite position is DENIED; a given one moves HOME_POSITION
+    assert gcs.command(M.MAV_CMD_DO_SET_HOME, 0, 0, 0, 0, NAN, NAN, NAN) == DENIED
+    new_lat, new_lon = home.latitude * 1e-7, (home.longitude + int(12.0 / 75_300 * 1e7)) * 1e-7
+    assert gcs.command(M.MAV_CMD_DO_SET_HOME, 0, 0, 0, 0, new_lat, new_lon, home.altitude / 1000) == ACCEPTED
+    gcs.command(M.MAV_CMD_GET_HOME_POSITION)
+    moved = gcs.recv("HOME_POSITION", 5)
+    assert abs(moved.y - 12.0) < 0.2 and abs(moved.x) < 0.2, (moved.x, moved.y)
+
+    items = [
+        _item(home, M.MAV_CMD_NAV_TAKEOFF, alt=5.0),
+        _item(home, M.MAV_CMD_NAV_WAYPOINT, dn=10.0, alt=5.0),
+        _item(home, M.MAV_CMD_NAV_LOITER_TIME, dn=20.0, alt=5.0, p1=120.0),
+        (M.MAV_FRAME_MISSION, M.MAV_CMD_DO_LAND_START, 0, 1, 0, 0, 0, 0, 0, 0, 0.0),
+        _item(home, M.MAV_CMD_NAV_WAYPOINT, dn=-8.0, alt=5.0),
+        _item(home, M.MAV_CMD_NAV_LAND, dn=-8.0, alt=0.0),
+    ]
+    assert _upload(gcs, items) == M.MAV_MISSION_ACCEPTED
+    assert gcs.command(M.MAV_CMD_COMPONENT_ARM_DISARM, 1) == ACCEPTED
+    assert gcs.command(M.MAV_CMD_MISSION_START, 0, 0) == ACCEPTED
+    gcs.wait_for(lambda m: m.seq == 2, 60, "the loiter item", "MISSION_CURRENT")
+
+    # DO_PAUSE_CONTINUE: pause holds, continue resumes the same item
+    assert gcs.command(M.MAV_CMD_DO_PAUSE_CONTINUE, 0) == ACCEPTED
+    gcs.wait_for(lambda m: m.get_srcComponent() == 1 and (m.custom_mode >> 24) & 0xFF == LOITER, 5, "Hold",
+                 "HEARTBEAT")  # fmt: skip
+    assert gcs.command(M.MAV_CMD_DO_PAUSE_CONTINUE, 1) == ACCEPTED
+    resumed = gcs.wait_for(lambda m: m.mission_mode == 1, 5, "the mission again", "MISSION_CURRENT")
+    assert resumed.seq == 2
+
+    # DO_LAND_START: the mission jumps to its landing marker, flies the approach and lands there
+    assert gcs.command(M.MAV_CMD_DO_LAND_START) == ACCEPTED
+    gcs.wait_for(lambda m: m.seq >= 3, 5, "the landing sequence", "MISSION_CURRENT")
+    gcs.wait_for(lambda m: m.seq == 5, 60, "the land item", "MISSION_ITEM_REACHED")
+    landed = gcs.wait_for(
+        lambda m: m.get_srcComponent() == 1 and not m.base_mode & M.MAV_MODE_FLAG_SAFETY_ARMED,
+        60,
+        "disarm after the landing",
+        "HEARTBEAT",
+    )
+    assert landed is not None
+    pos = gcs.recv("LOCAL_POSITION_NED", 3)
+    assert math.hypot(pos.x - _ned(home, items[5])[0], pos.y) < 1.5, (pos.x, pos.y)
+
+    # Return flies to the moved home, not to where the vehicle booted
+    assert gcs.command(M.MAV_CMD_COMPONENT_ARM_DISARM, 1) == ACCEPTED
+    assert gcs.command(M.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, NAN, NAN, NAN, NAN) == ACCEPTED
+    gcs.wait_for(lambda m: m.z < -2.0, 30, "takeoff")
+    assert gcs.command(M.MAV_CMD_NAV_RETURN_TO_LAUNCH) == ACCEPTED
+    gcs.wait_for(
+        lambda m: m.get_srcComponent() == 1 and not m.base_mode & M.MAV_MODE_FLAG_SAFETY_ARMED,
+        90,
+        "disarm after Return",
+        "HEARTBEAT",
+    )
+    pos = gcs.recv("LOCAL_POSITION_NED", 3)
+    assert math.hypot(pos.x - moved.x, pos.y - moved.y) < 1.5, (pos.x, pos.y)
+
+
+def test_log_protocol_lists_and_serves_the_flight_log(sitl_process, client_for):
+    sitl, gcs = _gcs(sitl_process, client_for)
+    gcs.mav.log_request_list_send(1, 1, 0, 0xFFFF)
+    entry = gcs.recv("LOG_ENTRY", 5)
+    assert entry is not None and entry.num_logs == len(sitl.tlogs()) >= 1
+    newest = sitl.tlogs()[-1] if len(sitl.tlogs()) == 1 else None
+    assert entry.id == 0 and entry.size > 0
+
+    # the log as it was listed, in 90-byte LOG_DATA chunks, equals the file's start (it goes on growing)
+    n = min(entry.size, 4000)
+    gcs.mav.log_request_data_send(1, 1, 0, 0, n)
+    got = bytearray()
+    while len(got) < n:
+        chunk = gcs.recv("LOG_DATA", 5, cond=lambda m, at=len(got): m.id == 0 and m.ofs == at)
+        assert chunk is not None, f"LOG_DATA stopped at {len(got)}"
+        got += bytes(chunk.data[: chunk.count])
+    assert newest is not None and bytes(got) == newest.read_bytes()[:n]
+    gcs.mav.log_request_end_send(1, 1)
+
+    # a log that does not exist: one empty LOG_DATA, not silence
+    gcs.mav.log_request_data_send(1, 1, 7, 0, 1000)
+    empty = gcs.recv("LOG_DATA", 5, cond=lambda m: m.id == 7)
+    assert empty is not None and empty.count == 0
