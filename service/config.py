@@ -18,6 +18,19 @@ from pydantic_settings import (
 
 from skytrack.ground.zenoh_io import DEFAULT_ENDPOINT, ZenohConfig
 from skytrack.sim.config import VehicleConfig
+from skytrack.sim.geometry import LocalFrame
+
+# PX4 SITL instance N's ports are these plus N (PX4's rcS and px4-rc.mavlink; the ground station's remote
+# port, 14550, stays: one QGroundControl hears every vehicle). TCP is this project's own.
+INSTANCE_PORTS = {
+    "gcs_local_port": 18570,
+    "api_port": 14540,
+    "api_local_port": 14580,
+    "onboard_port": 14030,
+    "onboard_local_port": 14280,
+    "tcp_port": 5760,
+}
+INSTANCE_SPACING_M = 5.0  # instances spawn this far apart (east)
 
 
 class _Model(BaseModel):
@@ -27,7 +40,13 @@ class _Model(BaseModel):
 class MavlinkConfig(_Model):
     """Links laid out as PX4 SITL lays them out (see service/links.py)."""
 
-    system_id: int = Field(1, ge=1, le=250, description="MAVLink system id of the vehicle.")
+    system_id: int | None = Field(
+        None,
+        ge=1,
+        le=250,
+        description="MAVLink system id of the vehicle (unset: the MAV_SYS_ID parameter's; given, it is "
+        "saved as MAV_SYS_ID).",
+    )
     target_host: str = Field(
         "127.0.0.1", description="Host the UDP links send to (ground station, offboard API)."
     )
@@ -108,6 +127,14 @@ class SitlConfig(BaseSettings):
     world_rate_hz: float = Field(
         50.0, gt=0, description="Rate the targets and the gimbal move at; must divide the physics rate."
     )
+    instance: int = Field(
+        0,
+        ge=0,
+        le=249,
+        description="PX4 SITL's instance number (-i N): system id N+1, every port moved by N as PX4 moves "
+        "them, Zenoh on 7447+N with vehicle name vehicle<N+1>, home 5 m east per instance, logs and "
+        "parameters in <run-dir>/<N>; settings given explicitly win.",
+    )
     vehicle_name: str = Field(
         "vehicle1", pattern=r"^[A-Za-z0-9_-]+$", description="<vehicle> in the Zenoh keys."
     )
@@ -115,6 +142,45 @@ class SitlConfig(BaseSettings):
     zenoh: ZenohConfig = Field(default_factory=lambda: ZenohConfig(listen=[DEFAULT_ENDPOINT]))
     mavlink: MavlinkConfig = Field(default_factory=MavlinkConfig)
     telemetry: TelemetryConfig = Field(default_factory=TelemetryConfig)
+
+    @model_validator(mode="before")
+    @classmethod
+    def _instance_layout(cls, data: Any) -> Any:
+        """Instance N's defaults, for whatever the file, the environment and the flags left unset."""
+        if not isinstance(data, dict):
+            return data
+        try:
+            n = int(data.get("instance", 0) or 0)
+        except (TypeError, ValueError):
+            return data  # the field's own validation says what is wrong
+        if n <= 0:
+            return data
+        data = dict(data)
+        mav = dict(data.get("mavlink") or {})
+        for key, value in INSTANCE_PORTS.items():
+            mav.setdefault(key, value + n)
+        mav.setdefault("system_id", n + 1)
+        data["mavlink"] = mav
+        zenoh = data.get("zenoh")
+        if zenoh is None:
+            data["zenoh"] = {"listen": [f"tcp/127.0.0.1:{7447 + n}"]}
+        data.setdefault("vehicle_name", f"vehicle{n + 1}")
+        # spawned apart on the map as PX4's multi-vehicle SITL spawns them: each its own home and local
+        # origin (every instance simulates its own world, laid out around that origin)
+        vehicle = dict(data.get("vehicle") or {})
+        if "home_lon_deg" not in vehicle:
+            fields = VehicleConfig.model_fields
+            lat = float(vehicle.get("home_lat_deg", fields["home_lat_deg"].default))
+            lon = float(fields["home_lon_deg"].default)
+            vehicle["home_lon_deg"] = LocalFrame(lat, lon, 0.0).to_global(0.0, INSTANCE_SPACING_M * n, 0.0)[1]
+        data["vehicle"] = vehicle
+        data.setdefault("params_file", Path(data.get("run_dir", "runs")) / str(n) / "params.json")
+        return data
+
+    @property
+    def log_dir(self) -> Path:
+        """Where the flight logs go: the run directory, or its <N> folder for instance N > 0."""
+        return self.run_dir / str(self.instance) if self.instance else self.run_dir
 
     @model_validator(mode="after")
     def _rates_divide(self) -> SitlConfig:

@@ -68,7 +68,7 @@ class MavlinkEndpoint(TelemetryStreams, CommandHandlers, ParamProtocol, MissionP
         self.faults = faults  # the simulator's injected failures (MAV_CMD_INJECT_FAILURE sets them)
         self.battery_cells = battery_cells
         self.config = config
-        self.sysid = config.system_id
+        self.sysid = config.system_id or 1  # the SITL resolves it (flag, else MAV_SYS_ID)
         self.compid = 1
         self.mav = M.MAVLink(_Broadcast(self), srcSystem=self.sysid, srcComponent=self.compid)
         self.signing = SigningGate(config.signing_key, self.mav)  # a bad key file stops the start here

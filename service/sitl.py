@@ -92,18 +92,23 @@ class Sitl:
                 config.params_file,
                 "its backup" if self.params.recovered == "backup" else "the defaults",
             )
+        if config.mavlink.system_id is not None:  # given (a flag, -i N): saved, as PX4's rcS sets it
+            self.params.set("MAV_SYS_ID", config.mavlink.system_id)
+        self.system_id = self.params.get_int("MAV_SYS_ID")
         self.autopilot = Autopilot(self.params, config.autopilot_rate_hz, self.vehicle.frame)
+        if vehicle_cfg.start_altitude_m == 0.0:  # home is where it stands at boot (an instance's spawn point)
+            self.autopilot.home_ned = (vehicle_cfg.start_north_m, vehicle_cfg.start_east_m, 0.0)
         self._ap_every = int(round(config.vehicle.physics_rate_hz / config.autopilot_rate_hz))
         self.endpoint: MavlinkEndpoint | None = None
         self.tlog_path: Path | None = None
         if with_mavlink:
             if tlog_path is None:
                 stamp = datetime.now().strftime("%Y%m%d-%H%M%S")
-                tlog_path = config.run_dir / f"flight-{stamp}.tlog"
+                tlog_path = config.log_dir / f"flight-{stamp}.tlog"
             self.tlog_path = tlog_path
             self.endpoint = MavlinkEndpoint(
                 self.autopilot,
-                config.mavlink,
+                config.mavlink.model_copy(update={"system_id": self.system_id}),
                 config.telemetry,
                 tlog_path,
                 config.vehicle.battery.cells,

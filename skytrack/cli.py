@@ -80,6 +80,7 @@ SITL_FLAGS = {  # flag -> SitlConfig field; type, default, help and validation a
     "run-dir": "run_dir",
     "params-file": "params_file",
     "reset-params": "reset_params",
+    "instance/i": "instance",
     "system-id": "mavlink.system_id",
     "bind-host": "mavlink.bind_host",
     "target-host": "mavlink.target_host",

@@ -49,7 +49,13 @@ def _cli_type(annotation: Any) -> tuple[Any, bool]:
 
 
 def _option(
-    flag: str, annotation: Any, default: Any, help_text: str, required_default: Any, envvar: str | None = None
+    flag: str,
+    annotation: Any,
+    default: Any,
+    help_text: str,
+    required_default: Any,
+    envvar: str | None = None,
+    short: str = "",
 ) -> inspect.Parameter:
     kind, repeats = _cli_type(annotation)
     shown = ", ".join(map(str, default)) if repeats and default else default
@@ -58,7 +64,8 @@ def _option(
     if kind is bool:
         option = typer.Option(required_default, f"--{flag}/--no-{flag}", help=text, envvar=envvar)
     else:
-        option = typer.Option(required_default, f"--{flag}", help=text, envvar=envvar)
+        names = (f"--{flag}", f"-{short}") if short else (f"--{flag}",)
+        option = typer.Option(required_default, *names, help=text, envvar=envvar)
     return inspect.Parameter(flag.replace("-", "_"), KW, default=option, annotation=kind | None)
 
 
@@ -90,13 +97,16 @@ def _attach(func: Callable, options: list[inspect.Parameter], call: Callable) ->
 
 
 def from_model(model: type[BaseModel], flags: dict[str, str]) -> Callable[[Callable], Callable]:
-    """Flags (name -> dotted field path) from a pydantic model; the command gets `overrides`."""
+    """Flags (name -> dotted field path) from a pydantic model; the command gets `overrides`. A name
+    "instance/i" also gives the flag a short form (-i)."""
 
     def decorate(func: Callable) -> Callable:
         options, path_of = [], {}
-        for flag, path in flags.items():
+        for named, path in flags.items():
+            flag, _, short = named.partition("/")
             field, default = _model_field(model, path)
-            options.append(_option(flag, field.annotation, default, field.description or path, None))
+            text = field.description or path
+            options.append(_option(flag, field.annotation, default, text, None, short=short))
             path_of[flag.replace("-", "_")] = path.replace(".", "__")
 
         def call(kwargs, given):
