@@ -26,7 +26,7 @@ from skytrack.service.control import (
 from skytrack.service.mission import POSITION_COMMANDS, Cmd, Frame, MissionItem, MissionType
 from skytrack.service.modes import FlightMode
 from skytrack.service.params import ParamStore
-from skytrack.sim.geometry import LocalFrame, Vec3, wrap_pi
+from skytrack.sim.geometry import LocalFrame, Quat, Vec3, quat_normalized, wrap_pi
 from skytrack.sim.vehicle import VehicleState
 
 FORCE_MAGIC = 21196  # MAV_CMD_COMPONENT_ARM_DISARM param2 that forces (dis)arming
@@ -85,6 +85,35 @@ class OffboardSetpoint:
     velocity: Vec3 | None = None
     yaw: float | None = None
     yaw_rate: float | None = None
+
+
+@dataclass(frozen=True, slots=True)
+class AttitudeSetpoint:
+    """A decoded SET_ATTITUDE_TARGET: an attitude (with an optional yaw-rate feed-forward), or body rates
+    alone, and the collective thrust, normalised 0..1 as the mixer takes it (hover is MPC_THR_HOVER)."""
+
+    attitude: Quat | None
+    rates: Vec3 | None
+    thrust: float
+
+
+MAX_BODY_RATE_RPS = 20.0  # a body-rate setpoint beyond this is nonsense, refused
+
+
+def validate_attitude(sp: AttitudeSetpoint) -> None:
+    if sp.attitude is None and sp.rates is None:
+        raise OffboardSetpointError("neither attitude nor body rates are set")
+    if not (math.isfinite(sp.thrust) and 0.0 <= sp.thrust <= 1.0):
+        raise OffboardSetpointError(f"thrust {sp.thrust} is not within 0..1")
+    if sp.attitude is not None:
+        if not all(math.isfinite(v) for v in sp.attitude):
+            raise OffboardSetpointError(f"attitude {sp.attitude} is not finite")
+        if abs(math.sqrt(sum(v * v for v in sp.attitude)) - 1.0) > 0.1:
+            raise OffboardSetpointError(f"attitude {sp.attitude} is not a unit quaternion")
+    if sp.rates is not None and not all(math.isfinite(v) and abs(v) <= MAX_BODY_RATE_RPS for v in sp.rates):
+        raise OffboardSetpointError(
+            f"body rates {sp.rates} are not finite or beyond {MAX_BODY_RATE_RPS} rad/s"
+        )
 
 
 class OffboardSetpointError(ValueError):
@@ -159,6 +188,7 @@ class Autopilot:
         self._rtl_alt = 0.0
         self._phase_since_us = 0
         self.offboard: OffboardSetpoint | None = None
+        self.offboard_attitude: AttitudeSetpoint | None = None  # the latest kind of setpoint wins
         self._offboard_rx_us: int | None = None
         self._manual: tuple[float, float, float, float] | None = None
         self._manual_rx_us = 0
@@ -452,6 +482,17 @@ class Autopilot:
                     sp, frame=OffboardFrame.LOCAL_NED, velocity=self._body_to_ned(sp.velocity), yaw=yaw
                 )
         self.offboard = sp
+        self.offboard_attitude = None
+        self._offboard_rx_us = self.time_us
+
+    def set_attitude_setpoint(self, sp: AttitudeSetpoint) -> None:
+        """Accept an attitude or body-rate setpoint (raises OffboardSetpointError for one PX4 would drop);
+        in Offboard it replaces the position and velocity setpoints until one of those comes again."""
+        validate_attitude(sp)
+        if sp.attitude is not None:
+            sp = replace(sp, attitude=quat_normalized(sp.attitude))
+        self.offboard_attitude = sp
+        self.offboard = None
         self._offboard_rx_us = self.time_us
 
     def _body_to_ned(self, v: Vec3 | None) -> Vec3 | None:
@@ -544,6 +585,8 @@ class Autopilot:
             self.esc = [0.0, 0.0, 0.0, 0.0]
             return self.esc
 
+        if self.mode is FlightMode.OFFBOARD and self.offboard_attitude is not None:
+            return self._attitude_offboard_step(state, self.offboard_attitude)
         sp, xy_limit = self._setpoint(state)
         wants_to_climb = (math.isfinite(sp.velocity[2]) and sp.velocity[2] < -0.2) or (
             math.isfinite(sp.position[2]) and sp.position[2] < state.position[2] - 0.3
@@ -561,7 +604,31 @@ class Autopilot:
         self.esc = esc_from_thrust(thrusts) if self.armed else [0.0] * 4
         return self.esc
 
-    def _update_landed(self, s: VehicleState, wants_to_climb: bool) -> None:
+    def _attitude_offboard_step(self, state: VehicleState, sp: AttitudeSetpoint) -> list[float]:
+        """Offboard attitude or body rates (PX4's offboard attitude and rate control): the position and
+        velocity controllers stand aside; thrust above hover lifts off, below it the land detector lands."""
+        hover = self.params["MPC_THR_HOVER"]
+        thrust = min(sp.thrust, self.params["MPC_THR_MAX"])
+        wants_to_climb = thrust > hover
+        if self.landed and not wants_to_climb:
+            self.controller.reset()
+            self._yaw_sp = state.euler[2]
+            thrusts = [0.0, 0.0, 0.0, 0.0]
+            self.controller.collective = 0.0
+        elif sp.attitude is not None:
+            yaw_ff = sp.rates[2] if sp.rates is not None else 0.0
+            thrusts = self.controller.attitude_step(state, sp.attitude, thrust, yaw_ff)
+            self.controller.collective = thrust
+        else:
+            assert sp.rates is not None
+            thrusts = self.controller.rates_step(state, sp.rates, thrust)
+            self.controller.collective = thrust
+        self._thrusts = thrusts
+        self._update_landed(state, wants_to_climb, descending=thrust < hover)
+        self.esc = esc_from_thrust(thrusts) if self.armed else [0.0] * 4
+        return self.esc
+
+    def _update_landed(self, s: VehicleState, wants_to_climb: bool, descending: bool | None = None) -> None:
         p = self.params
         if self.landed:
             if wants_to_climb and (s.position[2] < -0.3 or s.velocity[2] < -0.3):
@@ -583,7 +650,9 @@ class Autopilot:
             return
         low_thrust = self.controller.collective < 0.6 * p["MPC_THR_HOVER"] or self.mode is FlightMode.LAND
         still = abs(s.velocity[2]) < 0.15 and math.hypot(s.velocity[0], s.velocity[1]) < 0.5
-        descending_wanted = not wants_to_climb and self.controller.velocity_sp[2] > 0.1
+        descending_wanted = not wants_to_climb and (
+            self.controller.velocity_sp[2] > 0.1 if descending is None else descending
+        )
         if still and low_thrust and descending_wanted:
             if self._land_candidate_us is None:
                 self._land_candidate_us = self.time_us

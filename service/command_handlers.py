@@ -13,6 +13,7 @@ from pymavlink.dialects.v20 import common as mavlink
 
 from skytrack.service.autopilot import (
     FORCE_MAGIC,
+    AttitudeSetpoint,
     Autopilot,
     CommandResult,
     OffboardFrame,
@@ -33,6 +34,10 @@ IGNORE_VEL = 0b111 << 3
 IGNORE_ACC = 0b111 << 6
 IGNORE_YAW = 1 << 10
 IGNORE_YAW_RATE = 1 << 11
+# type_mask bits of SET_ATTITUDE_TARGET (ATTITUDE_TARGET_TYPEMASK)
+IGNORE_ROLL_RATE, IGNORE_PITCH_RATE, IGNORE_BODY_YAW_RATE = 1, 2, 4
+IGNORE_THROTTLE = 64
+IGNORE_ATTITUDE = 128
 
 Params = tuple[float, ...]  # param1 .. param7; COMMAND_INT's x, y as degrees (NaN when both are 0), z as AMSL
 
@@ -258,6 +263,35 @@ class CommandHandlers:
         )
         try:
             self.autopilot.set_offboard_setpoint(sp)
+        except OffboardSetpointError as exc:
+            self._reject_setpoint(str(exc))
+
+    def _on_set_attitude_target(self, msg: mavlink.MAVLink_message) -> None:
+        """PX4's offboard attitude and body-rate control: an attitude quaternion (with the body yaw rate as
+        feed-forward unless ignored), or body rates alone when the attitude is ignored (ignored axes 0)."""
+        mask = msg.type_mask
+        ap = self.autopilot
+        rate_bits = (IGNORE_ROLL_RATE, IGNORE_PITCH_RATE, IGNORE_BODY_YAW_RATE)
+        rates_given = [not mask & bit for bit in rate_bits]
+        rates = (msg.body_roll_rate, msg.body_pitch_rate, msg.body_yaw_rate)
+        if mask & IGNORE_THROTTLE:
+            last = ap.offboard_attitude
+            thrust = last.thrust if last is not None else ap.params["MPC_THR_HOVER"]
+        else:
+            thrust = msg.thrust
+        if not mask & IGNORE_ATTITUDE:
+            ff = (0.0, 0.0, rates[2]) if rates_given[2] else None
+            sp = AttitudeSetpoint(attitude=tuple(msg.q), rates=ff, thrust=thrust)
+        elif any(rates_given):
+            sp = AttitudeSetpoint(
+                attitude=None, rates=tuple(r if given else 0.0 for r, given in zip(rates, rates_given)),
+                thrust=thrust,
+            )  # fmt: skip
+        else:
+            self._reject_setpoint("attitude and body rates both ignored")
+            return
+        try:
+            ap.set_attitude_setpoint(sp)
         except OffboardSetpointError as exc:
             self._reject_setpoint(str(exc))
 

@@ -270,7 +270,7 @@ class MulticopterController:
         self, state: VehicleState, q_sp: Quat, collective: float, yawspeed_ff: float = 0.0
     ) -> list[float]:
         """Attitude -> rates -> torques -> mixer (PX4 AttitudeControl + RateControl)."""
-        g, dt = self.gains, self.dt
+        g = self.gains
         q = state.attitude
         e_z = quat_dcm_z(q)
         e_z_d = quat_dcm_z(q_sp)
@@ -290,9 +290,12 @@ class MulticopterController:
             ff = quat_rotate(quat_conj(q), (0.0, 0.0, yawspeed_ff))
             for i in range(3):
                 rate_sp[i] += ff[i]
-        for i in range(3):
-            rate_sp[i] = _clip(rate_sp[i], -g.rate_max[i], g.rate_max[i])
+        return self.rates_step(state, (rate_sp[0], rate_sp[1], rate_sp[2]), collective)
 
+    def rates_step(self, state: VehicleState, rate_sp: Vec3, collective: float) -> list[float]:
+        """Body rates (rad/s, clipped to the rate limits) -> torques -> mixer (PX4 RateControl)."""
+        g, dt = self.gains, self.dt
+        rate_sp = [_clip(rate_sp[i], -g.rate_max[i], g.rate_max[i]) for i in range(3)]
         rates = state.rates
         if self._prev_rates is not None:
             a = dt / (dt + 0.005)  # 30 Hz low-pass on angular acceleration (PX4 MC_DTERM_CUTOFF)

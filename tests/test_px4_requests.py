@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import math
 import subprocess
+import time
 
 import pytest
 from pymavlink import mavutil
@@ -191,3 +192,63 @@ def test_log_protocol_lists_and_serves_the_flight_log(sitl_process, client_for):
     gcs.mav.log_request_data_send(1, 1, 7, 0, 1000)
     empty = gcs.recv("LOG_DATA", 5, cond=lambda m: m.id == 7)
     assert empty is not None and empty.count == 0
+
+
+def _fly_attitude(gcs, seconds, q=(1.0, 0, 0, 0), thrust=0.2, mask=0b0000_0111, rates=(0, 0, 0), until=None):
+    """Stream SET_ATTITUDE_TARGET at 20 Hz for up to `seconds` (wall), or until `until(msg)` holds for a
+    LOCAL_POSITION_NED or ATTITUDE; returns the last of each seen."""
+    end = time.monotonic() + seconds
+    seen = {}
+    while time.monotonic() < end:
+        gcs.mav.set_attitude_target_send(0, 1, 1, mask, list(q), *rates, thrust)
+        deadline = time.monotonic() + 0.05
+        while (left := deadline - time.monotonic()) > 0:
+            m = gcs.recv(["LOCAL_POSITION_NED", "ATTITUDE"], left)
+            if m is not None:
+                seen[m.get_type()] = m
+                if until is not None and until(m):
+                    return seen
+    assert until is None, f"timed out; last seen {seen}"
+    return seen
+
+
+def test_offboard_attitude_and_body_rates(sitl_process, client_for):
+    _, gcs = _gcs(sitl_process, client_for, speed=2.0)
+    hover = 0.172  # MPC_THR_HOVER of the F450
+    assert gcs.command(M.MAV_CMD_COMPONENT_ARM_DISARM, 1) == ACCEPTED
+    _fly_attitude(gcs, 0.3, thrust=0.0)  # setpoints stream before Offboard may start, as PX4 requires
+    assert gcs.set_mode(6) == ACCEPTED
+
+    # level, thrust above hover: it lifts off and climbs
+    def position(test):
+        return lambda m: m.get_type() == "LOCAL_POSITION_NED" and test(m)
+
+    _fly_attitude(gcs, 20, thrust=hover * 1.3, until=position(lambda m: m.z < -6))
+    # rolled 15 degrees right, thrust to hold height: it accelerates east
+    roll = math.radians(15)
+    q = (math.cos(roll / 2), math.sin(roll / 2), 0.0, 0.0)
+    seen = _fly_attitude(gcs, 15, q=q, thrust=hover / math.cos(roll), until=position(lambda m: m.vy > 2.0))
+    assert abs(seen["ATTITUDE"].roll - roll) < math.radians(4), seen["ATTITUDE"].roll
+    # body rates alone (attitude ignored): a yaw rate turns it
+    start_yaw = _fly_attitude(gcs, 1.0, thrust=hover)["ATTITUDE"].yaw
+
+    def turned(m):
+        return m.get_type() == "ATTITUDE" and abs(wrap(m.yaw - start_yaw)) > 1.0
+
+    _fly_attitude(gcs, 15, thrust=hover, mask=0b1000_0011, rates=(0, 0, 0.6), until=turned)
+    # a setpoint PX4 would drop (NaN attitude) is dropped with a warning; the vehicle flies on
+    gcs.mav.set_attitude_target_send(0, 1, 1, 0b111, [NAN, 0, 0, 0], 0, 0, 0, hover)
+    _fly_attitude(gcs, 1.0, thrust=hover)
+    assert any("Offboard setpoint dropped" in t for t in gcs.statustexts), gcs.statustexts[-5:]
+    # thrust below hover: it descends, the land detector lands it and it disarms
+    _fly_attitude(gcs, 60, thrust=hover * 0.8, until=position(lambda m: m.z > -0.3 and abs(m.vz) < 0.2))
+    gcs.wait_for(
+        lambda m: m.get_srcComponent() == 1 and not m.base_mode & M.MAV_MODE_FLAG_SAFETY_ARMED,
+        30,
+        "disarm after landing on attitude setpoints",
+        "HEARTBEAT",
+    )
+
+
+def wrap(a: float) -> float:
+    return (a + math.pi) % (2 * math.pi) - math.pi
