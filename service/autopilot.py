@@ -146,6 +146,26 @@ def validate_offboard(sp: OffboardSetpoint) -> None:
             raise OffboardSetpointError(f"{name} {val} is not finite")
 
 
+ORBIT_DEFAULT_RADIUS_M = 10.0
+ORBIT_MAX_RADIUS_M = 1000.0  # PX4's MC_ORBIT_RAD_MAX
+ORBIT_DEFAULT_SPEED_MPS = 1.0  # PX4's FlightTaskOrbit default
+
+
+@dataclass(frozen=True, slots=True)
+class Orbit:
+    """A circle to fly (MAV_CMD_DO_ORBIT): centre in the local frame, radius, direction, tangential speed,
+    ORBIT_YAW_BEHAVIOUR, height (down) and the heading it started with."""
+
+    north: float
+    east: float
+    radius: float
+    clockwise: bool
+    speed: float
+    yaw_behaviour: int
+    down: float
+    heading: float
+
+
 class RtlPhase(IntEnum):
     CLIMB = 0
     RETURN = 1
@@ -189,6 +209,7 @@ class Autopilot:
         self._phase_since_us = 0
         self.offboard: OffboardSetpoint | None = None
         self.offboard_attitude: AttitudeSetpoint | None = None  # the latest kind of setpoint wins
+        self.orbit_sp: Orbit | None = None
         self._offboard_rx_us: int | None = None
         self._manual: tuple[float, float, float, float] | None = None
         self._manual_rx_us = 0
@@ -342,6 +363,9 @@ class Autopilot:
         """Switch mode as PX4's commander does; refuse modes that cannot run now."""
         if mode is FlightMode.OFFBOARD and not self._offboard_fresh():
             self.say(Severity.CRITICAL, "Switching to Offboard is currently not available")
+            return CommandResult.TEMPORARILY_REJECTED
+        if mode is FlightMode.ORBIT and (self.orbit_sp is None or self.landed):
+            self.say(Severity.CRITICAL, "Orbit: start it with MAV_CMD_DO_ORBIT while flying")
             return CommandResult.TEMPORARILY_REJECTED
         if mode is FlightMode.MISSION and not self.missions[MissionType.MISSION]:
             self.say(Severity.CRITICAL, "Mode switch rejected: no valid mission")
@@ -530,6 +554,45 @@ class Autopilot:
         self.mission_finished = False
         if self.mode is FlightMode.MISSION:
             self._start_item()
+        return CommandResult.ACCEPTED
+
+    def orbit(
+        self, radius: float, speed: float, yaw_behaviour: float, lat: float, lon: float, alt_amsl: float
+    ) -> CommandResult:
+        """MAV_CMD_DO_ORBIT as PX4 flies it: a circle of |radius| (positive clockwise) at `speed` around
+        lat/lon (NaN: here, or the current orbit's centre) at alt (NaN: the current height); NaN radius
+        or speed keep the current orbit's or the defaults. Only in the air; bad values DENIED."""
+        if not self.armed or self.landed:
+            self.say(Severity.CRITICAL, "Orbit denied: not flying")
+            return CommandResult.TEMPORARILY_REJECTED
+        here, now = self._here(), self.orbit_sp
+        if not math.isfinite(radius):
+            radius = now.radius * (1 if now.clockwise else -1) if now else ORBIT_DEFAULT_RADIUS_M
+        if not 1.0 <= abs(radius) <= ORBIT_MAX_RADIUS_M:
+            self.say(Severity.CRITICAL, f"Orbit denied: radius {radius:g} m out of 1..{ORBIT_MAX_RADIUS_M:g}")
+            return CommandResult.DENIED
+        if not math.isfinite(speed):
+            speed = now.speed if now else ORBIT_DEFAULT_SPEED_MPS
+        if not 0.0 < abs(speed) <= self.params["MPC_XY_VEL_MAX"]:
+            return CommandResult.DENIED
+        if math.isfinite(lat) and math.isfinite(lon):
+            if not (-90.0 <= lat <= 90.0 and -180.0 <= lon <= 180.0):
+                return CommandResult.DENIED
+            n, e, _ = self.home.to_ned(lat, lon, self.home.alt_m)
+        elif now is not None:
+            n, e = now.north, now.east
+        else:
+            n, e = here[0], here[1]
+        if math.hypot(n, e) > MAX_SETPOINT_DISTANCE_M:
+            return CommandResult.DENIED
+        down = self.home.alt_m - alt_amsl if math.isfinite(alt_amsl) else here[2]
+        if not MIN_HEIGHT_M <= -down <= MAX_HEIGHT_M:
+            return CommandResult.DENIED
+        behaviour = int(yaw_behaviour) if math.isfinite(yaw_behaviour) and 0 <= yaw_behaviour <= 4 else 0
+        clockwise = (radius > 0) == (speed > 0)
+        self.orbit_sp = Orbit(n, e, abs(radius), clockwise, abs(speed), behaviour, down, self._yaw())
+        if self.mode is not FlightMode.ORBIT:
+            self._enter(FlightMode.ORBIT)
         return CommandResult.ACCEPTED
 
     def land_start(self) -> CommandResult:
@@ -766,6 +829,8 @@ class Autopilot:
             return self._posctl_setpoint(s), None
         if mode is FlightMode.HOLD:
             return TrajectorySetpoint(position=self._hold), None
+        if mode is FlightMode.ORBIT:
+            return self._orbit_setpoint(s), None
         if mode is FlightMode.TAKEOFF:
             return self._takeoff_setpoint(s), None
         if mode is FlightMode.LAND:
@@ -844,6 +909,26 @@ class Autopilot:
             if abs(err) > 0.5:
                 self._yaw_sp = wrap_pi(yaw + math.copysign(0.5, err))
         return TrajectorySetpoint(position=pos, velocity=vel, yawspeed=yawspeed)
+
+    def _orbit_setpoint(self, s: VehicleState) -> TrajectorySetpoint:
+        """Tangential speed along the circle, a radial correction onto it, the orbit's height; the nose as
+        ORBIT_YAW_BEHAVIOUR asks (0 at the centre, 1 the first heading, 3 along the circle)."""
+        o = self.orbit_sp
+        assert o is not None  # ORBIT is only entered with an orbit
+        dn, de = s.position[0] - o.north, s.position[1] - o.east
+        dist = math.hypot(dn, de)
+        un, ue = (dn / dist, de / dist) if dist > 0.1 else (1.0, 0.0)
+        sign = 1.0 if o.clockwise else -1.0  # clockwise seen from above: north towards east
+        tn, te = -ue * sign, un * sign
+        radial = max(-self.params["MPC_XY_CRUISE"], min(self.params["MPC_XY_CRUISE"], o.radius - dist))
+        vn, ve = tn * o.speed + un * radial, te * o.speed + ue * radial
+        if o.yaw_behaviour == 0:
+            self._yaw_towards(s, (o.north, o.east))
+        elif o.yaw_behaviour == 1:
+            self._yaw_sp = o.heading
+        elif o.yaw_behaviour == 3:
+            self._yaw_towards(s, (s.position[0] + 10.0 * tn, s.position[1] + 10.0 * te))
+        return TrajectorySetpoint(position=(NAN, NAN, o.down), velocity=(vn, ve, NAN))
 
     def _yaw_towards(self, s: VehicleState, target: tuple[float, float]) -> None:
         dn, de = target[0] - s.position[0], target[1] - s.position[1]

@@ -167,6 +167,9 @@ class CommandHandlers:
         use_current = math.isfinite(p[0]) and p[0] > 0.5
         return self.autopilot.set_home(p[4], p[5], p[6], use_current)
 
+    def _orbit(self, p: Params) -> CommandResult:
+        return self.autopilot.orbit(p[0], p[1], p[2], p[4], p[5], p[6])
+
     def _land_start(self, p: Params) -> CommandResult:
         return self.autopilot.land_start()
 
@@ -206,7 +209,10 @@ class CommandHandlers:
         builder = self._builders.get(msgid)
         if builder is None:
             return CommandResult.UNSUPPORTED
-        self.send(builder())
+        message = builder()
+        if message is None:  # a message with nothing to say now (ORBIT_EXECUTION_STATUS with no orbit)
+            return CommandResult.TEMPORARILY_REJECTED
+        self.send(message)
         return CommandResult.ACCEPTED
 
     def _request_capabilities(self, p: Params) -> CommandResult:
@@ -329,6 +335,7 @@ COMMANDS: dict[int, Callable[[CommandHandlers, Params], CommandResult]] = {
     M.MAV_CMD_INJECT_FAILURE: CommandHandlers._inject_failure,
     M.MAV_CMD_DO_SET_HOME: CommandHandlers._set_home,
     M.MAV_CMD_DO_LAND_START: CommandHandlers._land_start,
+    M.MAV_CMD_DO_ORBIT: CommandHandlers._orbit,
     M.MAV_CMD_DO_PAUSE_CONTINUE: CommandHandlers._pause_continue,
     M.MAV_CMD_REQUEST_PROTOCOL_VERSION: CommandHandlers._request_protocol_version,
     M.MAV_CMD_DO_GIMBAL_MANAGER_PITCHYAW: CommandHandlers._gimbal_pitchyaw,

@@ -29,6 +29,7 @@ GIT_HASH_ENV = "SKYTRACK_GIT_HASH"  # set where the source tree is not a git che
 # PX4's standard-mode mapping (src/modules/commander/ModeUtil/standard_modes.hpp); the rest are PX4's own
 STANDARD_MODES = {
     FlightMode.POSCTL: development.MAV_STANDARD_MODE_POSITION_HOLD,
+    FlightMode.ORBIT: development.MAV_STANDARD_MODE_ORBIT,
     FlightMode.MISSION: development.MAV_STANDARD_MODE_MISSION,
     FlightMode.RTL: development.MAV_STANDARD_MODE_SAFE_RECOVERY,
     FlightMode.LAND: development.MAV_STANDARD_MODE_LAND,

@@ -19,6 +19,11 @@ class MainMode:
     STABILIZED = 7
 
 
+class PosctlSubMode:
+    POSCTL = 0
+    ORBIT = 1
+
+
 class AutoSubMode:
     READY = 1
     TAKEOFF = 2
@@ -31,7 +36,8 @@ class AutoSubMode:
 class FlightMode(Enum):
     """The modes this autopilot flies, each with its (main, sub) PX4 mode."""
 
-    POSCTL = (MainMode.POSCTL, 0)
+    POSCTL = (MainMode.POSCTL, PosctlSubMode.POSCTL)
+    ORBIT = (MainMode.POSCTL, PosctlSubMode.ORBIT)  # entered by MAV_CMD_DO_ORBIT, as PX4's
     TAKEOFF = (MainMode.AUTO, AutoSubMode.TAKEOFF)
     HOLD = (MainMode.AUTO, AutoSubMode.LOITER)
     MISSION = (MainMode.AUTO, AutoSubMode.MISSION)
@@ -53,8 +59,8 @@ class FlightMode(Enum):
         """The mode for a PX4 (main, sub) pair, or None if this autopilot lacks it."""
         if main == MainMode.AUTO and sub == AutoSubMode.READY:
             sub = AutoSubMode.LOITER
-        if main in (MainMode.POSCTL, MainMode.OFFBOARD):
-            sub = 0  # PX4 ignores the sub mode of these (POSCTL's ORBIT/SLOW not emulated)
+        if main == MainMode.OFFBOARD or (main == MainMode.POSCTL and sub != PosctlSubMode.ORBIT):
+            sub = 0  # PX4 ignores Offboard's sub mode; Position's SLOW is plain Position here
         for mode in cls:
             if mode.value == (main, sub):
                 return mode
@@ -67,6 +73,7 @@ class FlightMode(Enum):
 
 _LABELS = {
     FlightMode.POSCTL: "Position",
+    FlightMode.ORBIT: "Orbit",
     FlightMode.TAKEOFF: "Takeoff",
     FlightMode.HOLD: "Hold",
     FlightMode.MISSION: "Mission",

@@ -88,6 +88,7 @@ class TelemetryStreams:
             M.MAVLINK_MSG_ID_ALTITUDE: interval_of(telemetry.altitude_hz),
             M.MAVLINK_MSG_ID_MISSION_CURRENT: interval_of(telemetry.mission_current_hz),
             MSG_ID_CURRENT_MODE: interval_of(0.5),  # and on every change, as PX4 sends it
+            M.MAVLINK_MSG_ID_ORBIT_EXECUTION_STATUS: interval_of(2.0),  # only while orbiting
         }
         if gimbal is not None:
             self._default_intervals[M.MAVLINK_MSG_ID_GIMBAL_DEVICE_ATTITUDE_STATUS] = interval_of(
@@ -111,6 +112,7 @@ class TelemetryStreams:
             M.MAVLINK_MSG_ID_AUTOPILOT_VERSION: self._autopilot_version,
             MSG_ID_PROTOCOL_VERSION: protocol_version,
             MSG_ID_CURRENT_MODE: lambda: current_mode(self.autopilot.mode),
+            M.MAVLINK_MSG_ID_ORBIT_EXECUTION_STATUS: self._orbit_status,
         }
         if gimbal is not None:
             self._builders[M.MAVLINK_MSG_ID_GIMBAL_DEVICE_ATTITUDE_STATUS] = self._gimbal_attitude
@@ -143,7 +145,9 @@ class TelemetryStreams:
                     max(due + int(interval * 1e6), now_us) if due else now_us + int(interval * 1e6)
                 )
                 try:
-                    self.send(self._builders[msgid]())
+                    message = self._builders[msgid]()
+                    if message is not None:  # a stream with nothing to say now (no orbit)
+                        self.send(message)
                 except (ValueError, OverflowError, struct.error) as exc:  # a value the wire cannot carry
                     if msgid not in self._stream_errors:
                         self._stream_errors.add(msgid)
@@ -369,6 +373,16 @@ class TelemetryStreams:
             0x26AC,
             0x0011,
             0x5359_5452_4143_4B00 | self.sysid,
+        )
+
+    def _orbit_status(self) -> mavlink.MAVLink_message | None:
+        ap, o = self.autopilot, self.autopilot.orbit_sp
+        if o is None or ap.mode is not FlightMode.ORBIT:
+            return None
+        lat, lon, alt = ap.home.to_global(o.north, o.east, o.down)
+        radius = o.radius if o.clockwise else -o.radius
+        return self.mav.orbit_execution_status_encode(
+            ap.time_us, radius, M.MAV_FRAME_GLOBAL_INT, int(round(lat * 1e7)), int(round(lon * 1e7)), alt
         )
 
     def _gimbal_attitude(self) -> mavlink.MAVLink_message:

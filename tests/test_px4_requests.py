@@ -252,3 +252,39 @@ def test_offboard_attitude_and_body_rates(sitl_process, client_for):
 
 def wrap(a: float) -> float:
     return (a + math.pi) % (2 * math.pi) - math.pi
+
+
+def test_do_orbit_circles_the_centre_facing_it(sitl_process, client_for):
+    _, gcs = _gcs(sitl_process, client_for, speed=4.0)
+    gcs.command(M.MAV_CMD_GET_HOME_POSITION)
+    home = gcs.recv("HOME_POSITION", 5)
+    assert gcs.command(M.MAV_CMD_DO_ORBIT, 10, 2, 0, 0, NAN, NAN, NAN) == 1  # on the ground: not yet
+    assert gcs.command(M.MAV_CMD_COMPONENT_ARM_DISARM, 1) == ACCEPTED
+    assert gcs.command(M.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, NAN, NAN, NAN, NAN) == ACCEPTED
+    gcs.wait_for(lambda m: m.z < -2.2, 30, "takeoff")
+    assert gcs.command(M.MAV_CMD_DO_ORBIT, 0.2, 2, 0, 0, NAN, NAN, NAN) == DENIED  # radius below 1 m
+    # a circle of 8 m, clockwise at 3 m/s, around a point 10 m north of home, 6 m up
+    lat = (home.latitude + int(10.0 / 111_200 * 1e7)) * 1e-7
+    alt = home.altitude / 1000 + 6.0
+    assert gcs.command(M.MAV_CMD_DO_ORBIT, 8, 3, 0, 0, lat, home.longitude * 1e-7, alt) == ACCEPTED
+    gcs.wait_for(lambda m: m.get_srcComponent() == 1 and m.custom_mode == FlightMode.ORBIT.custom_mode, 5,
+                 "Orbit mode", "HEARTBEAT")  # fmt: skip
+    status = gcs.recv("ORBIT_EXECUTION_STATUS", 5)
+    assert status is not None and abs(status.radius - 8) < 0.01
+    # once on the circle: the radius holds, the speed is tangential, the nose points at the centre
+    gcs.wait_for(lambda m: abs(math.hypot(m.x - 10, m.y) - 8) < 0.5, 40, "the circle")
+    angles, errors = [], []
+    end = time.monotonic() + 60
+    while time.monotonic() < end and (not angles or abs(angles[-1] - angles[0]) < 2 * math.pi):
+        pos = gcs.recv("LOCAL_POSITION_NED", 2)
+        att = gcs.last.get("ATTITUDE")
+        a = math.atan2(pos.y, pos.x - 10)
+        angles.append(a if not angles else angles[-1] + wrap(a - angles[-1]))
+        errors.append(abs(math.hypot(pos.x - 10, pos.y) - 8))
+        if att is not None and len(angles) > 30:
+            to_centre = math.atan2(-pos.y, 10 - pos.x)
+            assert abs(wrap(att.yaw - to_centre)) < math.radians(25), (att.yaw, to_centre)
+        assert abs(pos.z + 6) < 1.0, pos.z
+    assert angles[-1] - angles[0] > 2 * math.pi, "a full clockwise circle (north towards east)"
+    assert max(errors) < 1.5, max(errors)
+    assert gcs.command(M.MAV_CMD_NAV_RETURN_TO_LAUNCH) == ACCEPTED
