@@ -210,6 +210,7 @@ class Autopilot:
         self.offboard: OffboardSetpoint | None = None
         self.offboard_attitude: AttitudeSetpoint | None = None  # the latest kind of setpoint wins
         self.orbit_sp: Orbit | None = None
+        self.roi: Vec3 | None = None  # region of interest (local frame): the nose and the camera point at it
         self._offboard_rx_us: int | None = None
         self._manual: tuple[float, float, float, float] | None = None
         self._manual_rx_us = 0
@@ -595,6 +596,21 @@ class Autopilot:
             self._enter(FlightMode.ORBIT)
         return CommandResult.ACCEPTED
 
+    def set_roi(self, lat: float, lon: float, alt_amsl: float) -> CommandResult:
+        """MAV_CMD_DO_SET_ROI_LOCATION: in Hold and Mission the vehicle turns its nose to the location, and
+        the gimbal points the camera at it, until DO_SET_ROI_NONE."""
+        if not all(math.isfinite(v) for v in (lat, lon)) or not (-90 <= lat <= 90 and -180 <= lon <= 180):
+            return CommandResult.DENIED
+        n, e, d = self.home.to_ned(lat, lon, alt_amsl if math.isfinite(alt_amsl) else self.home.alt_m)
+        if math.hypot(n, e) > MAX_SETPOINT_DISTANCE_M:
+            return CommandResult.DENIED
+        self.roi = (n, e, d)
+        return CommandResult.ACCEPTED
+
+    def clear_roi(self) -> CommandResult:
+        self.roi = None
+        return CommandResult.ACCEPTED
+
     def land_start(self) -> CommandResult:
         """MAV_CMD_DO_LAND_START as PX4's navigator takes it: fly the mission from its DO_LAND_START marker
         (the planned landing), or CANCELLED when the mission has none."""
@@ -651,6 +667,8 @@ class Autopilot:
         if self.mode is FlightMode.OFFBOARD and self.offboard_attitude is not None:
             return self._attitude_offboard_step(state, self.offboard_attitude)
         sp, xy_limit = self._setpoint(state)
+        if self.roi is not None and self.mode in (FlightMode.HOLD, FlightMode.MISSION):
+            self._yaw_towards(state, (self.roi[0], self.roi[1]))
         wants_to_climb = (math.isfinite(sp.velocity[2]) and sp.velocity[2] < -0.2) or (
             math.isfinite(sp.position[2]) and sp.position[2] < state.position[2] - 0.3
         )

@@ -170,6 +170,29 @@ class CommandHandlers:
     def _orbit(self, p: Params) -> CommandResult:
         return self.autopilot.orbit(p[0], p[1], p[2], p[4], p[5], p[6])
 
+    def _set_roi_location(self, p: Params) -> CommandResult:
+        return self.autopilot.set_roi(p[4], p[5], p[6])
+
+    def _set_roi_none(self, p: Params) -> CommandResult:
+        return self.autopilot.clear_roi()
+
+    def _set_roi(self, p: Params) -> CommandResult:
+        """The deprecated MAV_CMD_DO_SET_ROI, as PX4 still takes it: MAV_ROI_NONE or MAV_ROI_LOCATION."""
+        if p[0] == M.MAV_ROI_NONE:
+            return self.autopilot.clear_roi()
+        if p[0] == M.MAV_ROI_LOCATION:
+            return self.autopilot.set_roi(p[4], p[5], p[6])
+        return CommandResult.UNSUPPORTED
+
+    def _point_gimbal_at_roi(self) -> None:
+        """While a region of interest is set, the camera looks at it (earth-fixed yaw, pitch down to it)."""
+        ap, roi = self.autopilot, self.autopilot.roi
+        if roi is None or self.gimbal is None or ap.state is None:
+            return
+        n, e, d = ap.state.position
+        dn, de, dd = roi[0] - n, roi[1] - e, roi[2] - d
+        self.gimbal.set_target(-math.atan2(dd, max(math.hypot(dn, de), 0.1)), math.atan2(de, dn), True)
+
     def _land_start(self, p: Params) -> CommandResult:
         return self.autopilot.land_start()
 
@@ -336,6 +359,9 @@ COMMANDS: dict[int, Callable[[CommandHandlers, Params], CommandResult]] = {
     M.MAV_CMD_DO_SET_HOME: CommandHandlers._set_home,
     M.MAV_CMD_DO_LAND_START: CommandHandlers._land_start,
     M.MAV_CMD_DO_ORBIT: CommandHandlers._orbit,
+    M.MAV_CMD_DO_SET_ROI_LOCATION: CommandHandlers._set_roi_location,
+    M.MAV_CMD_DO_SET_ROI_NONE: CommandHandlers._set_roi_none,
+    M.MAV_CMD_DO_SET_ROI: CommandHandlers._set_roi,
     M.MAV_CMD_DO_PAUSE_CONTINUE: CommandHandlers._pause_continue,
     M.MAV_CMD_REQUEST_PROTOCOL_VERSION: CommandHandlers._request_protocol_version,
     M.MAV_CMD_DO_GIMBAL_MANAGER_PITCHYAW: CommandHandlers._gimbal_pitchyaw,

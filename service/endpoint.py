@@ -224,6 +224,7 @@ class MavlinkEndpoint(TelemetryStreams, CommandHandlers, ParamProtocol, MissionP
             self.send(self.mav.statustext_encode(severity, text.encode()[:50]))
         while ap.reached:
             self.send(self.mav.mission_item_reached_encode(ap.reached.popleft()))
+        self._point_gimbal_at_roi()
         self._send_due_streams(now_us)
         self._send_param_burst()
         self._retry_upload()

@@ -288,3 +288,35 @@ def test_do_orbit_circles_the_centre_facing_it(sitl_process, client_for):
     assert angles[-1] - angles[0] > 2 * math.pi, "a full clockwise circle (north towards east)"
     assert max(errors) < 1.5, max(errors)
     assert gcs.command(M.MAV_CMD_NAV_RETURN_TO_LAUNCH) == ACCEPTED
+
+
+def _euler(q) -> tuple[float, float, float]:
+    w, x, y, z = q
+    roll = math.atan2(2 * (w * x + y * z), 1 - 2 * (x * x + y * y))
+    pitch = math.asin(max(-1.0, min(1.0, 2 * (w * y - z * x))))
+    return roll, pitch, math.atan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))
+
+
+def test_region_of_interest_turns_the_nose_and_the_camera(sitl_process, client_for):
+    _, gcs = _gcs(sitl_process, client_for, speed=4.0)
+    gcs.command(M.MAV_CMD_GET_HOME_POSITION)
+    home = gcs.recv("HOME_POSITION", 5)
+    assert gcs.command(M.MAV_CMD_DO_SET_ROI_LOCATION, 0, 0, 0, 0, NAN, NAN, NAN) == DENIED
+    assert gcs.command(M.MAV_CMD_COMPONENT_ARM_DISARM, 1) == ACCEPTED
+    assert gcs.command(M.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, NAN, NAN, NAN, NAN) == ACCEPTED
+    gcs.wait_for(lambda m: m.get_srcComponent() == 1 and (m.custom_mode >> 24) & 0xFF == LOITER, 30,
+                 "Hold after takeoff", "HEARTBEAT")  # fmt: skip
+    up = -gcs.recv("LOCAL_POSITION_NED", 3).z
+    # a point on the ground 20 m east of home
+    lon = (home.longitude + int(20.0 / 75_300 * 1e7)) * 1e-7
+    assert gcs.command(M.MAV_CMD_DO_SET_ROI_LOCATION, 0, 0, 0, 0, home.latitude * 1e-7, lon,
+                       home.altitude / 1000) == ACCEPTED  # fmt: skip
+    gcs.wait_for(lambda m: abs(wrap(m.yaw - math.pi / 2)) < math.radians(5), 30, "the nose east", "ATTITUDE")
+
+    def camera_on_roi(m):
+        _, pitch, yaw = _euler(m.q)
+        return abs(wrap(yaw)) < math.radians(5) and abs(pitch + math.atan2(up, 20)) < math.radians(4)
+
+    gcs.wait_for(camera_on_roi, 20, "the camera on the point", "GIMBAL_DEVICE_ATTITUDE_STATUS")
+    assert gcs.command(M.MAV_CMD_DO_SET_ROI_NONE) == ACCEPTED
+    assert gcs.command(M.MAV_CMD_DO_SET_ROI, M.MAV_ROI_NONE) == ACCEPTED
