@@ -16,6 +16,7 @@ from collections import deque
 from dataclasses import dataclass, replace
 from enum import IntEnum
 
+from skytrack.service.calibration import Calibration
 from skytrack.service.control import (
     NAN,
     ControlGains,
@@ -211,6 +212,8 @@ class Autopilot:
         self.offboard_attitude: AttitudeSetpoint | None = None  # the latest kind of setpoint wins
         self.orbit_sp: Orbit | None = None
         self.roi: Vec3 | None = None  # region of interest (local frame): the nose and the camera point at it
+        self.calibration = Calibration(lambda text: self.say(Severity.INFO, text))
+        self.boot_us = 0  # sim time of the last (re)boot: time_boot_ms counts from here
         self._offboard_rx_us: int | None = None
         self._manual: tuple[float, float, float, float] | None = None
         self._manual_rx_us = 0
@@ -273,6 +276,8 @@ class Autopilot:
             return "flight terminated, restart the vehicle"
         if not self.landed:
             return "vehicle is not landed"
+        if self.calibration.running:
+            return "calibration in progress"
         s = self.state
         if s is not None and s.battery_charge < self.params["BAT_LOW_THR"]:
             return f"low battery ({s.battery_charge:.0%})"
@@ -611,6 +616,28 @@ class Autopilot:
         self.roi = None
         return CommandResult.ACCEPTED
 
+    def reboot(self) -> CommandResult:
+        """MAV_CMD_PREFLIGHT_REBOOT_SHUTDOWN (reboot): only disarmed, as PX4. The autopilot starts over (Hold,
+        no setpoints, orbit or region of interest, the mission from its start, a termination cleared, home
+        where it stands, time_boot_ms from 0); parameters and stored missions stay, and so do the links."""
+        if self.armed:
+            self.say(Severity.CRITICAL, "Reboot denied: vehicle armed")
+            return CommandResult.DENIED
+        self.calibration = Calibration(lambda text: self.say(Severity.INFO, text))
+        self.mode = FlightMode.HOLD
+        self.offboard, self.offboard_attitude, self._offboard_rx_us = None, None, None
+        self.orbit_sp, self.roi = None, None
+        self.mission_current, self.mission_finished, self._mission_speed = 0, False, None
+        self.terminated = False
+        self._took_off = False
+        self._fence_breached = False
+        self._battery_stage = 0
+        self.home_ned = (*self._here()[:2], 0.0)
+        self.boot_us = self.time_us
+        self.statustexts.clear()
+        self.say(Severity.INFO, "Rebooted")
+        return CommandResult.ACCEPTED
+
     def land_start(self) -> CommandResult:
         """MAV_CMD_DO_LAND_START as PX4's navigator takes it: fly the mission from its DO_LAND_START marker
         (the planned landing), or CANCELLED when the mission has none."""
@@ -651,6 +678,7 @@ class Autopilot:
         """One autopilot step: returns the ESC commands (0..1) for the four motors."""
         self.time_us = time_us
         self.state = state
+        self.calibration.tick(time_us)
         if not self.armed:
             # Disarmed, the land detector can only go by motion: a vehicle that is
             # falling (force-disarmed in the air) is not landed and may not arm.

@@ -21,6 +21,7 @@ from skytrack.service.autopilot import (
     OffboardSetpointError,
     Severity,
 )
+from skytrack.service.calibration import is_cancel, kind_of
 from skytrack.service.identity import MSG_ID_AVAILABLE_MODES, available_modes, protocol_version
 from skytrack.service.modes import FlightMode
 from skytrack.sim.camera import Gimbal
@@ -254,6 +255,29 @@ class CommandHandlers:
             return CommandResult.ACCEPTED
         return CommandResult.DENIED if ap.armed else CommandResult.UNSUPPORTED
 
+    def _preflight_calibration(self, p: Params) -> CommandResult:
+        """PX4's sensor calibration, simulated (service/calibration.py): disarmed only, one at a time."""
+        ap = self.autopilot
+        if is_cancel(p):
+            ap.calibration.cancel()
+            return CommandResult.ACCEPTED
+        kind = kind_of(p)
+        if kind is None:
+            return CommandResult.UNSUPPORTED
+        if ap.armed or ap.calibration.running:
+            return CommandResult.TEMPORARILY_REJECTED
+        ap.calibration.start(kind, ap.time_us)
+        return CommandResult.ACCEPTED
+
+    def _reboot_shutdown(self, p: Params) -> CommandResult:
+        """param1 1 reboots the autopilot (the links stay); 0 does nothing; shutting down or the bootloader
+        have no meaning for a simulation, UNSUPPORTED."""
+        if p[0] == 0:
+            return CommandResult.ACCEPTED
+        if p[0] == 1:
+            return self.autopilot.reboot()
+        return CommandResult.UNSUPPORTED
+
     def _point_gimbal(self, pitch_rad: float, yaw_rad: float, yaw_lock: bool) -> CommandResult:
         if self.gimbal is None:
             return CommandResult.UNSUPPORTED
@@ -372,4 +396,6 @@ COMMANDS: dict[int, Callable[[CommandHandlers, Params], CommandResult]] = {
     M.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES: CommandHandlers._request_capabilities,
     M.MAV_CMD_GET_HOME_POSITION: CommandHandlers._get_home_position,
     M.MAV_CMD_PREFLIGHT_STORAGE: CommandHandlers._preflight_storage,
+    M.MAV_CMD_PREFLIGHT_CALIBRATION: CommandHandlers._preflight_calibration,
+    M.MAV_CMD_PREFLIGHT_REBOOT_SHUTDOWN: CommandHandlers._reboot_shutdown,
 }

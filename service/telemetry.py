@@ -186,7 +186,7 @@ class TelemetryStreams:
         return s
 
     def _boot_ms(self) -> int:
-        return (self.autopilot.time_us // 1000) & 0xFFFFFFFF
+        return ((self.autopilot.time_us - self.autopilot.boot_us) // 1000) & 0xFFFFFFFF
 
     def _heartbeat(self) -> mavlink.MAVLink_message:
         ap = self.autopilot

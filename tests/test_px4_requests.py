@@ -320,3 +320,57 @@ def test_region_of_interest_turns_the_nose_and_the_camera(sitl_process, client_f
     gcs.wait_for(camera_on_roi, 20, "the camera on the point", "GIMBAL_DEVICE_ATTITUDE_STATUS")
     assert gcs.command(M.MAV_CMD_DO_SET_ROI_NONE) == ACCEPTED
     assert gcs.command(M.MAV_CMD_DO_SET_ROI, M.MAV_ROI_NONE) == ACCEPTED
+
+
+def _cal_texts(gcs, mark: int, until: str, timeout: float = 30.0) -> list[str]:
+    """The "[cal]" STATUSTEXTs since `mark` (an index into gcs.statustexts, which every read records) up
+    to and including one that starts with `until`."""
+    end = time.monotonic() + timeout
+    while time.monotonic() < end:
+        texts = [t for t in gcs.statustexts[mark:] if t.startswith("[cal]")]
+        for i, text in enumerate(texts):
+            if text.startswith(until):
+                return texts[: i + 1]
+        gcs.recv("STATUSTEXT", 0.5)
+    raise AssertionError(f"no {until!r}; got {gcs.statustexts[mark:]}")
+
+
+def test_calibration_speaks_px4s_protocol_and_reboot_restarts_the_autopilot(sitl_process, client_for):
+    _, gcs = _gcs(sitl_process, client_for, speed=4.0)
+    cal = M.MAV_CMD_PREFLIGHT_CALIBRATION
+    assert gcs.command(cal, 0, 0, 0, 1) == 3  # RC calibration: not simulated, UNSUPPORTED
+    # gyro: started, progress to 100, done
+    mark = len(gcs.statustexts)
+    assert gcs.command(cal, 1) == ACCEPTED
+    texts = _cal_texts(gcs, mark, "[cal] calibration done: gyro")
+    assert texts[0] == "[cal] calibration started: 2 gyro" and "[cal] progress <100>" in texts
+    progress = [int(t[len("[cal] progress <") : -1]) for t in texts if t.startswith("[cal] progress")]
+    assert progress == sorted(progress) and progress[-1] == 100
+    # the accelerometer: every side, in turn; arming is refused meanwhile
+    mark = len(gcs.statustexts)
+    assert gcs.command(cal, 0, 0, 0, 0, 1) == ACCEPTED
+    assert gcs.command(M.MAV_CMD_COMPONENT_ARM_DISARM, 1) != ACCEPTED
+    assert gcs.command(cal, 0, 0, 0, 0, 2) == 1  # one at a time
+    texts = _cal_texts(gcs, mark, "[cal] calibration done: accel")
+    for side in ("down", "up", "left", "right", "front", "back"):
+        assert (
+            f"[cal] {side} orientation detected" in texts
+            and f"[cal] {side} side done, rotate to a different side" in texts
+        )
+    # cancelled half-way: all parameters 0
+    mark = len(gcs.statustexts)
+    assert gcs.command(cal, 0, 1) == ACCEPTED
+    _cal_texts(gcs, mark, "[cal] pending")
+    assert gcs.command(cal, 0, 0, 0, 0, 0, 0, 0) == ACCEPTED
+    _cal_texts(gcs, mark, "[cal] calibration cancelled")
+
+    # reboot: refused armed; disarmed, the autopilot starts over behind the same link
+    assert gcs.command(M.MAV_CMD_COMPONENT_ARM_DISARM, 1) == ACCEPTED
+    assert gcs.command(M.MAV_CMD_PREFLIGHT_REBOOT_SHUTDOWN, 1) == DENIED
+    assert gcs.command(M.MAV_CMD_COMPONENT_ARM_DISARM, 0) == ACCEPTED
+    before = gcs.recv("ATTITUDE", 3).time_boot_ms
+    assert before > 5000
+    assert gcs.command(M.MAV_CMD_PREFLIGHT_REBOOT_SHUTDOWN, 1) == ACCEPTED
+    assert gcs.recv("STATUSTEXT", 5, cond=lambda m: m.text == "Rebooted") is not None
+    assert gcs.recv("ATTITUDE", 3).time_boot_ms < before
+    assert gcs.command(M.MAV_CMD_COMPONENT_ARM_DISARM, 1) == ACCEPTED
