@@ -27,6 +27,7 @@ from skytrack.service.control import (
 from skytrack.service.mission import POSITION_COMMANDS, Cmd, Frame, MissionItem, MissionType
 from skytrack.service.modes import FlightMode
 from skytrack.service.params import ParamStore
+from skytrack.sim.faults import Faults
 from skytrack.sim.geometry import LocalFrame, Quat, Vec3, quat_normalized, wrap_pi
 from skytrack.sim.vehicle import VehicleState
 
@@ -178,8 +179,12 @@ class RtlPhase(IntEnum):
 class Autopilot:
     """PX4's multicopter behaviour over a state estimate; returns ESC commands."""
 
-    def __init__(self, params: ParamStore, rate_hz: float, home: LocalFrame) -> None:
+    def __init__(
+        self, params: ParamStore, rate_hz: float, home: LocalFrame, faults: Faults | None = None
+    ) -> None:
         self.params = params
+        self.faults = faults or Faults()  # the simulator's injected failures, as the autopilot senses them
+        self._gps_lost_us: int | None = None
         self.rate_hz = rate_hz
         self.dt = 1.0 / rate_hz
         self.home = home  # the local frame's origin, where the vehicle boots
@@ -278,6 +283,8 @@ class Autopilot:
             return "vehicle is not landed"
         if self.calibration.running:
             return "calibration in progress"
+        if self.faults.gps_off:
+            return "no GPS fix"
         s = self.state
         if s is not None and s.battery_charge < self.params["BAT_LOW_THR"]:
             return f"low battery ({s.battery_charge:.0%})"
@@ -797,6 +804,18 @@ class Autopilot:
                 }[action],
                 "offboard signal lost",
             )
+
+        # Global position (GPS): lost for COM_POS_FS_DELAY in a mode that needs it, PX4 without RC descends.
+        if self.faults.gps_off:
+            if self._gps_lost_us is None:
+                self._gps_lost_us = self.time_us
+                self.say(Severity.CRITICAL, "GPS fix lost")
+            lost_s = (self.time_us - self._gps_lost_us) / 1e6
+            if lost_s >= p["COM_POS_FS_DELAY"] and not self.landed and self.mode is not FlightMode.LAND:
+                self._failsafe_action("LAND", "no global position")
+        elif self._gps_lost_us is not None:
+            self._gps_lost_us = None
+            self.say(Severity.INFO, "GPS fix regained")
 
         # Battery: warn at low, act at critical and emergency (COM_LOW_BAT_ACT).
         charge = s.battery_charge

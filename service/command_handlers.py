@@ -139,8 +139,8 @@ class CommandHandlers:
 
     def _inject_failure(self, p: Params) -> CommandResult:
         """PX4's failure injection, behind SYS_FAILURE_EN: motors off or back on (instance 1..4, 0 all),
-        the battery empty or back to normal; other units and failure types are UNSUPPORTED, as PX4
-        answers those its simulation does not model."""
+        the battery empty or back to normal, the GPS without a fix or back; other units and failure types
+        are UNSUPPORTED, as PX4 answers those its simulation does not model."""
         ap = self.autopilot
         if int(ap.params["SYS_FAILURE_EN"]) != 1:
             ap.say(Severity.CRITICAL, "Failure injection disabled")
@@ -157,6 +157,10 @@ class CommandHandlers:
             self.faults.set_motors(instance, off)
             which = "all motors" if instance == 0 else f"motor {instance}"
             ap.say(Severity.WARNING, f"Failure injected: {which} {'off' if off else 'ok'}")
+            return CommandResult.ACCEPTED
+        if unit == M.FAILURE_UNIT_SENSOR_GPS:
+            self.faults.gps_off = off
+            ap.say(Severity.WARNING, f"Failure injected: GPS {'off' if off else 'ok'}")
             return CommandResult.ACCEPTED
         if unit == M.FAILURE_UNIT_SYSTEM_BATTERY:
             self.faults.battery_empty = off

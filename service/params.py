@@ -59,6 +59,7 @@ PARAMS: tuple[ParamSpec, ...] = (
     _f("RTL_DESCEND_ALT", 10.0, 2.0, 1000.0, "Altitude above home to descend to before landing, m."),
     _f("RTL_LAND_DELAY", 0.0, -1.0, 300.0, "Hover time above home before landing, s."),
     _f("COM_OF_LOSS_T", 1.0, 0.0, 60.0, "Offboard setpoint timeout before failsafe, s."),
+    _i("COM_POS_FS_DELAY", 1, 1, 100, "Global position lost this long (s) before the position failsafe."),
     _i(
         "CBRK_FLIGHTTERM",
         121212,

@@ -95,7 +95,9 @@ class Sitl:
         if config.mavlink.system_id is not None:  # given (a flag, -i N): saved, as PX4's rcS sets it
             self.params.set("MAV_SYS_ID", config.mavlink.system_id)
         self.system_id = self.params.get_int("MAV_SYS_ID")
-        self.autopilot = Autopilot(self.params, config.autopilot_rate_hz, self.vehicle.frame)
+        self.autopilot = Autopilot(
+            self.params, config.autopilot_rate_hz, self.vehicle.frame, faults=self.vehicle.faults
+        )
         if vehicle_cfg.start_altitude_m == 0.0:  # home is where it stands at boot (an instance's spawn point)
             self.autopilot.home_ned = (vehicle_cfg.start_north_m, vehicle_cfg.start_east_m, 0.0)
         self._ap_every = int(round(config.vehicle.physics_rate_hz / config.autopilot_rate_hz))

@@ -218,6 +218,8 @@ class TelemetryStreams:
             health |= M.MAV_SYS_STATUS_PREARM_CHECK
         if s.battery_charge < ap.params["BAT_LOW_THR"]:
             health &= ~M.MAV_SYS_STATUS_SENSOR_BATTERY
+        if ap.faults.gps_off:
+            health &= ~M.MAV_SYS_STATUS_SENSOR_GPS
         present = SENSORS | M.MAV_SYS_STATUS_PREARM_CHECK | M.MAV_SYS_STATUS_GEOFENCE
         return self.mav.sys_status_encode(
             present,
@@ -271,6 +273,10 @@ class TelemetryStreams:
         s = self._s
         speed = math.hypot(s.velocity[0], s.velocity[1])
         cog = int(round(math.degrees(math.atan2(s.velocity[1], s.velocity[0])) % 360.0 * 100)) % 36000
+        if self.autopilot.faults.gps_off:  # no fix: PX4's GPS_RAW_INT without one
+            return self.mav.gps_raw_int_encode(
+                self.autopilot.time_us, M.GPS_FIX_TYPE_NO_FIX, 0, 0, 0, 65535, 65535, 0, 65535, 0
+            )
         return self.mav.gps_raw_int_encode(
             self.autopilot.time_us,
             M.GPS_FIX_TYPE_3D_FIX,

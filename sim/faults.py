@@ -3,7 +3,9 @@
 The autopilot's command handler sets them (once SYS_FAILURE_EN allows it); the
 vehicle honours them: a motor that is off gives no thrust whatever the
 autopilot commands, and a battery that fails reads empty (PX4's battery
-simulator: "battery empty"), which the autopilot's battery failsafe answers.
+simulator: "battery empty"), which the autopilot's battery failsafe answers;
+a GPS that fails has no fix, and the autopilot, without a global position,
+lands (PX4's position-loss failsafe without RC).
 """
 
 from __future__ import annotations
@@ -19,6 +21,8 @@ class Faults:
     """bit i set: motor i + 1 is stopped"""
     battery_empty: bool = False
     """the battery reads empty"""
+    gps_off: bool = False
+    """the GPS has no fix: no global position (the autopilot's position failsafe answers)"""
 
     def motor_off(self, index: int) -> bool:
         return bool(self.motors_off >> index & 1)

@@ -374,3 +374,25 @@ def test_calibration_speaks_px4s_protocol_and_reboot_restarts_the_autopilot(sitl
     assert gcs.recv("STATUSTEXT", 5, cond=lambda m: m.text == "Rebooted") is not None
     assert gcs.recv("ATTITUDE", 3).time_boot_ms < before
     assert gcs.command(M.MAV_CMD_COMPONENT_ARM_DISARM, 1) == ACCEPTED
+
+
+def test_gps_failure_injected_lands_and_blocks_arming_until_it_returns(sitl_process, client_for):
+    _, gcs = _gcs(sitl_process, client_for, speed=4.0)
+    inject, gps = M.MAV_CMD_INJECT_FAILURE, M.FAILURE_UNIT_SENSOR_GPS
+    assert _param_set(gcs, "SYS_FAILURE_EN", 1, M.MAV_PARAM_TYPE_INT32) is not None
+    assert gcs.command(M.MAV_CMD_COMPONENT_ARM_DISARM, 1) == ACCEPTED
+    assert gcs.command(M.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, NAN, NAN, NAN, NAN) == ACCEPTED
+    gcs.wait_for(lambda m: m.z < -2.2, 30, "takeoff")
+    assert gcs.command(inject, gps, M.FAILURE_TYPE_OFF, 0) == ACCEPTED
+    gcs.wait_for(lambda m: m.fix_type <= M.GPS_FIX_TYPE_NO_FIX, 5, "no fix", "GPS_RAW_INT")
+    gcs.wait_for(lambda m: not m.onboard_control_sensors_health & M.MAV_SYS_STATUS_SENSOR_GPS, 5,
+                 "GPS unhealthy", "SYS_STATUS")  # fmt: skip
+    gcs.wait_for(lambda m: m.get_srcComponent() == 1 and (m.custom_mode >> 24) & 0xFF == 6, 10,
+                 "the position failsafe's Land", "HEARTBEAT")  # fmt: skip
+    assert any("no global position" in t for t in gcs.statustexts), gcs.statustexts[-5:]
+    gcs.wait_for(lambda m: m.get_srcComponent() == 1 and not m.base_mode & M.MAV_MODE_FLAG_SAFETY_ARMED, 60,
+                 "disarm after the landing", "HEARTBEAT")  # fmt: skip
+    assert gcs.command(M.MAV_CMD_COMPONENT_ARM_DISARM, 1) != ACCEPTED  # no fix, no arming
+    assert gcs.command(inject, gps, M.FAILURE_TYPE_OK, 0) == ACCEPTED
+    gcs.wait_for(lambda m: m.fix_type == M.GPS_FIX_TYPE_3D_FIX, 5, "the fix back", "GPS_RAW_INT")
+    assert gcs.command(M.MAV_CMD_COMPONENT_ARM_DISARM, 1) == ACCEPTED
