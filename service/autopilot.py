@@ -25,10 +25,10 @@ from skytrack.service.control import (
     esc_from_thrust,
 )
 from skytrack.service.mission import POSITION_COMMANDS, Cmd, Frame, MissionItem, MissionType
-from skytrack.service.modes import FlightMode
+from skytrack.service.modes import STICK_MODES, FlightMode
 from skytrack.service.params import ParamStore
 from skytrack.sim.faults import Faults
-from skytrack.sim.geometry import LocalFrame, Quat, Vec3, quat_normalized, wrap_pi
+from skytrack.sim.geometry import LocalFrame, Quat, Vec3, quat_from_euler, quat_normalized, wrap_pi
 from skytrack.sim.vehicle import VehicleState
 
 FORCE_MAGIC = 21196  # MAV_CMD_COMPONENT_ARM_DISARM param2 that forces (dis)arming
@@ -377,6 +377,9 @@ class Autopilot:
         if mode is FlightMode.OFFBOARD and not self._offboard_fresh():
             self.say(Severity.CRITICAL, "Switching to Offboard is currently not available")
             return CommandResult.TEMPORARILY_REJECTED
+        if mode in STICK_MODES and not self._manual_fresh():
+            self.say(Severity.CRITICAL, f"{mode.label} mode not available: no manual control")
+            return CommandResult.TEMPORARILY_REJECTED
         if mode is FlightMode.ORBIT and (self.orbit_sp is None or self.landed):
             self.say(Severity.CRITICAL, "Orbit: start it with MAV_CMD_DO_ORBIT while flying")
             return CommandResult.TEMPORARILY_REJECTED
@@ -398,8 +401,10 @@ class Autopilot:
         self.mode = mode
         self._phase_since_us = self.time_us
         here = self._here()
-        if mode in (FlightMode.HOLD, FlightMode.POSCTL):
+        if mode in (FlightMode.HOLD, FlightMode.POSCTL, FlightMode.ALTCTL):
             self._latch_hold()
+        if mode in STICK_MODES:
+            self._yaw_sp = self._yaw()
         elif mode is FlightMode.TAKEOFF:
             self._latch_hold()
             self._takeoff_alt = -self.params["MIS_TAKEOFF_ALT"]
@@ -673,6 +678,9 @@ class Autopilot:
             return CommandResult.DENIED
         return self.set_mode(FlightMode.MISSION)
 
+    def _manual_fresh(self) -> bool:
+        return self._manual is not None and self.time_us - self._manual_rx_us <= MANUAL_TIMEOUT_US
+
     def _offboard_fresh(self) -> bool:
         return (
             self._offboard_rx_us is not None
@@ -701,6 +709,8 @@ class Autopilot:
 
         if self.mode is FlightMode.OFFBOARD and self.offboard_attitude is not None:
             return self._attitude_offboard_step(state, self.offboard_attitude)
+        if self.mode in STICK_MODES:
+            return self._stick_step(state)
         sp, xy_limit = self._setpoint(state)
         if self.roi is not None and self.mode in (FlightMode.HOLD, FlightMode.MISSION):
             self._yaw_towards(state, (self.roi[0], self.roi[1]))
@@ -741,6 +751,60 @@ class Autopilot:
             self.controller.collective = thrust
         self._thrusts = thrusts
         self._update_landed(state, wants_to_climb, descending=thrust < hover)
+        self.esc = esc_from_thrust(thrusts) if self.armed else [0.0] * 4
+        return self.esc
+
+    def _throttle(self, z: float) -> float:
+        """The throttle stick (0..1) as PX4's thrust curve maps it: hover thrust at mid-stick."""
+        p = self.params
+        lo, hover, hi = p["MPC_THR_MIN"], p["MPC_THR_HOVER"], p["MPC_THR_MAX"]
+        return lo + (hover - lo) * z / 0.5 if z < 0.5 else hover + (hi - hover) * (z - 0.5) / 0.5
+
+    def _stick_step(self, state: VehicleState) -> list[float]:
+        """Manual, Stabilized, Acro and Altitude from MANUAL_CONTROL, as PX4 flies a multicopter in them:
+        Manual and Stabilized tilt with the sticks and take the throttle as thrust; Acro takes the sticks
+        as body rates; Altitude tilts with the sticks and holds its height, the throttle a climb rate."""
+        p = self.params
+        x, y, z, r = self._manual or (0.0, 0.0, 0.5, 0.0)
+        deadzone = 0.05
+        x, y, r = (0.0 if abs(v) < deadzone else v for v in (x, y, r))
+        tilt = math.radians(p["MPC_MAN_TILT_MAX"])
+        yawspeed = r * math.radians(p["MPC_MAN_Y_MAX"])
+        if self.mode is FlightMode.ALTCTL:
+            climb = 0.0 if abs(z - 0.5) < deadzone else (0.5 - z) * 2.0  # down positive
+            if climb == 0.0:
+                vz = max(
+                    -p["MPC_Z_VEL_MAX_UP"],
+                    min(p["MPC_Z_VEL_MAX_DN"], p["MPC_Z_P"] * (self._hold[2] - state.position[2])),
+                )
+            else:
+                vz = climb * (p["MPC_Z_VEL_MAX_UP"] if climb < 0 else p["MPC_Z_VEL_MAX_DN"])
+                self._hold = (state.position[0], state.position[1], state.position[2])
+            wants_to_climb, descending = vz < -0.2, vz > 0.1
+        else:
+            thrust = self._throttle(z)
+            wants_to_climb, descending = thrust > p["MPC_THR_HOVER"], thrust < p["MPC_THR_HOVER"]
+        if self.landed and not wants_to_climb:
+            self.controller.reset()
+            self._yaw_sp = state.euler[2]
+            thrusts = [0.0, 0.0, 0.0, 0.0]
+            self.controller.collective = 0.0
+        else:
+            self._yaw_sp = wrap_pi(self._yaw_sp + yawspeed * self.dt)
+            roll, pitch = y * tilt, -x * tilt  # stick forward: nose down
+            if self.mode is FlightMode.ALTCTL:
+                thrusts = self.controller.tilt_step(state, roll, pitch, self._yaw_sp, vz, yawspeed)
+            elif self.mode is FlightMode.ACRO:
+                rates = (y * math.radians(p["MC_ACRO_R_MAX"]), x * math.radians(p["MC_ACRO_P_MAX"]),
+                         r * math.radians(p["MC_ACRO_Y_MAX"]))  # fmt: skip
+                thrusts = self.controller.rates_step(state, rates, thrust)
+                self.controller.collective = thrust
+            else:
+                q = quat_from_euler(roll, pitch, self._yaw_sp)
+                thrusts = self.controller.attitude_step(state, q, thrust, yawspeed)
+                self.controller.collective = thrust
+        self._thrusts = thrusts
+        self._update_landed(state, wants_to_climb, descending=descending)
         self.esc = esc_from_thrust(thrusts) if self.armed else [0.0] * 4
         return self.esc
 
@@ -804,6 +868,10 @@ class Autopilot:
                 }[action],
                 "offboard signal lost",
             )
+
+        # Manual control lost in a mode flown from the sticks: PX4's RC-loss failsafe (NAV_RCL_ACT Return).
+        if self.mode in STICK_MODES and not self._manual_fresh():
+            self._failsafe_action("RTL", "manual control lost")
 
         # Global position (GPS): lost for COM_POS_FS_DELAY in a mode that needs it, PX4 without RC descends.
         if self.faults.gps_off:

@@ -18,6 +18,7 @@ from skytrack.sim.geometry import (
     quat_canonical,
     quat_conj,
     quat_dcm_z,
+    quat_from_euler,
     quat_mul,
     quat_normalized,
     quat_rotate,
@@ -265,6 +266,21 @@ class MulticopterController:
         q_sp = attitude_from_body_z(bz, yaw_sp)
         self.attitude_sp = q_sp
         return self.attitude_step(state, q_sp, collective_sat, sp.yawspeed)
+
+    def tilt_step(
+        self, state: VehicleState, roll: float, pitch: float, yaw: float, vz_sp: float, yawspeed: float
+    ) -> list[float]:
+        """PX4's Altitude mode: the tilt as the sticks ask, the thrust from the vertical velocity loop
+        (climb rate `vz_sp`, down positive), tilted thrust compensated."""
+        g, dt = self.gains, self.dt
+        err = vz_sp - state.velocity[2]
+        acc_z = g.vz_p * err + self._vel_int[2]
+        self._vel_int[2] = _clip(self._vel_int[2] + g.vz_i * err * dt, -G, G)
+        tilt = max(math.cos(roll) * math.cos(pitch), 0.5)
+        collective = _clip(g.hover_thrust * (1.0 - acc_z / G) / tilt, g.thr_min, g.thr_max)
+        self.collective = collective
+        self.velocity_sp = (0.0, 0.0, vz_sp)
+        return self.attitude_step(state, quat_from_euler(roll, pitch, yaw), collective, yawspeed)
 
     def attitude_step(
         self, state: VehicleState, q_sp: Quat, collective: float, yawspeed_ff: float = 0.0

@@ -30,6 +30,7 @@ GIT_HASH_ENV = "SKYTRACK_GIT_HASH"  # set where the source tree is not a git che
 STANDARD_MODES = {
     FlightMode.POSCTL: development.MAV_STANDARD_MODE_POSITION_HOLD,
     FlightMode.ORBIT: development.MAV_STANDARD_MODE_ORBIT,
+    FlightMode.ALTCTL: development.MAV_STANDARD_MODE_ALTITUDE_HOLD,
     FlightMode.MISSION: development.MAV_STANDARD_MODE_MISSION,
     FlightMode.RTL: development.MAV_STANDARD_MODE_SAFE_RECOVERY,
     FlightMode.LAND: development.MAV_STANDARD_MODE_LAND,

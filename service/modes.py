@@ -36,6 +36,10 @@ class AutoSubMode:
 class FlightMode(Enum):
     """The modes this autopilot flies, each with its (main, sub) PX4 mode."""
 
+    MANUAL = (MainMode.MANUAL, 0)
+    STABILIZED = (MainMode.STABILIZED, 0)
+    ACRO = (MainMode.ACRO, 0)
+    ALTCTL = (MainMode.ALTCTL, 0)
     POSCTL = (MainMode.POSCTL, PosctlSubMode.POSCTL)
     ORBIT = (MainMode.POSCTL, PosctlSubMode.ORBIT)  # entered by MAV_CMD_DO_ORBIT, as PX4's
     TAKEOFF = (MainMode.AUTO, AutoSubMode.TAKEOFF)
@@ -59,8 +63,10 @@ class FlightMode(Enum):
         """The mode for a PX4 (main, sub) pair, or None if this autopilot lacks it."""
         if main == MainMode.AUTO and sub == AutoSubMode.READY:
             sub = AutoSubMode.LOITER
-        if main == MainMode.OFFBOARD or (main == MainMode.POSCTL and sub != PosctlSubMode.ORBIT):
-            sub = 0  # PX4 ignores Offboard's sub mode; Position's SLOW is plain Position here
+        if main in (MainMode.MANUAL, MainMode.STABILIZED, MainMode.ACRO, MainMode.ALTCTL, MainMode.OFFBOARD):
+            sub = 0  # PX4 ignores their sub mode
+        elif main == MainMode.POSCTL and sub != PosctlSubMode.ORBIT:
+            sub = 0  # Position's SLOW is plain Position here
         for mode in cls:
             if mode.value == (main, sub):
                 return mode
@@ -71,7 +77,14 @@ class FlightMode(Enum):
         return cls.from_px4((custom_mode >> 16) & 0xFF, (custom_mode >> 24) & 0xFF)
 
 
+STICK_MODES = frozenset({FlightMode.MANUAL, FlightMode.STABILIZED, FlightMode.ACRO, FlightMode.ALTCTL})
+"""Modes flown from the sticks alone (MANUAL_CONTROL): they need a manual control input to start."""
+
 _LABELS = {
+    FlightMode.MANUAL: "Manual",
+    FlightMode.STABILIZED: "Stabilized",
+    FlightMode.ACRO: "Acro",
+    FlightMode.ALTCTL: "Altitude",
     FlightMode.POSCTL: "Position",
     FlightMode.ORBIT: "Orbit",
     FlightMode.TAKEOFF: "Takeoff",

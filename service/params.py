@@ -134,6 +134,10 @@ PARAMS: tuple[ParamSpec, ...] = (
     _f("MC_PITCHRATE_MAX", 220.0, 0.0, 1800.0, "Pitch rate limit, deg/s."),
     _f("MC_YAWRATE_MAX", 200.0, 0.0, 1800.0, "Yaw rate limit, deg/s."),
     _f("MPC_MAN_Y_MAX", 150.0, 0.0, 400.0, "Yaw rate at full stick in manual modes, deg/s."),
+    _f("MPC_MAN_TILT_MAX", 35.0, 1.0, 85.0, "Tilt at full stick in Manual, Stabilized and Altitude, deg."),
+    _f("MC_ACRO_R_MAX", 100.0, 0.0, 1800.0, "Roll rate at full stick in Acro, deg/s."),
+    _f("MC_ACRO_P_MAX", 100.0, 0.0, 1800.0, "Pitch rate at full stick in Acro, deg/s."),
+    _f("MC_ACRO_Y_MAX", 100.0, 0.0, 1800.0, "Yaw rate at full stick in Acro, deg/s."),
 )
 
 SPECS: dict[str, ParamSpec] = {p.name: p for p in PARAMS}

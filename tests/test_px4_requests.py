@@ -396,3 +396,62 @@ def test_gps_failure_injected_lands_and_blocks_arming_until_it_returns(sitl_proc
     assert gcs.command(inject, gps, M.FAILURE_TYPE_OK, 0) == ACCEPTED
     gcs.wait_for(lambda m: m.fix_type == M.GPS_FIX_TYPE_3D_FIX, 5, "the fix back", "GPS_RAW_INT")
     assert gcs.command(M.MAV_CMD_COMPONENT_ARM_DISARM, 1) == ACCEPTED
+
+
+def _sticks(gcs, seconds, x=0, y=0, z=500, r=0, until=None):
+    """Stream MANUAL_CONTROL (a joystick, as QGroundControl's) at 20 Hz for up to `seconds`, or until
+    `until(msg)` holds for a LOCAL_POSITION_NED or ATTITUDE; returns the last of each seen."""
+    end = time.monotonic() + seconds
+    seen = {}
+    while time.monotonic() < end:
+        gcs.mav.manual_control_send(1, x, y, z, r, 0)
+        deadline = time.monotonic() + 0.05
+        while (left := deadline - time.monotonic()) > 0:
+            m = gcs.recv(["LOCAL_POSITION_NED", "ATTITUDE"], left)
+            if m is not None:
+                seen[m.get_type()] = m
+                if until is not None and until(m):
+                    return seen
+    assert until is None, f"timed out; last seen {seen}"
+    return seen
+
+
+def test_altitude_stabilized_and_acro_from_the_sticks(sitl_process, client_for):
+    _, gcs = _gcs(sitl_process, client_for, speed=2.0)
+    ALTCTL, ACRO, STABILIZED = 2, 5, 7
+    assert gcs.set_mode(ALTCTL) == 1  # no manual control input yet: refused, as PX4 without RC
+    said = gcs.recv("STATUSTEXT", 3, cond=lambda m: "no manual control" in m.text)  # after the ACK
+    assert said is not None, gcs.statustexts[-3:]
+    _sticks(gcs, 0.5)
+    assert gcs.command(M.MAV_CMD_COMPONENT_ARM_DISARM, 1) == ACCEPTED
+    assert gcs.set_mode(ALTCTL) == ACCEPTED
+
+    def position(test):
+        return lambda m: m.get_type() == "LOCAL_POSITION_NED" and test(m)
+
+    # Altitude: throttle up climbs; centred, it holds its height; stick forward, it flies north
+    _sticks(gcs, 20, z=850, until=position(lambda m: m.z < -6))
+    _sticks(gcs, 2)
+    z0 = _sticks(gcs, 0.5)["LOCAL_POSITION_NED"].z
+    z1 = _sticks(gcs, 3)["LOCAL_POSITION_NED"].z
+    assert abs(z1 - z0) < 0.5, (z0, z1)
+    seen = _sticks(gcs, 10, x=500, until=position(lambda m: m.vx > 2.0))
+    assert abs(seen["LOCAL_POSITION_NED"].z - z1) < 1.5
+    _sticks(gcs, 3)
+    # Stabilized: the sticks tilt it, the throttle is the thrust (mid-stick hovers)
+    assert gcs.set_mode(STABILIZED) == ACCEPTED
+    seen = _sticks(gcs, 1.5, y=300, z=520)
+    assert abs(seen["ATTITUDE"].roll - math.radians(0.3 * 35)) < math.radians(3), seen["ATTITUDE"].roll
+    # Acro: the sticks are body rates; a yaw stick turns it
+    assert gcs.set_mode(ACRO) == ACCEPTED
+    start = _sticks(gcs, 0.3, z=520)["ATTITUDE"].yaw
+    seen = _sticks(
+        gcs, 10, z=520, r=500, until=lambda m: m.get_type() == "ATTITUDE" and abs(wrap(m.yaw - start)) > 1
+    )
+    assert seen["ATTITUDE"].yawspeed > math.radians(30)
+    assert gcs.set_mode(ALTCTL) == ACCEPTED
+    _sticks(gcs, 2)
+    # the joystick goes quiet: PX4's manual-control-loss failsafe returns home
+    gcs.wait_for(lambda m: m.get_srcComponent() == 1 and (m.custom_mode >> 24) & 0xFF == 5, 10,
+                 "Return after the sticks go quiet", "HEARTBEAT")  # fmt: skip
+    assert any("manual control lost" in t for t in gcs.statustexts), gcs.statustexts[-5:]

@@ -26,4 +26,5 @@ def test_px4_custom_mode_encoding():
     assert FlightMode.OFFBOARD.custom_mode == 6 << 16
     for mode in FlightMode:
         assert FlightMode.from_custom_mode(mode.custom_mode) is mode
-    assert FlightMode.from_custom_mode(1 << 16) is None  # MANUAL is not emulated
+    assert FlightMode.from_custom_mode(1 << 16) is FlightMode.MANUAL
+    assert FlightMode.from_custom_mode(8 << 16) is None  # Rattitude (legacy) is not emulated
