@@ -24,6 +24,7 @@ from skytrack.service.control import (
     TrajectorySetpoint,
     esc_from_thrust,
 )
+from skytrack.service.geofence import Zone, zone_breach, zones_of
 from skytrack.service.mission import POSITION_COMMANDS, Cmd, Frame, MissionItem, MissionType
 from skytrack.service.modes import STICK_MODES, FlightMode
 from skytrack.service.params import ParamStore
@@ -228,6 +229,9 @@ class Autopilot:
         self.esc = [0.0, 0.0, 0.0, 0.0]
 
         self.missions: dict[int, list[MissionItem]] = {t: [] for t in MissionType}
+        self.fence_zones: list[
+            Zone
+        ] = []  # the uploaded fence (polygons, circles), enforced with the cylinder
         self.mission_current = 0
         self.mission_finished = False
         self._mission_speed: float | None = None
@@ -265,6 +269,13 @@ class Autopilot:
         if self.mode is FlightMode.LAND or (self.mode is FlightMode.RTL and self._rtl_phase is RtlPhase.LAND):
             return LandedState.LANDING
         return LandedState.IN_AIR
+
+    @property
+    def fence_enabled(self) -> bool:
+        """Whether any fence is set and acted on (GF_ACTION not None): what SYS_STATUS reports."""
+        p = self.params
+        has_fence = p["GF_MAX_HOR_DIST"] > 0 or p["GF_MAX_VER_DIST"] > 0 or bool(self.fence_zones)
+        return has_fence and int(p["GF_ACTION"]) != 0
 
     @property
     def fence_breached(self) -> bool:
@@ -558,6 +569,8 @@ class Autopilot:
 
     def set_mission(self, mission_type: int, items: list[MissionItem]) -> None:
         self.missions[mission_type] = list(items)
+        if mission_type == MissionType.FENCE:
+            self.fence_zones = zones_of(self.missions[MissionType.FENCE], self.home)
         if mission_type == MissionType.MISSION:
             self.mission_current = 0
             self.mission_finished = False
@@ -915,13 +928,16 @@ class Autopilot:
         hn, he, hd = self.home_ned
         dist = math.hypot(s.position[0] - hn, s.position[1] - he)
         height = hd - s.position[2]
-        breach = (hor > 0 and dist > hor) or (ver > 0 and height > ver)
+        zone = zone_breach(self.fence_zones, s.position[0], s.position[1]) if self.fence_zones else None
+        breach = (hor > 0 and dist > hor) or (ver > 0 and height > ver) or zone is not None
         if breach and not self._fence_breached and not self.landed:
             self._fence_breached = True
             what = (
                 f"horizontal {dist:.0f} m > {hor:g} m"
                 if hor > 0 and dist > hor
                 else f"height {height:.0f} m > {ver:g} m"
+                if ver > 0 and height > ver
+                else str(zone)
             )
             action = int(p["GF_ACTION"])
             self.say(Severity.CRITICAL, f"Geofence breached: {what}")

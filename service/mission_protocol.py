@@ -11,6 +11,7 @@ from dataclasses import dataclass
 from pymavlink.dialects.v20 import common as mavlink
 
 from skytrack.service.autopilot import Autopilot, CommandResult, Severity
+from skytrack.service.geofence import validate_fence_item
 from skytrack.service.mission import MAX_ITEMS, MissionItem, MissionResult, MissionType, validate_item
 
 log = logging.getLogger("skytrack.mavlink")
@@ -117,7 +118,9 @@ class MissionProtocol:
             msg.z,
             msg.mission_type,
         )
-        result = validate_item(item)
+        result = (
+            validate_item(item) if item.mission_type == MissionType.MISSION else validate_fence_item(item)
+        )
         if result is not MissionResult.ACCEPTED:
             self._upload = None
             self.autopilot.say(Severity.CRITICAL, f"Mission item {msg.seq} rejected: {result.name}")

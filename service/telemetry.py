@@ -221,9 +221,12 @@ class TelemetryStreams:
         if ap.faults.gps_off:
             health &= ~M.MAV_SYS_STATUS_SENSOR_GPS
         present = SENSORS | M.MAV_SYS_STATUS_PREARM_CHECK | M.MAV_SYS_STATUS_GEOFENCE
+        enabled = (
+            present if ap.fence_enabled else present & ~M.MAV_SYS_STATUS_GEOFENCE
+        )  # no fence: not enabled
         return self.mav.sys_status_encode(
             present,
-            present,
+            enabled,
             health,
             250,
             int(s.battery_voltage_v * 1000),

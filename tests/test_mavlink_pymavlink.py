@@ -113,7 +113,8 @@ def test_mode_changes_and_refusals(sitl_process, client_for):
     _, gcs = _gcs(sitl_process, client_for)
     assert gcs.set_mode(OFFBOARD) == TEMP_REJECTED  # no setpoints have streamed
     assert gcs.set_mode(AUTO, MISSION) == TEMP_REJECTED  # no mission
-    assert gcs.set_mode(1) == UNSUPPORTED  # MANUAL is not emulated
+    assert gcs.set_mode(1) == TEMP_REJECTED  # Manual: no manual control input, as PX4 without RC
+    assert gcs.set_mode(8) == UNSUPPORTED  # Rattitude (legacy) is not emulated
     assert gcs.command(M.MAV_CMD_DO_SET_MODE, 0, AUTO, LOITER) == DENIED  # custom-mode flag missing
     assert gcs.command(M.MAV_CMD_NAV_TAKEOFF) == TEMP_REJECTED  # disarmed
     assert gcs.command(42424) == UNSUPPORTED  # unknown command

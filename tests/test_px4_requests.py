@@ -455,3 +455,40 @@ def test_altitude_stabilized_and_acro_from_the_sticks(sitl_process, client_for):
     gcs.wait_for(lambda m: m.get_srcComponent() == 1 and (m.custom_mode >> 24) & 0xFF == 5, 10,
                  "Return after the sticks go quiet", "HEARTBEAT")  # fmt: skip
     assert any("manual control lost" in t for t in gcs.statustexts), gcs.statustexts[-5:]
+
+
+def test_uploaded_geofence_is_enforced_and_reported(sitl_process, client_for):
+    _, gcs = _gcs(sitl_process, client_for, speed=4.0)
+    fence = M.MAV_SYS_STATUS_GEOFENCE
+    status = gcs.recv("SYS_STATUS", 5)
+    assert (
+        status.onboard_control_sensors_present & fence and not status.onboard_control_sensors_enabled & fence
+    )
+    gcs.command(M.MAV_CMD_GET_HOME_POSITION)
+    home = gcs.recv("HOME_POSITION", 5)
+
+    def vertex(command, dn, de, p1):
+        lat = home.latitude + int(dn / 111_200 * 1e7)
+        lon = home.longitude + int(de / 75_300 * 1e7)
+        return (M.MAV_FRAME_GLOBAL_INT, command, 0, 1, p1, 0, 0, 0, lat, lon, 0.0)
+
+    # refused: a polygon of two vertices, a mission command in the fence list
+    assert _upload(gcs, [vertex(5001, 0, 0, 2), vertex(5001, 1, 1, 2)], 1) == M.MAV_MISSION_INVALID_PARAM1
+    assert _upload(gcs, [vertex(M.MAV_CMD_NAV_WAYPOINT, 0, 0, 0)], 1) == M.MAV_MISSION_UNSUPPORTED
+    # a 40 m square around home to stay in, and a circle of 3 m, 10 m east, to stay out of
+    square = [vertex(5001, n, e, 4) for n, e in ((-20, -20), (20, -20), (20, 20), (-20, 20))]
+    assert _upload(gcs, [*square, vertex(5004, 0, 10, 3)], 1) == M.MAV_MISSION_ACCEPTED
+    gcs.wait_for(lambda m: m.onboard_control_sensors_enabled & fence, 5, "the fence enabled", "SYS_STATUS")
+
+    assert gcs.command(M.MAV_CMD_COMPONENT_ARM_DISARM, 1) == ACCEPTED
+    assert gcs.command(M.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, NAN, NAN, NAN, NAN) == ACCEPTED
+    gcs.wait_for(lambda m: m.get_srcComponent() == 1 and (m.custom_mode >> 24) & 0xFF == LOITER, 30,
+                 "Hold after takeoff", "HEARTBEAT")  # fmt: skip
+    # fly north, out of the square: GF_ACTION 2 holds it at the fence
+    lat = (home.latitude + int(80.0 / 111_200 * 1e7)) * 1e-7
+    assert gcs.command(M.MAV_CMD_DO_REPOSITION, -1, 0, 0, NAN, lat, home.longitude * 1e-7, NAN) == ACCEPTED
+    said = gcs.recv("STATUSTEXT", 30, cond=lambda m: "outside the inclusion fence" in m.text)
+    assert said is not None, gcs.statustexts[-5:]
+    gcs.wait_for(lambda m: not m.onboard_control_sensors_health & fence, 5, "the breach", "SYS_STATUS")
+    stop = gcs.wait_for(lambda m: math.hypot(m.vx, m.vy) < 0.3, 20, "the vehicle held")
+    assert 19 < stop.x < 45, stop.x  # held after braking (it was bound for 80 m)
