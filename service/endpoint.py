@@ -24,6 +24,7 @@ from pymavlink.dialects.v20 import common as mavlink
 from skytrack.service.autopilot import Autopilot, Severity
 from skytrack.service.command_handlers import CommandHandlers
 from skytrack.service.config import MavlinkConfig, TelemetryConfig
+from skytrack.service.ftp_protocol import FtpProtocol
 from skytrack.service.links import Peer, TcpServer, UdpLink
 from skytrack.service.log_protocol import LogProtocol
 from skytrack.service.mission_protocol import MissionProtocol
@@ -49,9 +50,11 @@ class _Broadcast:
         self.endpoint._send_raw(bytes(buf))
 
 
-class MavlinkEndpoint(TelemetryStreams, CommandHandlers, ParamProtocol, MissionProtocol, LogProtocol):
+class MavlinkEndpoint(
+    TelemetryStreams, CommandHandlers, ParamProtocol, MissionProtocol, LogProtocol, FtpProtocol
+):
     """All of the autopilot's MAVLink: the links, routing and logging here; the streams, the command
-    handlers and the parameter, mission and log micro-services from the mixins, one module each."""
+    handlers and the parameter, mission, log and FTP micro-services from the mixins, one module each."""
 
     def __init__(
         self,
@@ -94,6 +97,7 @@ class MavlinkEndpoint(TelemetryStreams, CommandHandlers, ParamProtocol, MissionP
         self._init_params()
         self._init_missions()
         self._init_logs(tlog_path.parent if tlog_path else None)
+        self._init_ftp()
         self.stats = {"received": 0, "bad": 0, "refused": 0, "forwarded": 0, "sent": 0}
         self._refused_logged: dict[str, float] = {}
 

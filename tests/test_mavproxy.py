@@ -1,5 +1,5 @@
-"""MAVProxy, unmodified, as a ground station over TCP: it connects, loads parameters, arms and changes
-mode."""
+"""MAVProxy, unmodified, as a ground station over TCP: it connects, loads parameters (over MAVLink FTP),
+lists the flight logs, arms and changes mode."""
 
 from __future__ import annotations
 
@@ -52,7 +52,9 @@ def test_mavproxy_connects_loads_params_arms_and_switches_mode(sitl_process, tmp
 
     try:
         wait_for("online system 1")
-        wait_for("Received", 60)  # the parameter list (MAVProxy falls back from FTP to PARAM_REQUEST_LIST)
+        wait_for("parameters (ftp)", 60)  # the parameter list, fetched as @PARAM/param.pck over MAVLink FTP
+        say("ftp list /log")
+        wait_for(".tlog")  # the flight log being written, listed by the FTP server
         say("param show MIS_TAKEOFF_ALT")
         wait_for("MIS_TAKEOFF_ALT")
         say("arm throttle")

@@ -8,14 +8,18 @@ DO_LAND_START, and Return to the moved home."""
 from __future__ import annotations
 
 import math
+import struct
 import subprocess
 import time
+import zlib
 
 import pytest
 from pymavlink import mavutil
 
+from skytrack.service.ftp_protocol import param_pck
 from skytrack.service.identity import ProtocolVersionMessage
 from skytrack.service.modes import FlightMode
+from skytrack.service.params import PARAMS, ParamStore
 from tests.conftest import REPO
 from tests.test_mavlink_pymavlink import _gcs, _item, _param_set, _upload
 
@@ -492,3 +496,77 @@ def test_uploaded_geofence_is_enforced_and_reported(sitl_process, client_for):
     gcs.wait_for(lambda m: not m.onboard_control_sensors_health & fence, 5, "the breach", "SYS_STATUS")
     stop = gcs.wait_for(lambda m: math.hypot(m.vx, m.vy) < 0.3, 20, "the vehicle held")
     assert 19 < stop.x < 45, stop.x  # held after braking (it was bound for 80 m)
+
+
+class _Ftp:
+    """A bare MAVLink FTP client over pymavlink: one request, its replies."""
+
+    HEADER = struct.Struct("<HBBBBBBI")
+
+    def __init__(self, gcs):
+        self.gcs, self.seq = gcs, 0
+
+    def request(self, opcode, data=b"", session=0, offset=0, size=None, replies=1, timeout=5.0):
+        self.seq += 1
+        size = len(data) if size is None else size
+        payload = (self.HEADER.pack(self.seq, session, opcode, size, 0, 0, 0, offset) + data).ljust(
+            251, b"\0"
+        )
+        self.gcs.mav.file_transfer_protocol_send(0, 1, 1, list(payload))
+        out = []
+        end = time.monotonic() + timeout
+        while len(out) < replies and time.monotonic() < end:
+            m = self.gcs.recv("FILE_TRANSFER_PROTOCOL", 0.5)
+            if m is None:
+                continue
+            raw = bytes(m.payload)
+            seq, sess, op, n, req, burst_complete, _, ofs = self.HEADER.unpack(raw[:12])
+            if req == opcode and seq == self.seq + 1:
+                out.append((op, sess, ofs, raw[12 : 12 + n], burst_complete))
+                if burst_complete or op == 129:
+                    break
+        assert out, f"no reply to FTP opcode {opcode}"
+        return out
+
+
+def test_ftp_serves_logs_and_parameters_and_refuses_the_rest(sitl_process, client_for):
+    sitl, gcs = _gcs(sitl_process, client_for)
+    ftp = _Ftp(gcs)
+    ACK, NAK = 128, 129
+    ((op, _, _, data, _),) = ftp.request(3, b"/")
+    assert op == ACK and set(data.split(b"\0")) >= {b"Dlog", b"D@PARAM"}
+    ((op, _, _, data, _),) = ftp.request(3, b"/log")
+    name, size = data.split(b"\0")[0][1:].split(b"\t")
+    assert name.decode() == sitl.tlogs()[-1].name and int(size) > 0
+    assert ftp.request(3, b"/log", offset=5)[0][3] == bytes([6])  # past the last entry: NAK EOF
+    # the flight log, opened, burst-read in 239-byte chunks: its start, byte for byte
+    path = b"/log/" + name
+    ((op, session, _, data, _),) = ftp.request(4, path, session=3)
+    assert op == ACK and session == 3
+    length = struct.unpack("<I", data)[0]
+    got = bytearray()
+    while len(got) < length:
+        chunks = ftp.request(15, session=session, offset=len(got), size=239, replies=64)
+        for op, _, ofs, data, _ in chunks:
+            assert op == ACK and ofs == len(got), (op, ofs, len(got))
+            got += data
+    assert bytes(got) == sitl.tlogs()[-1].read_bytes()[:length]
+    assert ftp.request(5, session=session, offset=length, size=239)[0][:1] == (NAK,)  # EOF
+    # CRC32 of a file that does not change while it is asked: the packed parameters (all at defaults)
+    ((op, _, _, data, _),) = ftp.request(14, b"@PARAM/param.pck")
+    assert op == ACK and struct.unpack("<I", data)[0] == zlib.crc32(param_pck(ParamStore(None), False))
+    assert ftp.request(1, session=session)[0][0] == ACK
+    assert ftp.request(5, session=session, size=10)[0][3] == bytes([4])  # closed: NAK InvalidSession
+    # the parameters as @PARAM/param.pck: the header counts every parameter
+    ((op, session, _, data, _),) = ftp.request(4, b"@PARAM/param.pck", session=1)
+    assert op == ACK
+    first = ftp.request(5, session=session, size=239)[0][3]
+    magic, count, total = struct.unpack("<HHH", first[:6])
+    assert magic == 0x671B and count == total == len(PARAMS)
+    # refusals, each with its error code
+    assert ftp.request(4, b"/nothing/here")[0][3] == bytes([10])  # FileNotFound
+    assert ftp.request(4, b"/log/../../etc/passwd")[0][3] == bytes([10])
+    assert ftp.request(6, b"/log/new.txt")[0][3] == bytes([9])  # create: FileProtected (read-only)
+    assert ftp.request(8, path)[0][3] == bytes([9])  # remove: FileProtected
+    assert ftp.request(99)[0][3] == bytes([7])  # UnknownCommand
+    assert ftp.request(3, b"/log", size=250)[0][3] == bytes([3])  # InvalidDataSize
