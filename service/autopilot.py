@@ -33,7 +33,6 @@ from skytrack.sim.geometry import LocalFrame, Quat, Vec3, quat_from_euler, quat_
 from skytrack.sim.vehicle import VehicleState
 
 FORCE_MAGIC = 21196  # MAV_CMD_COMPONENT_ARM_DISARM param2 that forces (dis)arming
-MANUAL_TIMEOUT_US = 500_000
 MANUAL_VEL_MAX = 5.0
 
 
@@ -149,6 +148,18 @@ def validate_offboard(sp: OffboardSetpoint) -> None:
             raise OffboardSetpointError(f"{name} {val} is not finite")
 
 
+FOLLOW_TARGET_TIMEOUT_US = 3_000_000  # PX4's Follow Me counts a target lost after this without a message
+
+
+@dataclass(frozen=True, slots=True)
+class FollowTarget:
+    """The last FOLLOW_TARGET: position (local frame), velocity (NaN unknown), when it came."""
+
+    position: Vec3
+    velocity: tuple[float, float]
+    received_us: int
+
+
 ORBIT_DEFAULT_RADIUS_M = 10.0
 ORBIT_MAX_RADIUS_M = 1000.0  # PX4's MC_ORBIT_RAD_MAX
 ORBIT_DEFAULT_SPEED_MPS = 1.0  # PX4's FlightTaskOrbit default
@@ -217,6 +228,10 @@ class Autopilot:
         self.offboard: OffboardSetpoint | None = None
         self.offboard_attitude: AttitudeSetpoint | None = None  # the latest kind of setpoint wins
         self.orbit_sp: Orbit | None = None
+        self.follow_target: FollowTarget | None = None
+        self._follow_filtered: Vec3 | None = None
+        self._follow_course = 0.0
+        self._follow_lost_said = False
         self.roi: Vec3 | None = None  # region of interest (local frame): the nose and the camera point at it
         self.calibration = Calibration(lambda text: self.say(Severity.INFO, text))
         self.boot_us = 0  # sim time of the last (re)boot: time_boot_ms counts from here
@@ -391,6 +406,9 @@ class Autopilot:
         if mode in STICK_MODES and not self._manual_fresh():
             self.say(Severity.CRITICAL, f"{mode.label} mode not available: no manual control")
             return CommandResult.TEMPORARILY_REJECTED
+        if mode is FlightMode.FOLLOW and self.landed:
+            self.say(Severity.CRITICAL, "Follow Me: take off first")
+            return CommandResult.TEMPORARILY_REJECTED
         if mode is FlightMode.ORBIT and (self.orbit_sp is None or self.landed):
             self.say(Severity.CRITICAL, "Orbit: start it with MAV_CMD_DO_ORBIT while flying")
             return CommandResult.TEMPORARILY_REJECTED
@@ -412,7 +430,7 @@ class Autopilot:
         self.mode = mode
         self._phase_since_us = self.time_us
         here = self._here()
-        if mode in (FlightMode.HOLD, FlightMode.POSCTL, FlightMode.ALTCTL):
+        if mode in (FlightMode.HOLD, FlightMode.POSCTL, FlightMode.ALTCTL, FlightMode.FOLLOW):
             self._latch_hold()
         if mode in STICK_MODES:
             self._yaw_sp = self._yaw()
@@ -663,6 +681,16 @@ class Autopilot:
         self.say(Severity.INFO, "Rebooted")
         return CommandResult.ACCEPTED
 
+    def set_follow_target(self, lat: float, lon: float, alt_amsl: float, vn: float, ve: float) -> None:
+        """A FOLLOW_TARGET from the ground station (raises ValueError for one PX4 would ignore)."""
+        if not (math.isfinite(lat) and math.isfinite(lon) and -90 <= lat <= 90 and -180 <= lon <= 180):
+            raise ValueError(f"target position {lat}, {lon} is not a position")
+        n, e, d = self.home.to_ned(lat, lon, alt_amsl if math.isfinite(alt_amsl) else self.home.alt_m)
+        if math.hypot(n, e) > MAX_SETPOINT_DISTANCE_M:
+            raise ValueError("target too far from home")
+        self.follow_target = FollowTarget((n, e, d), (vn, ve), self.time_us)
+        self._follow_lost_said = False
+
     def land_start(self) -> CommandResult:
         """MAV_CMD_DO_LAND_START as PX4's navigator takes it: fly the mission from its DO_LAND_START marker
         (the planned landing), or CANCELLED when the mission has none."""
@@ -692,7 +720,8 @@ class Autopilot:
         return self.set_mode(FlightMode.MISSION)
 
     def _manual_fresh(self) -> bool:
-        return self._manual is not None and self.time_us - self._manual_rx_us <= MANUAL_TIMEOUT_US
+        timeout_us = self.params["COM_RC_LOSS_T"] * 1e6
+        return self._manual is not None and self.time_us - self._manual_rx_us <= timeout_us
 
     def _offboard_fresh(self) -> bool:
         return (
@@ -980,6 +1009,8 @@ class Autopilot:
             return TrajectorySetpoint(position=self._hold), None
         if mode is FlightMode.ORBIT:
             return self._orbit_setpoint(s), None
+        if mode is FlightMode.FOLLOW:
+            return self._follow_setpoint(s), None
         if mode is FlightMode.TAKEOFF:
             return self._takeoff_setpoint(s), None
         if mode is FlightMode.LAND:
@@ -1012,7 +1043,7 @@ class Autopilot:
 
     def _posctl_setpoint(self, s: VehicleState) -> TrajectorySetpoint:
         m = self._manual
-        if m is None or self.time_us - self._manual_rx_us > MANUAL_TIMEOUT_US:
+        if m is None or not self._manual_fresh():
             return TrajectorySetpoint(position=self._hold)
         x, y, z, r = m
         deadzone = 0.05
@@ -1058,6 +1089,39 @@ class Autopilot:
             if abs(err) > 0.5:
                 self._yaw_sp = wrap_pi(yaw + math.copysign(0.5, err))
         return TrajectorySetpoint(position=pos, velocity=vel, yawspeed=yawspeed)
+
+    def _follow_setpoint(self, s: VehicleState) -> TrajectorySetpoint:
+        """PX4's Follow Me: FLW_TGT_DST from the (smoothed) target at FLW_TGT_FA from its course, FLW_TGT_HT
+        above home, the nose on the target, its velocity fed forward (capped by FLW_TGT_MAX_VEL); Hold where
+        it is while no target has come for FOLLOW_TARGET_TIMEOUT_US."""
+        p, t = self.params, self.follow_target
+        if t is None or self.time_us - t.received_us > FOLLOW_TARGET_TIMEOUT_US:
+            if t is not None and not self._follow_lost_said:
+                self._follow_lost_said = True
+                self.say(Severity.WARNING, "Follow Me: target lost, holding")
+                self._latch_hold()
+            self._follow_filtered = None
+            return TrajectorySetpoint(position=self._hold)
+        f = self._follow_filtered or t.position
+        k = min(1.0, self.dt / max(p["FLW_TGT_RS"] * 5.0, self.dt))  # RS 0.1: a 0.5 s time constant
+        f = tuple(f[i] + k * (t.position[i] - f[i]) for i in range(3))
+        self._follow_filtered = f
+        vn, ve = (v if math.isfinite(v) else 0.0 for v in t.velocity)
+        if math.hypot(vn, ve) > 0.5:
+            self._follow_course = math.atan2(ve, vn)
+        angle = self._follow_course + math.radians(p["FLW_TGT_FA"])
+        dist = p["FLW_TGT_DST"]
+        n, e = f[0] + dist * math.cos(angle), f[1] + dist * math.sin(angle)
+        if int(p["FLW_TGT_ALT_M"]) == 2:
+            down = f[2] - p["FLW_TGT_HT"]
+        else:
+            down = self.home_ned[2] - p["FLW_TGT_HT"]
+        self._yaw_towards(s, (f[0], f[1]))
+        cap = p["FLW_TGT_MAX_VEL"]
+        speed = math.hypot(vn, ve)
+        if speed > cap > 0:
+            vn, ve = vn * cap / speed, ve * cap / speed
+        return TrajectorySetpoint(position=(n, e, down), velocity=(vn, ve, NAN))
 
     def _orbit_setpoint(self, s: VehicleState) -> TrajectorySetpoint:
         """Tangential speed along the circle, a radial correction onto it, the orbit's height; the nose as

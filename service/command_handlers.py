@@ -366,6 +366,17 @@ class CommandHandlers:
         except ValueError:
             pass
 
+    def _on_follow_target(self, msg: mavlink.MAVLink_message) -> None:
+        """FOLLOW_TARGET from a ground station (MAVSDK's follow_me, QGroundControl's): the target Follow Me
+        flies after. Without a position (est_capabilities bit 0) it says nothing to follow."""
+        if not msg.est_capabilities & 1:
+            return
+        vel = (msg.vel[0], msg.vel[1]) if msg.est_capabilities & 2 else (float("nan"), float("nan"))
+        try:
+            self.autopilot.set_follow_target(msg.lat * 1e-7, msg.lon * 1e-7, msg.alt, *vel)
+        except ValueError as exc:
+            self._reject_setpoint(f"follow target: {exc}")
+
     def _on_timesync(self, msg: mavlink.MAVLink_message) -> None:
         if msg.tc1 == 0:
             self.send(self.mav.timesync_encode(time.monotonic_ns(), msg.ts1))

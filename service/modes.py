@@ -31,6 +31,7 @@ class AutoSubMode:
     MISSION = 4
     RTL = 5
     LAND = 6
+    FOLLOW_TARGET = 8
 
 
 class FlightMode(Enum):
@@ -47,6 +48,7 @@ class FlightMode(Enum):
     MISSION = (MainMode.AUTO, AutoSubMode.MISSION)
     RTL = (MainMode.AUTO, AutoSubMode.RTL)
     LAND = (MainMode.AUTO, AutoSubMode.LAND)
+    FOLLOW = (MainMode.AUTO, AutoSubMode.FOLLOW_TARGET)  # PX4's Follow Me (FOLLOW_TARGET messages)
     OFFBOARD = (MainMode.OFFBOARD, 0)
 
     @property
@@ -92,5 +94,6 @@ _LABELS = {
     FlightMode.MISSION: "Mission",
     FlightMode.RTL: "Return",
     FlightMode.LAND: "Land",
+    FlightMode.FOLLOW: "Follow Me",
     FlightMode.OFFBOARD: "Offboard",
 }

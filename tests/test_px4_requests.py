@@ -219,6 +219,8 @@ def _fly_attitude(gcs, seconds, q=(1.0, 0, 0, 0), thrust=0.2, mask=0b0000_0111, 
 def test_offboard_attitude_and_body_rates(sitl_process, client_for):
     _, gcs = _gcs(sitl_process, client_for, speed=2.0)
     hover = 0.172  # MPC_THR_HOVER of the F450
+    # a test process that stalls on a loaded machine must not look like an offboard link gone quiet
+    assert _param_set(gcs, "COM_OF_LOSS_T", 5.0, M.MAV_PARAM_TYPE_REAL32) is not None
     assert gcs.command(M.MAV_CMD_COMPONENT_ARM_DISARM, 1) == ACCEPTED
     _fly_attitude(gcs, 0.3, thrust=0.0)  # setpoints stream before Offboard may start, as PX4 requires
     assert gcs.set_mode(6) == ACCEPTED
@@ -423,6 +425,8 @@ def _sticks(gcs, seconds, x=0, y=0, z=500, r=0, until=None):
 def test_altitude_stabilized_and_acro_from_the_sticks(sitl_process, client_for):
     _, gcs = _gcs(sitl_process, client_for, speed=2.0)
     ALTCTL, ACRO, STABILIZED = 2, 5, 7
+    # a test process that stalls on a loaded machine must not look like a joystick gone quiet
+    assert _param_set(gcs, "COM_RC_LOSS_T", 3.0, M.MAV_PARAM_TYPE_REAL32) is not None
     assert gcs.set_mode(ALTCTL) == 1  # no manual control input yet: refused, as PX4 without RC
     said = gcs.recv("STATUSTEXT", 3, cond=lambda m: "no manual control" in m.text)  # after the ACK
     assert said is not None, gcs.statustexts[-3:]
@@ -570,3 +574,40 @@ def test_ftp_serves_logs_and_parameters_and_refuses_the_rest(sitl_process, clien
     assert ftp.request(8, path)[0][3] == bytes([9])  # remove: FileProtected
     assert ftp.request(99)[0][3] == bytes([7])  # UnknownCommand
     assert ftp.request(3, b"/log", size=250)[0][3] == bytes([3])  # InvalidDataSize
+
+
+def test_follow_me_flies_behind_the_target_and_holds_when_it_is_lost(sitl_process, client_for):
+    _, gcs = _gcs(sitl_process, client_for, speed=4.0)
+    gcs.command(M.MAV_CMD_GET_HOME_POSITION)
+    home = gcs.recv("HOME_POSITION", 5)
+    for name in ("FLW_TGT_HT", "FLW_TGT_DST", "FLW_TGT_FA", "FLW_TGT_RS", "FLW_TGT_MAX_VEL"):
+        gcs.mav.param_request_read_send(1, 1, name.encode(), -1)  # MAVSDK's follow_me reads these first
+        assert gcs.recv("PARAM_VALUE", 3, cond=lambda m, n=name: m.param_id == n) is not None, name
+    assert _param_set(gcs, "FLW_TGT_HT", 10.0, M.MAV_PARAM_TYPE_REAL32) is not None
+    assert _param_set(gcs, "FLW_TGT_DST", 6.0, M.MAV_PARAM_TYPE_REAL32) is not None
+    FOLLOW = 8
+    assert gcs.set_mode(AUTO, FOLLOW) == 1  # on the ground: take off first
+    assert gcs.command(M.MAV_CMD_COMPONENT_ARM_DISARM, 1) == ACCEPTED
+    assert gcs.command(M.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, NAN, NAN, NAN, NAN) == ACCEPTED
+    gcs.wait_for(lambda m: m.z < -2.2, 30, "takeoff")
+    assert gcs.set_mode(AUTO, FOLLOW) == ACCEPTED
+    # the target walks north at 1.5 m/s from 10 m north of home, timed by the vehicle's clock (any load);
+    # FOLLOW_TARGET about 10 times a (wall) second, as MAVSDK sends it
+    pos = gcs.recv("LOCAL_POSITION_NED", 3)
+    t0 = pos.time_boot_ms
+    north = 10.0
+    end = time.monotonic() + 120
+    while pos.time_boot_ms - t0 < 20_000 and time.monotonic() < end:
+        north = 10.0 + 1.5 * (pos.time_boot_ms - t0) / 1000
+        lat = home.latitude + int(north / 111_200 * 1e7)
+        gcs.mav.follow_target_send(0, 3, lat, home.longitude, home.altitude / 1000, [1.5, 0, 0], [0] * 3,
+                                   [1, 0, 0, 0], [0] * 3, [0] * 3, 0)  # fmt: skip
+        pos = gcs.recv("LOCAL_POSITION_NED", 0.1) or pos
+    att = gcs.recv("ATTITUDE", 2)
+    assert abs((north - 6.0) - pos.x) < 2.5 and abs(pos.y) < 1.5, (north, pos.x, pos.y)  # 6 m behind
+    assert abs(pos.z + 10.0) < 1.0, pos.z  # 10 m above home
+    assert abs(wrap(att.yaw)) < math.radians(20), att.yaw  # facing the target, north
+    # the messages stop: after 3 s the target is lost and the vehicle holds where it is
+    said = gcs.recv("STATUSTEXT", 10, cond=lambda m: "target lost" in m.text)
+    assert said is not None, gcs.statustexts[-5:]
+    gcs.wait_for(lambda m: math.hypot(m.vx, m.vy) < 0.3, 15, "the hold")
