@@ -124,6 +124,16 @@ class SitlConfig(BaseSettings):
     )
     scenario: str = Field("car-turns", description="Built-in scenario name or path of a scenario TOML file.")
     camera: bool = Field(True, description="Render the gimbal camera and publish it on Zenoh.")
+    video: bool = Field(
+        False,
+        description="Also stream the camera as RTP/H.264 over UDP, as PX4's SITL streams it to "
+        "QGroundControl (needs the video extra: PyAV).",
+    )
+    video_target: str = Field(
+        "127.0.0.1:5600",
+        pattern=r"^[^:\s]+:[0-9]{1,5}$",
+        description="HOST:PORT the video goes to (QGroundControl listens on UDP 5600).",
+    )
     world_rate_hz: float = Field(
         50.0, gt=0, description="Rate the targets and the gimbal move at; must divide the physics rate."
     )
@@ -165,6 +175,7 @@ class SitlConfig(BaseSettings):
         if zenoh is None:
             data["zenoh"] = {"listen": [f"tcp/127.0.0.1:{7447 + n}"]}
         data.setdefault("vehicle_name", f"vehicle{n + 1}")
+        data.setdefault("video_target", f"127.0.0.1:{5600 + n}")
         # spawned apart on the map as PX4's multi-vehicle SITL spawns them: each its own home and local
         # origin (every instance simulates its own world, laid out around that origin)
         vehicle = dict(data.get("vehicle") or {})

@@ -25,6 +25,7 @@ from skytrack.sim.camera import CameraPose, Gimbal, Renderer, TargetTruth
 from skytrack.sim.clock import SimClock
 from skytrack.sim.scenario import Scenario, load_scenario
 from skytrack.sim.vehicle import Multicopter
+from skytrack.sim.video import VideoStreamer, VideoTarget
 from skytrack.sim.world import World
 
 log = logging.getLogger("skytrack.sitl")
@@ -85,6 +86,9 @@ class Sitl:
                     config.vehicle_name,
                     jpeg_quality=self.scenario.camera.jpeg_quality,
                 )
+        self.video: VideoStreamer | None = None
+        if config.video and self.renderer is not None and with_mavlink:
+            self.video = VideoStreamer(VideoTarget.parse(config.video_target), self.scenario.camera.rate_hz)
         self.params = ParamStore(config.params_file, reset=config.reset_params)
         if self.params.recovered:
             log.warning(
@@ -169,6 +173,8 @@ class Sitl:
         self.frame = CameraFrame(self.clock.time_us, image, pose, truths)
         if self.publisher is not None:
             self.publisher.publish(self.clock.time_us, image, pose, truths)
+        if self.video is not None:
+            self.video.push(image)
         return self.frame
 
     def stop(self) -> None:
@@ -210,6 +216,9 @@ class Sitl:
 
     def close(self) -> None:
         self.params.close()
+        if self.video is not None:
+            self.video.close()
+            self.video = None
         if self.endpoint is not None:
             self.endpoint.close()
             self.endpoint = None

@@ -72,6 +72,8 @@ SITL_FLAGS = {  # flag -> SitlConfig field; type, default, help and validation a
     "seed": "seed",
     "scenario": "scenario",
     "camera": "camera",
+    "video": "video",
+    "video-target": "video_target",
     "wind-north": "vehicle.wind.north_mps",
     "wind-east": "vehicle.wind.east_mps",
     "gust": "vehicle.wind.gust_std_mps",

@@ -44,6 +44,7 @@ TIERS = {
     "test_zenoh_security": "integration",
     "test_px4_requests": "integration",
     "test_instances": "integration",
+    "test_video": "integration",
     "test_camera_source": "integration",
     "test_cli": "integration",
     "test_demo": "integration",
