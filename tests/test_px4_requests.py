@@ -278,7 +278,7 @@ def test_do_orbit_circles_the_centre_facing_it(sitl_process, client_for):
     status = gcs.recv("ORBIT_EXECUTION_STATUS", 5)
     assert status is not None and abs(status.radius - 8) < 0.01
     # once on the circle: the radius holds, the speed is tangential, the nose points at the centre
-    gcs.wait_for(lambda m: abs(math.hypot(m.x - 10, m.y) - 8) < 0.5, 40, "the circle")
+    gcs.wait_for(lambda m: abs(math.hypot(m.x - 10, m.y) - 8) < 0.5 and abs(m.z + 6) < 0.5, 40, "the circle")
     angles, errors = [], []
     end = time.monotonic() + 60
     while time.monotonic() < end and (not angles or abs(angles[-1] - angles[0]) < 2 * math.pi):
