@@ -86,3 +86,25 @@ def test_mav_sys_id_is_honoured_across_restarts(sitl_process, client_for):
     again = sitl_process(speed=2.0)  # the same parameter file
     gcs = client_for(f"udpin:127.0.0.1:{again.gcs_port}")
     assert _heartbeat_from(gcs).get_srcSystem() == 7
+
+
+def test_one_mavsdk_script_flies_two_instances_at_once(tmp_path):
+    import asyncio
+
+    from skytrack.scripts.fleet import run as fly_fleet
+
+    for n in (1, 2):
+        (tmp_path / f"i{n}").mkdir()
+    procs = [SitlProcess(tmp_path / f"i{n}", speed=2.0, args=["-i", str(n)]) for n in (1, 2)]
+    try:
+        for p in procs:
+            p.start()
+        addresses = [f"udpin://127.0.0.1:{p.api_port}" for p in procs]
+        figures = asyncio.run(asyncio.wait_for(fly_fleet(addresses, altitude_m=5.0, hover_s=2.0), 180))
+        assert [f["disarmed"] for f in figures] == ["yes", "yes"]
+        assert abs(figures[0]["altitude_m"] - 5.0) < 0.5 and abs(figures[1]["altitude_m"] - 8.0) < 0.5
+        for p in procs:
+            assert p.stop() == 0
+    finally:
+        for p in procs:
+            p.stop()
