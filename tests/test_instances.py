@@ -95,7 +95,7 @@ def test_one_mavsdk_script_flies_two_instances_at_once(tmp_path):
 
     for n in (1, 2):
         (tmp_path / f"i{n}").mkdir()
-    procs = [SitlProcess(tmp_path / f"i{n}", speed=2.0, args=["-i", str(n)]) for n in (1, 2)]
+    procs = [SitlProcess(tmp_path / f"i{n}", speed=4.0, args=["-i", str(n)]) for n in (1, 2)]
     try:
         for p in procs:
             p.start()

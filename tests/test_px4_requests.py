@@ -423,7 +423,7 @@ def _sticks(gcs, seconds, x=0, y=0, z=500, r=0, until=None):
 
 
 def test_altitude_stabilized_and_acro_from_the_sticks(sitl_process, client_for):
-    _, gcs = _gcs(sitl_process, client_for, speed=2.0)
+    _, gcs = _gcs(sitl_process, client_for, speed=4.0)
     ALTCTL, ACRO, STABILIZED = 2, 5, 7
     # a test process that stalls on a loaded machine must not look like a joystick gone quiet
     assert _param_set(gcs, "COM_RC_LOSS_T", 3.0, M.MAV_PARAM_TYPE_REAL32) is not None
