@@ -129,15 +129,7 @@ def stack(tmp_path_factory):
             "no local base image: run the tests with `bash tests/run.sh`, which sets up the Docker engine, "
             "Compose and the base image (tests/docker_engine.sh)"
         )
-    # the SITL at half speed: the agent works in wall time, so a host loaded by other runs still leaves it
-    # time for every frame (as test_live_agent does); what is asserted is behaviour on the vehicle's clock
-    env = {
-        **os.environ,
-        "BASE_IMAGE": base,
-        "SKYTRACK_TAG": PROJECT,
-        "SKYTRACK_SPEED": "0.5",
-        **{k: str(v) for k, v in PORTS.items()},
-    }
+    env = {**os.environ, "BASE_IMAGE": base, "SKYTRACK_TAG": PROJECT, **{k: str(v) for k, v in PORTS.items()}}
     t0 = time.monotonic()
     compose(env, "build")
     built = time.monotonic()
@@ -183,7 +175,7 @@ def test_compose_stack_tracks_from_the_host_survives_an_agent_crash_and_a_networ
             while not modes.log or modes.log[-1][1] != OFFBOARD:
                 await asyncio.sleep(0.1)
             start = time.monotonic()
-            await asyncio.sleep(30.0)  # 15 s of flight at half speed
+            await asyncio.sleep(25.0)
             killed = time.monotonic()
             await asyncio.get_running_loop().run_in_executor(
                 None, lambda: compose(env, "kill", "-s", "KILL", "agent")
