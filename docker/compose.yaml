@@ -27,7 +27,7 @@ services:
     environment:
       SKYTRACK_SCENARIO: ${SKYTRACK_SCENARIO:-car-follow}
       SKYTRACK_SEED: ${SKYTRACK_SEED:-0}
-      SKYTRACK_SPEED: ${SKYTRACK_SPEED:-1}  # the real-time factor (0.5: half speed, for a loaded host)
+      SKYTRACK_SPEED: ${SKYTRACK_SPEED:-1}  # the real-time factor
       SKYTRACK_MAVLINK__TARGET_HOST: ${SKYTRACK_MAVLINK__TARGET_HOST:-host.docker.internal}
       SKYTRACK_MAVLINK__GCS_PORT: ${SKYTRACK_MAVLINK__GCS_PORT:-14550}  # the host's ports the SITL sends to
       SKYTRACK_MAVLINK__API_PORT: ${SKYTRACK_MAVLINK__API_PORT:-14540}
