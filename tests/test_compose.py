@@ -154,6 +154,11 @@ def stack(tmp_path_factory):
             capture_output=True,
             timeout=300,
         )
+        # ... and the cache is held to a bound: each run's build adds about 6 GB of layers, which filled
+        # this machine's disk after about ten runs (the least recently used go first)
+        subprocess.run(
+            ["docker", "builder", "prune", "-f", "--keep-storage", "10GB"], capture_output=True, timeout=300
+        )
 
 
 def test_compose_stack_tracks_from_the_host_survives_an_agent_crash_and_a_network_cut_and_comes_down_clean(
