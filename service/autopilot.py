@@ -699,10 +699,8 @@ class Autopilot:
         if start is None:
             self.say(Severity.WARNING, "Planned mission landing not available")
             return CommandResult.CANCELLED
-        self.mission_current = start
-        self.mission_finished = False
+        self.set_mission_current(start)
         if self.mode is FlightMode.MISSION:
-            self._start_item()
             return CommandResult.ACCEPTED
         return self.set_mode(FlightMode.MISSION)
 
