@@ -198,13 +198,13 @@ def test_log_protocol_lists_and_serves_the_flight_log(sitl_process, client_for):
     assert empty is not None and empty.count == 0
 
 
-def _fly_attitude(gcs, seconds, q=(1.0, 0, 0, 0), thrust=0.2, mask=0b0000_0111, rates=(0, 0, 0), until=None):
-    """Stream SET_ATTITUDE_TARGET at 20 Hz for up to `seconds` (wall), or until `until(msg)` holds for a
-    LOCAL_POSITION_NED or ATTITUDE; returns the last of each seen."""
+def _stream(gcs, send, seconds, until=None):
+    """Call `send()` at 20 Hz for up to `seconds` (wall), or until `until(msg)` holds for a LOCAL_POSITION_NED
+    or ATTITUDE; returns the last of each seen."""
     end = time.monotonic() + seconds
     seen = {}
     while time.monotonic() < end:
-        gcs.mav.set_attitude_target_send(0, 1, 1, mask, list(q), *rates, thrust)
+        send()
         deadline = time.monotonic() + 0.05
         while (left := deadline - time.monotonic()) > 0:
             m = gcs.recv(["LOCAL_POSITION_NED", "ATTITUDE"], left)
@@ -214,6 +214,13 @@ def _fly_attitude(gcs, seconds, q=(1.0, 0, 0, 0), thrust=0.2, mask=0b0000_0111, 
                     return seen
     assert until is None, f"timed out; last seen {seen}"
     return seen
+
+
+def _fly_attitude(gcs, seconds, q=(1.0, 0, 0, 0), thrust=0.2, mask=0b0000_0111, rates=(0, 0, 0), until=None):
+    """Stream SET_ATTITUDE_TARGET (see _stream)."""
+    return _stream(
+        gcs, lambda: gcs.mav.set_attitude_target_send(0, 1, 1, mask, list(q), *rates, thrust), seconds, until
+    )
 
 
 def test_offboard_attitude_and_body_rates(sitl_process, client_for):
@@ -405,21 +412,8 @@ def test_gps_failure_injected_lands_and_blocks_arming_until_it_returns(sitl_proc
 
 
 def _sticks(gcs, seconds, x=0, y=0, z=500, r=0, until=None):
-    """Stream MANUAL_CONTROL (a joystick, as QGroundControl's) at 20 Hz for up to `seconds`, or until
-    `until(msg)` holds for a LOCAL_POSITION_NED or ATTITUDE; returns the last of each seen."""
-    end = time.monotonic() + seconds
-    seen = {}
-    while time.monotonic() < end:
-        gcs.mav.manual_control_send(1, x, y, z, r, 0)
-        deadline = time.monotonic() + 0.05
-        while (left := deadline - time.monotonic()) > 0:
-            m = gcs.recv(["LOCAL_POSITION_NED", "ATTITUDE"], left)
-            if m is not None:
-                seen[m.get_type()] = m
-                if until is not None and until(m):
-                    return seen
-    assert until is None, f"timed out; last seen {seen}"
-    return seen
+    """Stream MANUAL_CONTROL (a joystick, as QGroundControl's; see _stream)."""
+    return _stream(gcs, lambda: gcs.mav.manual_control_send(1, x, y, z, r, 0), seconds, until)
 
 
 def test_altitude_stabilized_and_acro_from_the_sticks(sitl_process, client_for):
