@@ -27,6 +27,8 @@ class SequenceResult:
     boxes: np.ndarray
     update_s: float
     frames: int
+    confidences: np.ndarray = field(default_factory=lambda: np.zeros(0))  # per frame; frame 1: 1
+    absent: np.ndarray = field(default_factory=lambda: np.zeros(0, bool))  # frames without ground truth
     success: np.ndarray = field(default_factory=lambda: np.zeros(0))
     precision: np.ndarray = field(default_factory=lambda: np.zeros(0))
     ious: np.ndarray = field(default_factory=lambda: np.zeros(0))
@@ -43,6 +45,7 @@ def run_sequence(
     tracker: Tracker, seq: Sequence, on_frame: Callable[[], None] | None = None
 ) -> SequenceResult:
     boxes = np.zeros((len(seq.frames), 4))
+    confidences = np.ones(len(seq.frames))
     first = seq.image(0)
     tracker.init(first, tuple(seq.groundtruth[0]))
     boxes[0] = seq.groundtruth[0]
@@ -50,12 +53,14 @@ def run_sequence(
     for i in range(1, len(seq.frames)):
         frame = seq.image(i)
         start = time.perf_counter()
-        box, _ = tracker.update(frame)
+        box, confidence = tracker.update(frame)
         spent += time.perf_counter() - start
-        boxes[i] = box
+        boxes[i], confidences[i] = box, confidence
         if on_frame:
             on_frame()
-    result = SequenceResult(seq.name, boxes, spent, len(seq.frames))
+    result = SequenceResult(
+        seq.name, boxes, spent, len(seq.frames), confidences, ~metrics.valid_frames(seq.groundtruth)
+    )
     result.success, result.precision, result.ious = metrics.curves(boxes, seq.groundtruth)
     return result
 
@@ -68,6 +73,23 @@ def track_sequence(tracker_name: str, seq: Sequence, nanotrack_dir: Path | None 
 
 
 def aggregate(results: list[SequenceResult]) -> dict:
+    report = _summary(results)
+    gone = [r for r in results if r.absent.any()]
+    if gone:  # the long-term view: sequences where the target leaves the frame or is fully occluded
+        summary = _summary(gone)
+        conf_absent = np.concatenate([r.confidences[r.absent] for r in gone])
+        conf_present = np.concatenate([r.confidences[~r.absent] for r in gone])
+        report["with_absent_frames"] = {
+            "sequences": [r.name for r in gone],
+            **{k: summary[k] for k in ("auc", "precision20", "mean_iou")},
+            "absent_frames": int(len(conf_absent)),
+            "confidence_absent": float(conf_absent.mean()),
+            "confidence_present": float(conf_present.mean()),
+        }
+    return report
+
+
+def _summary(results: list[SequenceResult]) -> dict:
     success = np.mean([r.success for r in results], axis=0)
     precision = np.mean([r.precision for r in results], axis=0)
     frames = sum(r.frames - 1 for r in results)
@@ -94,8 +116,47 @@ def write_json(report: dict, path: Path) -> None:
     path.write_text(json.dumps(report, indent=1))
 
 
+def tables(report: dict) -> str:
+    """Markdown: AUC / P@20 / mean IoU / FPS per tracker, the sequences with absent frames apart, and AUC per
+    sequence."""
+    ranked = sorted(report["trackers"].items(), key=lambda kv: -kv[1]["auc"])
+    lines = [
+        f"One-pass evaluation on {len(report['sequences'])} sequences of {report['data']} "
+        f"({report['machine']})",
+        "",
+        "| tracker | AUC | P@20 | mean IoU | FPS |",
+        "|---|---|---|---|---|",
+    ]
+    lines += [
+        f"| {n} | {r['auc']:.3f} | {r['precision20']:.3f} | {r['mean_iou']:.3f} | {r['fps']:.0f} |"
+        for n, r in ranked
+    ]
+    gone = [(n, r["with_absent_frames"]) for n, r in ranked if "with_absent_frames" in r]
+    if gone:
+        lines += [
+            "",
+            f"Sequences where the target is absent in some frames: {', '.join(gone[0][1]['sequences'])} "
+            f"({gone[0][1]['absent_frames']} absent frames; the scores count the frames with ground truth)",
+            "",
+            "| tracker | AUC | P@20 | confidence while absent | confidence while present |",
+            "|---|---|---|---|---|",
+        ]
+        lines += [
+            f"| {n} | {g['auc']:.3f} | {g['precision20']:.3f} | {g['confidence_absent']:.2f} | "
+            f"{g['confidence_present']:.2f} |"
+            for n, g in gone
+        ]
+    names = [n for n, _ in ranked]
+    lines += ["", "AUC per sequence:", "", "| sequence | " + " | ".join(names) + " |"]
+    lines += ["|---" * (len(names) + 1) + "|"]
+    for seq in report["sequences"]:
+        row = [f"{report['trackers'][n]['sequences'][seq]['auc']:.3f}" for n in names]
+        lines.append(f"| {seq} | " + " | ".join(row) + " |")
+    return "\n".join(lines) + "\n"
+
+
 def plot(report: dict, folder: Path) -> list[Path]:
-    """Success and precision plots of all trackers, one PNG each."""
+    """Success and precision plots of all trackers, one PNG each, and the tables (results.md)."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -128,4 +189,6 @@ def plot(report: dict, folder: Path) -> list[Path]:
         fig.savefig(path)
         plt.close(fig)
         out.append(path)
+    (folder / "results.md").write_text(tables(report))
+    out.append(folder / "results.md")
     return out

@@ -100,12 +100,14 @@ class PidVisualServo:
 
 
 FLIGHT_WEIGHTS = WEIGHTS_DIR / "flight_dqn.pt"
-FLIGHT_TRACKER = (
-    "dqn-norefine"  # the tracking unit the shipped flight weights were trained through: its boxes
-)
-# keep their aspect, and through `dqn`, whose refiner's boxes follow a turning car's, the policy kept the car
-# in
-#     view less (all built-ins x 10 seeds: 95.8 % against 98.0 %; car-turns 89.0 %)
+# The tracking unit the shipped flight weights were trained through: its boxes keep their aspect. Through
+# `cf-dqn`, whose refiner's boxes follow a turning car's, the policy kept the car in view less (all built-ins
+# x 10 seeds: 95.8 % against 98.0 %; car-turns 89.0 %).
+FLIGHT_TRACKER = "cf-dqn-norefine"
+# What the PID flies through: the correlation-filter tracker, which re-detects the car after it passes under
+# trees. The Siamese `dqn` tracks real footage better but drifts or stops there (PID through it, all built-ins
+# x 10 seeds: 90.1 % in view, under trees 44.8 %, against 98.2 % through cf-dqn; docs/tracking.md).
+FLIGHT_DEFAULT_TRACKER = "cf-dqn"
 
 
 def require_weights(path: Path) -> Path:
@@ -176,7 +178,7 @@ class PolicyEntry:
     build: Callable[..., Policy]  # (width, height, altitude_m, seed, weights) -> Policy
     about: str
     altitude_m: float = 25.0
-    tracker: str = "dqn"
+    tracker: str = FLIGHT_DEFAULT_TRACKER
     weights: Path | None = None  # a file it loads: checked before any flight (require_weights)
     live: bool = True  # the live agent may fly it (random is for evaluation only)
 

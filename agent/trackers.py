@@ -3,8 +3,8 @@
 Every unit is an `agent.interfaces.Tracker` (got10k's `init` / `update`), so
 they are interchangeable in the live agent, the evaluations and training;
 adding one is one entry in TRACKERS. Peers: OpenCV's CSRT, KCF and MIL (from
-opencv-contrib), and NanoTrack through `cv2.TrackerNano` when its two ONNX
-files are given.
+opencv-contrib), and NanoTrack v2 through `cv2.TrackerNano` (its two ONNX
+files ship in agent/weights/nanotrack-v2, as the project's tracker uses them).
 """
 
 from __future__ import annotations
@@ -54,15 +54,16 @@ class OpenCVTracker(Tracker):
 
 
 def _nanotrack(model_dir: Path | None) -> Callable[[], cv2.Tracker]:
-    if model_dir is None:
-        raise TrackerError(
-            "nanotrack needs --nanotrack-dir with nanotrack_backbone*.onnx and nanotrack_head*.onnx"
-        )
-    model_dir = Path(model_dir)
+    """cv2.TrackerNano on the ONNX files in `model_dir`; by default the ones the project ships."""
+    from skytrack.agent.siamdqn.siamese import MODEL_DIR
+
+    model_dir = Path(model_dir) if model_dir is not None else MODEL_DIR
     backbone = sorted(model_dir.glob("*backbone*.onnx"))
     head = sorted(model_dir.glob("*head*.onnx"))
     if not backbone or not head:
-        raise TrackerError(f"{model_dir}: expected nanotrack_backbone*.onnx and nanotrack_head*.onnx")
+        raise TrackerError(
+            f"{model_dir} (--nanotrack-dir): expected nanotrack_backbone*.onnx and nanotrack_head*.onnx"
+        )
 
     def make():
         params = cv2.TrackerNano_Params()
@@ -123,27 +124,58 @@ def _peer(
     return lambda nanotrack_dir: OpenCVTracker(name, factory(nanotrack_dir))
 
 
+def _siam(name: str, mode: str = "dqn", weights: str = "final") -> Callable[[Path | None], Tracker]:
+    def build(_: Path | None) -> Tracker:
+        from skytrack.agent import siamdqn
+
+        try:
+            if mode == "peak":
+                return siamdqn.SiamDqnTracker(mode="peak", name=name)
+            path = siamdqn.PRETRAINED if weights == "pretrained" else siamdqn.WEIGHTS
+            return siamdqn.SiamDqnTracker(siamdqn.load_weights(path), name=name)
+        except (FileNotFoundError, siamdqn.SiameseError) as e:
+            raise TrackerError(str(e)) from None
+
+    return build
+
+
 TRACKERS: dict[str, TrackerEntry] = {
-    "dqn": TrackerEntry(_own("dqn"), "the project's tracker (agent.boxdqn) with its box refiner"),
-    "dqn-adapt": TrackerEntry(
-        _own("dqn-adapt", adapt=True), "dqn with ADNet's online adaptation on the first frame"
+    "dqn": TrackerEntry(
+        _siam("dqn"),
+        "the project's tracker (agent.siamdqn): NanoTrack's Siamese cue, a Q-network deciding how far to "
+        "believe it",
     ),
     "dqn-pretrained": TrackerEntry(
-        _own("dqn-pretrained", weights="pretrained"),
-        "dqn with the Q-network after supervised pretraining only",
+        _siam("dqn-pretrained", weights="pretrained"),
+        "dqn with its Q-network after supervised pretraining only",
     ),
     "dqn-peak": TrackerEntry(
-        _own("dqn-peak", mode="peak"), "dqn without the Q-network: the merged cues' peak"
+        _siam("dqn-peak", mode="peak"), "dqn without the Q-network: always follow the Siamese cue's best cell"
     ),
-    "dqn-norefine": TrackerEntry(_own("dqn-norefine", refine=False), "dqn without the box refiner"),
-    "dqn-peak-norefine": TrackerEntry(
-        _own("dqn-peak-norefine", mode="peak", refine=False), "without the Q-network and the refiner"
+    "cf-dqn": TrackerEntry(
+        _own("cf-dqn"), "the correlation-filter box-action tracker (agent.boxdqn) with its box refiner"
     ),
-    "dqn-scale": TrackerEntry(
-        _own("dqn-scale", scale=True, refine=False), "dqn with DSST's scale filter instead of the refiner"
+    "cf-dqn-adapt": TrackerEntry(
+        _own("cf-dqn-adapt", adapt=True), "cf-dqn with ADNet's online adaptation on the first frame"
     ),
-    "dqn-peak-scale": TrackerEntry(
-        _own("dqn-peak-scale", mode="peak", scale=True, refine=False), "dqn-peak with the scale filter"
+    "cf-dqn-pretrained": TrackerEntry(
+        _own("cf-dqn-pretrained", weights="pretrained"),
+        "cf-dqn with the Q-network after supervised pretraining only",
+    ),
+    "cf-dqn-peak": TrackerEntry(
+        _own("cf-dqn-peak", mode="peak"), "cf-dqn without the Q-network: the merged cues' peak"
+    ),
+    "cf-dqn-norefine": TrackerEntry(_own("cf-dqn-norefine", refine=False), "cf-dqn without the box refiner"),
+    "cf-dqn-peak-norefine": TrackerEntry(
+        _own("cf-dqn-peak-norefine", mode="peak", refine=False),
+        "cf-dqn without the Q-network and the refiner",
+    ),
+    "cf-dqn-scale": TrackerEntry(
+        _own("cf-dqn-scale", scale=True, refine=False),
+        "cf-dqn with DSST's scale filter instead of the refiner",
+    ),
+    "cf-dqn-peak-scale": TrackerEntry(
+        _own("cf-dqn-peak-scale", mode="peak", scale=True, refine=False), "cf-dqn-peak with the scale filter"
     ),
     "csrt": TrackerEntry(_peer("csrt", lambda _: cv2.TrackerCSRT_create), "OpenCV's CSRT"),
     "csrt-fast": TrackerEntry(
@@ -152,7 +184,8 @@ TRACKERS: dict[str, TrackerEntry] = {
     "kcf": TrackerEntry(_peer("kcf", lambda _: cv2.TrackerKCF_create), "OpenCV's KCF"),
     "mil": TrackerEntry(_peer("mil", lambda _: cv2.TrackerMIL_create), "OpenCV's MIL"),
     "nanotrack": TrackerEntry(
-        _peer("nanotrack", _nanotrack), "NanoTrack v2 (cv2.TrackerNano; needs --nanotrack-dir)"
+        _peer("nanotrack", _nanotrack),
+        "NanoTrack v2 (cv2.TrackerNano, on the shipped ONNX files or --nanotrack-dir's)",
     ),
 }
 NAMES = tuple(TRACKERS)

@@ -52,7 +52,7 @@ services:
     environment:
       SKYTRACK_AGENT_MAVLINK: ${SKYTRACK_AGENT_MAVLINK:-udpout:sitl:14280}
       SKYTRACK_ZENOH_CONNECT: ${SKYTRACK_ZENOH_CONNECT:-tcp/sitl:7447}
-      SKYTRACK_AGENT_TRACKER: ${SKYTRACK_AGENT_TRACKER:-dqn}
+      SKYTRACK_AGENT_TRACKER: ${SKYTRACK_AGENT_TRACKER:-cf-dqn}
       SKYTRACK_AGENT_POLICY: ${SKYTRACK_AGENT_POLICY:-pid}
       SKYTRACK_AGENT_ALTITUDE: ${SKYTRACK_AGENT_ALTITUDE:-20}
     volumes:
@@ -119,7 +119,7 @@ services:
   trainer:
     profiles: [train]
     image: skytrack-train:${SKYTRACK_TAG:-latest}
-    # any `skytrack train` flag goes in SKYTRACK_TRAIN_ARGS, e.g. "--total-timesteps 200000 --tracker dqn"
+    # any `skytrack train` flag goes in SKYTRACK_TRAIN_ARGS, e.g. "--total-timesteps 200000 --tracker cf-dqn"
     # a Ray node of its own (no CPUs for actors) so that the learner, Ray's driver, runs on the cluster
     entrypoint: ["sh", "-c", "ray start --address=ray-head:6379 --num-cpus=0 --disable-usage-stats && exec skytrack train --address ray-head:6379 --run-dir /runs/train --num-envs ${SKYTRACK_TRAIN_ENVS:-2} --no-progress $${SKYTRACK_TRAIN_ARGS}"]
     environment:

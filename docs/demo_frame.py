@@ -18,7 +18,7 @@ sc = load_scenario("car-turns")
 world = World(sc)
 renderer = Renderer(world.city, sc.lighting, sc.camera, sc.seed)
 gimbal = Gimbal(sc.camera)
-tracker = make_tracker("dqn")
+tracker = make_tracker("cf-dqn")
 box = conf = None
 for k in range(150):
     world.step(1 / 30)

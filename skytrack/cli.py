@@ -31,7 +31,7 @@ from skytrack.agent.trackers import TRACKERS
 from skytrack.cli_options import from_dataclass, from_model
 from skytrack.service.config import SitlConfig
 from skytrack.training.config import Args as TrainArgs
-from skytrack.training.config import TrackerArgs
+from skytrack.training.config import SiamTrackerArgs, TrackerArgs
 
 TRACKER_NAMES = ", ".join(TRACKERS)
 LIVE_POLICIES = ", ".join(name for name, entry in POLICIES.items() if entry.live)
@@ -172,8 +172,8 @@ def demo(
     seconds: float = typer.Option(60.0, help="track: how long the agent follows the car."),
     tracker: str | None = typer.Option(
         None,
-        help="track: the agent's tracking unit (default: dqn; with --policy dqn, dqn-norefine, which its "
-        "weights were trained through).",
+        help="track: the agent's tracking unit (default: cf-dqn; with --policy dqn, cf-dqn-norefine, which "
+        "its weights were trained through).",
     ),
     policy: str = typer.Option("pid", help=f"track: the agent's flight policy: {LIVE_POLICIES}."),
     viewer_port: int | None = typer.Option(
@@ -397,8 +397,12 @@ def eval_tracker(
     ),
     sequence: list[str] | None = typer.Option(None, help="Only these sequences (repeatable)."),
     json_out: Path | None = typer.Option(None, "--json", help="Write the results here as JSON."),
-    plots: Path | None = typer.Option(None, help="Write success and precision plots (PNG) into this folder."),
-    nanotrack_dir: Path | None = typer.Option(None, help="Folder with NanoTrack's two ONNX files."),
+    plots: Path | None = typer.Option(
+        None, help="Write success and precision plots (PNG) and the tables (results.md) into this folder."
+    ),
+    nanotrack_dir: Path | None = typer.Option(
+        None, help="Folder with NanoTrack's two ONNX files (default: the shipped ones)."
+    ),
     jobs: int = typer.Option(
         1,
         min=1,
@@ -535,7 +539,7 @@ def eval_closed_loop(
     tracker: str | None = typer.Option(
         None,
         help="Tracking unit the policy sees through (any `eval tracker` name; "
-        "default: dqn; with --policy dqn, dqn-norefine, which its weights were trained through).",
+        "default: cf-dqn; with --policy dqn, cf-dqn-norefine, which its weights were trained through).",
     ),
     json_out: Path | None = typer.Option(None, "--json", help="Write the metrics here as JSON."),
     plots: Path | None = typer.Option(None, help="Top-down trajectory and error plots into this folder."),
@@ -558,7 +562,7 @@ def eval_closed_loop(
     from skytrack.agent.policies import default_tracker
 
     tracker = tracker or (
-        default_tracker(policy) if policy in POLICIES else "dqn"
+        default_tracker(policy) if policy in POLICIES else "cf-dqn"
     )  # the oracle sees the truth
     _require_tracker(tracker)
     if POLICIES.get(policy) and POLICIES[policy].weights is not None:
@@ -734,11 +738,34 @@ TRACKER_TRAIN_FIELDS = [
 ]  # fmt: skip
 
 
+SIAM_TRAIN_FIELDS = [
+    "data", "sim_sequences", "frames", "strides", "expert_mixes", "epochs", "rl_passes", "seed", "out",
+]  # fmt: skip
+
+
 @app.command("train-tracker")
+@from_dataclass(SiamTrackerArgs, SIAM_TRAIN_FIELDS)
+def train_tracker(*, args: SiamTrackerArgs) -> None:
+    """Train the tracker's Q-network (dqn) on real clips (--data, never the evaluation clips) and simulator
+    sequences: supervised pretraining on the expert's decisions, then Q-learning.
+
+    See docs/tracking.md for how the shipped agent/weights/siam_dqn.npz was made.
+    """
+    from skytrack.agent.datasets import DatasetError
+    from skytrack.training.siam_tracker import train as train_siam
+
+    try:
+        train_siam(args, progress=lambda line: console.print(line))
+    except DatasetError as e:
+        typer.echo(f"error: {e}", err=True)
+        raise typer.Exit(2) from None
+
+
+@app.command("train-cf-tracker")
 @from_dataclass(TrackerArgs, TRACKER_TRAIN_FIELDS)
-def train_tracker(*, args: TrackerArgs) -> None:
-    """Train the box-action DQN tracker on simulator sequences: pretraining on expert actions, then
-    Q-learning.
+def train_cf_tracker(*, args: TrackerArgs) -> None:
+    """Train the correlation-filter box-action tracker (cf-dqn) on simulator sequences: pretraining on
+    expert actions, then Q-learning.
 
     See docs/tracking.md for how the shipped agent/weights/tracker_dqn.npz was made.
     """
@@ -795,7 +822,9 @@ def make_sequences(
     ),
     count: int = typer.Option(40, help="How many sequences."),
     frames: int = typer.Option(60, help="Frames per sequence (10 a second)."),
-    seed: int = typer.Option(10_000, help="Seed; 10000 gives the held-out set of `train-tracker --seed 0`."),
+    seed: int = typer.Option(
+        10_000, help="Seed; 10000 gives the test set of `train-tracker` and `train-cf-tracker`."
+    ),
     loose: float = typer.Option(
         1.4,
         min=1.0,

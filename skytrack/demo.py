@@ -94,7 +94,7 @@ def _wait_ready(agent: _Proc, viewer: _Proc, status_file: Path, viewer_port: int
 def run(
     run_dir: Path,
     seconds: float = 60.0,
-    tracker: str = "dqn",
+    tracker: str = "cf-dqn",
     policy: str = "pid",
     viewer_port: int | None = None,
     scenario: str = "car-follow",

@@ -30,6 +30,7 @@ TIERS = {
     "test_agent_frames": "unit",
     "test_agent_links": "integration",
     "test_boxdqn": "unit",
+    "test_siamdqn": "unit",
     "test_camera": "unit",
     "test_control_quality": "unit",
     "test_detector": "unit",

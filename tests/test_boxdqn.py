@@ -78,7 +78,7 @@ def _moving_target_frames(n=40, hide=()):
     return frames, np.array(boxes, float)
 
 
-@pytest.mark.parametrize("name", ["dqn", "dqn-peak"])
+@pytest.mark.parametrize("name", ["cf-dqn", "cf-dqn-peak"])
 def test_tracker_follows_a_moving_target(name):
     frames, boxes = _moving_target_frames()
     tracker = make_tracker(name)
@@ -146,7 +146,7 @@ def test_scale_filter_answers_the_factor_per_axis():
     #                                                        lags a fast change: about half of it per frame)
 
 
-@pytest.mark.parametrize("name", ["dqn-scale", "dqn-peak-scale"])
+@pytest.mark.parametrize("name", ["cf-dqn-scale", "cf-dqn-peak-scale"])
 def test_box_follows_a_target_whose_aspect_changes(name):
     """ADNet's scale actions keep the aspect; the scale filter lets the box widen with the target (here
     by 60 % in 12 frames; stretched further, past 1.5 times in width, the box falls behind: the filter's
@@ -166,7 +166,7 @@ def test_box_follows_a_target_whose_aspect_changes(name):
 def test_lost_target_is_reported_and_found_again():
     hide = set(range(20, 26))
     frames, boxes = _moving_target_frames(40, hide)
-    tracker = make_tracker("dqn")
+    tracker = make_tracker("cf-dqn")
     tracker.init(frames[0], tuple(boxes[0]))
     confs, ious = [], []
     for img, gt in zip(frames[1:], boxes[1:]):
@@ -233,7 +233,7 @@ def test_make_sequences_writes_an_otb_folder_that_evaluates(tmp_path):
     seqs = load_sequences(tmp_path / "sim")
     assert len(seqs) == 2 and all(len(s.frames) == 8 for s in seqs)
     assert not np.isnan(seqs[0].groundtruth[0]).any()
-    r = run_sequence(make_tracker("dqn"), seqs[0])
+    r = run_sequence(make_tracker("cf-dqn"), seqs[0])
     assert r.frames == 8
 
 
@@ -306,6 +306,6 @@ def test_loose_annotation_grows_boxes_about_the_same_centre():
     "box", [(float("nan"), 10, 20, 20), (10, 10, 0, 20), (10, 10, 20, float("inf")), (1, 2, 3)]
 )
 def test_bad_first_box_is_refused_clearly(box):
-    tracker = make_tracker("dqn")
+    tracker = make_tracker("cf-dqn")
     with pytest.raises(ValueError, match="first box"):
         tracker.init(np.zeros((240, 320, 3), np.uint8), box)

@@ -267,7 +267,7 @@ def test_the_shipped_flight_weights_follow_a_car_through_the_project_tracker():
     off from the standoff stays in view and near the frame centre, at the altitude it was trained to hold."""
     from skytrack.training.closed_loop import run_episode
 
-    trace = run_episode("dqn", "car-straight", 0, duration_s=12.0, tracker="dqn")
+    trace = run_episode("dqn", "car-straight", 0, duration_s=12.0, tracker="cf-dqn")
     m = trace.metrics()
     assert m["in_view_fraction"] == 1.0 and not m["crashes"], m
     assert m["mean_center_error"] < 0.1, m

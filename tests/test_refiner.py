@@ -68,7 +68,7 @@ def test_tracker_reports_the_refiners_box_and_goes_on_from_its_own():
     maker = SequenceMaker(11)
     with_refiner, without = [], []
     for seq in (maker.sequence(30), maker.sequence(30)):
-        tracker, plain = make_tracker("dqn"), make_tracker("dqn-norefine")
+        tracker, plain = make_tracker("cf-dqn"), make_tracker("cf-dqn-norefine")
         with_refiner.append(run_sequence(tracker, seq).success.mean())
         without.append(run_sequence(plain, seq).success.mean())
         assert tracker.refining and not plain.refining

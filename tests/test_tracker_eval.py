@@ -103,6 +103,7 @@ def test_eval_command_json_plots_and_progress(tmp_path):
     boxes = _frames(tmp_path / "data" / "SeqA" / "img", n=20)
     _write_gt(tmp_path / "data" / "SeqA" / "groundtruth_rect.txt", boxes)
     boxes = _frames(tmp_path / "data" / "SeqB" / "img", n=15, moving=False)
+    boxes[10:12] = [("NaN",) * 4] * 2  # the target absent (UAV123 marks it so)
     _write_gt(tmp_path / "data" / "SeqB" / "groundtruth_rect.txt", boxes)
     out = tmp_path / "r.json"
     result = CliRunner().invoke(
@@ -132,6 +133,11 @@ def test_eval_command_json_plots_and_progress(tmp_path):
     assert report["trackers"]["csrt"]["auc"] > 0.6  # an easy synthetic target
     assert (tmp_path / "plots" / "success_plot.png").stat().st_size > 1000
     assert (tmp_path / "plots" / "precision_plot.png").stat().st_size > 1000
+    gone = report["trackers"]["csrt"]["with_absent_frames"]
+    assert gone["sequences"] == ["SeqB"] and gone["absent_frames"] == 2
+    assert 0 <= gone["confidence_absent"] <= 1
+    tables = (tmp_path / "plots" / "results.md").read_text()
+    assert "| csrt |" in tables and "| SeqB |" in tables and "confidence while absent" in tables
 
 
 def test_eval_refuses_unknown_tracker_and_missing_nanotrack(tmp_path):
@@ -139,5 +145,17 @@ def test_eval_refuses_unknown_tracker_and_missing_nanotrack(tmp_path):
     _write_gt(tmp_path / "SeqA" / "groundtruth_rect.txt", boxes)
     r = CliRunner().invoke(app, ["eval", "tracker", "--data", str(tmp_path), "--tracker", "bogus"])
     assert r.exit_code == 2 and "unknown tracker 'bogus'" in r.output
-    r = CliRunner().invoke(app, ["eval", "tracker", "--data", str(tmp_path), "--tracker", "nanotrack"])
-    assert r.exit_code == 2 and "--nanotrack-dir" in r.output
+    empty = tmp_path / "no-models"
+    empty.mkdir()
+    args = [
+        "eval",
+        "tracker",
+        "--data",
+        str(tmp_path),
+        "--tracker",
+        "nanotrack",
+        "--nanotrack-dir",
+        str(empty),
+    ]
+    r = CliRunner().invoke(app, args)
+    assert r.exit_code == 2 and "--nanotrack-dir" in r.output and "no-models" in r.output

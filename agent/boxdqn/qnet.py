@@ -68,6 +68,7 @@ class NumpyQNet:
 def load_weights(path: Path = WEIGHTS) -> dict[str, np.ndarray]:
     path = Path(path)
     if not path.exists():
-        raise FileNotFoundError(f"{path}: no tracker weights; train them with `skytrack train-tracker`")
+        how = "train-cf-tracker" if path.name.startswith("tracker_dqn") else "train-tracker"
+        raise FileNotFoundError(f"{path}: no tracker weights; train them with `skytrack {how}`")
     with np.load(path) as z:
         return {k: z[k].astype(np.float32) for k in z.files}

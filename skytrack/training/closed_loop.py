@@ -77,7 +77,7 @@ def run_episode(
     scenario: str,
     seed: int,
     duration_s: float = 60.0,
-    tracker: str = "dqn",
+    tracker: str = "cf-dqn",
     weights: Path = FLIGHT_WEIGHTS,
 ) -> RunTrace:
     if policy not in POLICIES:

@@ -95,7 +95,7 @@ class Args:
 
 @dataclass
 class TrackerArgs:
-    """The box-action DQN tracker's training run; `skytrack train-tracker` offers these fields as flags."""
+    """The box-action DQN tracker's training run; `skytrack train-cf-tracker` offers these fields as flags."""
 
     pretrain_sequences: int = 240
     """rendered sequences for supervised pretraining"""
@@ -155,3 +155,57 @@ class TrackerArgs:
         for name in ("pretrain_sequences", "rl_sequences", "test_sequences", "frames", "epochs", "threads"):
             if getattr(self, name) < 1:
                 raise ValueError(f"{name} must be at least 1, got {getattr(self, name)}")
+
+
+@dataclass
+class SiamTrackerArgs:
+    """The Siamese tracker's training run; `skytrack train-tracker` offers these fields as flags."""
+
+    data: Path | None = None
+    """folder of real training clips (OTB, UAV123 or VisDrone layout); never the evaluation clips"""
+    sim_sequences: int = 120
+    """rendered sequences (seeds from `seed`)"""
+    frames: int = 60
+    """frames per rendered sequence (10 a second)"""
+    strides: tuple[int, ...] = (1, 2)
+    """each real clip is run at these frame strides"""
+    expert_mixes: tuple[float, ...] = (0.5, 0.0)
+    """pretraining data: one run per sequence and mix, deciding as the expert with this probability (else
+    mostly follow)"""
+    ce_weight: float = 0.1
+    """pretraining: weight of the cross-entropy on the expert's decision beside the reward regression"""
+    epochs: int = 40
+    """pretraining passes (the best on held-out streams is kept)"""
+    window: int = 24
+    """frames per pretraining window"""
+    batch: int = 32
+    """windows per gradient step"""
+    lr: float = 1e-3
+    """pretraining learning rate"""
+    rl_passes: int = 1
+    """Q-learning passes over all sequences after pretraining (0: none)"""
+    rl_lr: float = 1e-4
+    """Q-learning learning rate"""
+    gamma: float = 0.5
+    """discount factor (pretraining regresses the one-frame rewards: gamma 0)"""
+    val_sequences: int = 30
+    """rendered validation sequences (seeds from seed + 5000) that choose between the pretrained and the
+    Q-learned weights"""
+    start_e: float = 0.1
+    """epsilon at the start of Q-learning"""
+    end_e: float = 0.02
+    """epsilon at its end"""
+    buffer: int = 50_000
+    """replay memory (transitions)"""
+    target_sync: int = 500
+    """updates between target-network syncs"""
+    train_frequency: int = 4
+    """environment steps per update"""
+    expert_margin_weight: float = 0.1
+    """DQfD's large-margin loss on the expert's decision, beside the TD loss"""
+    seed: int = 0
+    """seed of the rendered sequences, the exploration and the network's initialisation"""
+    threads: int = 2
+    """torch threads"""
+    out: Path = WEIGHTS_DIR / "siam_dqn.npz"
+    """the weights (siam_dqn_pretrained.npz and a .json report beside)"""

@@ -34,7 +34,7 @@ ones and loose defaults to 1.
 
 Held-out sequences (other seeds) give the success-curve AUC after each phase.
 
-    skytrack train-tracker       # about 15 minutes on 2 cores; writes agent/weights/tracker_dqn*.npz
+    skytrack train-cf-tracker    # about 15 minutes on 2 cores; writes agent/weights/tracker_dqn*.npz
 """
 
 from __future__ import annotations

@@ -1,0 +1,185 @@
+"""The Siamese cue: NanoTrack v2's pretrained backbone and head (Apache-2.0), onnxruntime on one thread.
+
+The backbone turns a 127x127 view of the target into an 8x8x48 template and a square search view around the
+last box into a 16x16x48 map (255x255; smaller views give smaller maps, so the search can shrink when the
+target is steady); the head correlates the two and answers, per cell of the map, how likely the target is
+centred there and where its edges are. Post-processing is SiamBAN's / NanoTrack's (pysot): a penalty on
+changes of size and aspect against the present box, a cosine window against jumps. The raw score map is
+kept too: the Q-network reads it.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from skytrack.agent import WEIGHTS_DIR
+
+MODEL_DIR = WEIGHTS_DIR / "nanotrack-v2"
+EXEMPLAR = 127  # template view, pixels
+INSTANCE = 255  # full search view, pixels
+STRIDE = 16  # pixels of the search view per cell of the score map
+CONTEXT = 0.5  # context around the box in both views: (w + h) / 2 added to each side's length
+
+
+class SiameseError(RuntimeError):
+    """The Siamese cue's model files are missing or cannot be loaded; says which."""
+
+
+def _session(model: bytes | str):
+    import onnxruntime as ort
+
+    options = ort.SessionOptions()
+    options.intra_op_num_threads = 1
+    options.inter_op_num_threads = 1
+    options.execution_mode = ort.ExecutionMode.ORT_SEQUENTIAL
+    options.log_severity_level = 3
+    return ort.InferenceSession(model, options, providers=["CPUExecutionProvider"])
+
+
+def _dynamic_backbone(path: Path) -> bytes:
+    """The backbone's graph with its input and output sizes left open: its convolutions take any view."""
+    import onnx
+
+    graph = onnx.load(str(path))
+    for tensor in (*graph.graph.input, *graph.graph.output):
+        for dim in tensor.type.tensor_type.shape.dim[2:]:
+            dim.ClearField("dim_value")
+            dim.dim_param = f"{tensor.name}_side"
+    del graph.graph.value_info[:]
+    return graph.SerializeToString()
+
+
+class SiameseNet:
+    """The two ONNX sessions; shared by every tracker of a process (they hold no per-target state)."""
+
+    _cache: dict[Path, SiameseNet] = {}
+
+    def __init__(self, model_dir: Path = MODEL_DIR) -> None:
+        backbone, head = model_dir / "nanotrack_backbone_sim.onnx", model_dir / "nanotrack_head_sim.onnx"
+        for path in (backbone, head):
+            if not path.is_file():
+                raise SiameseError(f"{path}: missing (NanoTrack v2's ONNX files ship in {MODEL_DIR})")
+        try:
+            self.backbone = _session(_dynamic_backbone(backbone))
+            self.head = _session(_dynamic_head(head))
+        except Exception as e:  # onnx / onnxruntime raise their own types for broken files
+            raise SiameseError(f"{model_dir}: cannot load NanoTrack's ONNX files: {e}") from None
+
+    @classmethod
+    def shared(cls, model_dir: Path = MODEL_DIR) -> SiameseNet:
+        if model_dir not in cls._cache:
+            cls._cache[model_dir] = cls(model_dir)
+        return cls._cache[model_dir]
+
+    def features(self, view: np.ndarray) -> np.ndarray:
+        """The backbone's map of a BGR view (its input: RGB planes, 0..255)."""
+        blob = np.empty((1, 3, *view.shape[:2]), np.float32)
+        blue, green, red = cv2.split(view)  # a plane each: 8 times faster than numpy's strided copy
+        blob[0, 0], blob[0, 1], blob[0, 2] = red, green, blue
+        return self.backbone.run(None, {"input": blob})[0]
+
+    def correlate(self, template: np.ndarray, search: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        cls, loc = self.head.run(None, {"input1": template, "input2": search})
+        return cls[0], loc[0]
+
+
+def _dynamic_head(path: Path) -> bytes:
+    import onnx
+
+    graph = onnx.load(str(path))
+    for tensor in (*graph.graph.input, *graph.graph.output):
+        if tensor.name == "input1":
+            continue
+        for dim in tensor.type.tensor_type.shape.dim[2:]:
+            dim.ClearField("dim_value")
+            dim.dim_param = "map_side"
+    del graph.graph.value_info[:]
+    return graph.SerializeToString()
+
+
+def context_side(size: np.ndarray) -> float:
+    """The template view's side in frame pixels for a box of this (w, h)."""
+    pad = CONTEXT * (size[0] + size[1])
+    return math.sqrt((size[0] + pad) * (size[1] + pad))
+
+
+def view(frame: np.ndarray, centre: np.ndarray, side: float, out: int, fill: tuple) -> np.ndarray:
+    """The square of `side` frame pixels around `centre`, resized to out x out; outside the frame: `fill`."""
+    scale = out / side
+    m = np.array(
+        [[scale, 0.0, out / 2 - scale * centre[0]], [0.0, scale, out / 2 - scale * centre[1]]], np.float64
+    )
+    return cv2.warpAffine(
+        frame, m, (out, out), flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT, borderValue=fill
+    )
+
+
+@dataclass
+class SiameseCues:
+    """One search: per cell of the map, the target's probability and the box it predicts (frame pixels)."""
+
+    score: np.ndarray  # (S, S) softmax probability that the target is centred at the cell
+    logits: np.ndarray  # (S, S) its log-odds (the probability saturates near 1: these still tell apart)
+    boxes: np.ndarray  # (S, S, 4) x, y, w, h in frame pixels
+    scale: float  # search-view pixels per frame pixel
+    centre: np.ndarray  # the search view's centre in the frame
+
+
+class SiameseModel:
+    """One target's template and its search around a box; `search` returns the raw cues for one frame."""
+
+    def __init__(self, net: SiameseNet, frame: np.ndarray, box: np.ndarray, zooms=(1.0,)) -> None:
+        """`zooms`: the views' widths the search will use, in units of the normal view; one template each,
+        so that the target has the same size in the template as in the search view."""
+        self.net = net
+        self.fill = tuple(float(v) for v in cv2.mean(frame)[:3])
+        centre, size = box[:2] + box[2:] / 2, box[2:]
+        self.templates = {
+            z: net.features(view(frame, centre, context_side(size) * z, EXEMPLAR, self.fill)) for z in zooms
+        }
+
+    def search(self, frame: np.ndarray, box: np.ndarray, zoom: float = 1.0) -> SiameseCues:
+        """The cues in a view `zoom` times wider per side than the normal one (the head takes 255-pixel views
+        only: a wider view is seen at a smaller scale, against the template made at that scale)."""
+        instance = INSTANCE
+        centre, size = box[:2] + box[2:] / 2, box[2:]
+        scale = EXEMPLAR / (context_side(size) * zoom)
+        side = instance / scale
+        feats = self.net.features(view(frame, centre, side, instance, self.fill))
+        cls, loc = self.net.correlate(self.templates[zoom], feats)
+        logits = cls[1] - cls[0]
+        score = 1.0 / (1.0 + np.exp(-logits))  # the two-way softmax's second channel
+        n = score.shape[0]
+        grid = (np.arange(n) - n // 2) * STRIDE + instance // 2  # cell centres in search-view pixels
+        gx, gy = np.meshgrid(grid, grid)
+        x1, y1, x2, y2 = gx - loc[0], gy - loc[1], gx + loc[2], gy + loc[3]
+        # to frame pixels
+        bx = centre[0] + ((x1 + x2) / 2 - instance / 2) / scale
+        by = centre[1] + ((y1 + y2) / 2 - instance / 2) / scale
+        bw, bh = np.maximum(x2 - x1, 1.0) / scale, np.maximum(y2 - y1, 1.0) / scale
+        boxes = np.stack([bx - bw / 2, by - bh / 2, bw, bh], axis=-1)
+        return SiameseCues(score, logits, boxes, scale, centre)
+
+
+def penalised(cues: SiameseCues, size: np.ndarray, penalty_k: float, window: float) -> tuple:
+    """SiamBAN's post-processing: (pscore, penalty); pscore mixes the penalised score with a cosine window."""
+    w, h = cues.boxes[..., 2], cues.boxes[..., 3]
+
+    def sz(a, b):
+        pad = (a + b) * 0.5
+        return np.sqrt((a + pad) * (b + pad))
+
+    s_c = sz(w, h) / sz(size[0], size[1])
+    s_c = np.maximum(s_c, 1.0 / s_c)
+    r_c = (size[0] / size[1]) / (w / h)
+    r_c = np.maximum(r_c, 1.0 / r_c)
+    penalty = np.exp(-(r_c * s_c - 1.0) * penalty_k)
+    n = cues.score.shape[0]
+    hann = np.outer(np.hanning(n), np.hanning(n))
+    pscore = penalty * cues.score * (1 - window) + hann * window
+    return pscore, penalty

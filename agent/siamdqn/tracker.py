@@ -1,0 +1,191 @@
+"""SiamDqnTracker: the Siamese cue proposes, the recurrent Q-network decides how far to believe it, per frame.
+
+mode "dqn": the Q-network's greedy decision; "peak": always follow (the Siamese cue alone, SiamBAN's rule:
+the `dqn-peak` ablation); "policy": decisions from a callable (training).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from skytrack.agent.boxdqn.numeric import clamp
+from skytrack.agent.boxdqn.qnet import NumpyQNet
+from skytrack.agent.interfaces import Box, Tracker
+from skytrack.agent.siamdqn import decisions as d
+from skytrack.agent.siamdqn.siamese import SiameseCues, SiameseModel, SiameseNet, penalised
+
+# SiamBAN's post-processing, tuned on ../shared/data/train (never on the evaluation clips)
+PENALTY_K = 0.04
+WINDOW = 0.3
+SIZE_RATE = 0.55
+WIDE = 1.6  # widen's view is this many times wider per side than the normal one
+WIDE_WINDOW = 0.2
+DECISION_MARGIN = 0.2  # the network departs from follow only for a decision whose Q beats follow's by this
+KEEP_BELOW = 0.5  # keep is taken only while the best cell's confidence is below this (else: follow)
+MEAN_RATE = 0.1  # the running mean of the best score while the target is followed
+MIN_SIDE = 4.0
+
+
+class SiamDqnTracker(Tracker):
+    def __init__(
+        self,
+        weights: dict[str, np.ndarray] | None = None,
+        mode: str = "dqn",
+        policy=None,
+        name: str | None = None,
+        net: SiameseNet | None = None,
+    ) -> None:
+        if mode == "dqn" and weights is None:
+            raise ValueError("mode dqn needs the Q-network's weights")
+        self.weights, self.mode, self.policy = weights, mode, policy
+        self.name = name or ("dqn" if mode == "dqn" else f"dqn-{mode}")
+        self.net = net or SiameseNet.shared()
+        self.decided = np.zeros(d.N_ACTIONS, int)  # how often each decision was taken (all sequences)
+
+    def init(self, frame: np.ndarray, box: Box) -> None:
+        self.box = np.array(box, float)
+        if self.box.shape != (4,) or not np.isfinite(self.box).all() or (self.box[2:] <= 0).any():
+            raise ValueError(
+                f"{self.name}: the first box must be 4 finite numbers x, y, w, h with w, h > 0, got {box}"
+            )
+        if frame.ndim != 3 or frame.shape[2] != 3:
+            raise ValueError(f"{self.name}: frames must be H x W x 3 (BGR), got shape {frame.shape}")
+        self.box[2:] = np.maximum(self.box[2:], MIN_SIDE)
+        self.model = SiameseModel(self.net, frame, self.box, zooms=(1.0, WIDE))
+        self.frame_shape = frame.shape[:2]
+        self.history = [d.FOLLOW] * d.HISTORY
+        self.mean_score: float | None = None
+        self.mean_logit: float | None = None  # the best cell's log-odds while the target is followed
+        self.lost_frames = 0
+        if self.mode == "dqn":
+            self.q = NumpyQNet(self.weights)
+            self.q_state = self.q.initial_state()
+
+    # -- one frame -------------------------------------------------------------------------------------------
+
+    def update(self, frame: np.ndarray, on_decision=None) -> tuple[Box, float]:
+        """The next box and a confidence in [0, 1] (0: the target is taken as gone). Training hook:
+        `on_decision(obs, outcomes, action)`; `outcomes()` gives the box every decision would give
+        (computed on demand: widen's costs a second search).
+        Mode "policy": `policy(obs, outcomes) -> decision`."""
+        if frame.ndim != 3 or frame.shape[2] != 3:
+            raise ValueError(f"{self.name}: frames must be H x W x 3 (BGR), got shape {frame.shape}")
+        self.frame_shape = frame.shape[:2]
+        cues = self.model.search(frame, self.box)
+        pscore, penalty = penalised(cues, self.box[2:], PENALTY_K, WINDOW)
+        first = np.unravel_index(int(np.argmax(pscore)), pscore.shape)
+        second = d.second_best(pscore, first)
+        obs = self.state(cues, pscore, first, second)
+        cache: list[np.ndarray] = []
+
+        def outcomes() -> np.ndarray:
+            if not cache:
+                cache.append(self.outcomes(frame, cues, pscore, penalty, first, second))
+            return cache[0]
+
+        if self.mode == "peak":
+            action = d.FOLLOW
+        elif self.mode == "dqn":
+            q, self.q_state = self.q.step(obs, self.q_state)
+            q[d.FOLLOW] += DECISION_MARGIN  # (chosen on the training clips and validation sequences)
+            action = int(np.argmax(q))
+            if action == d.KEEP and self._confidence(cues, first) >= KEEP_BELOW:
+                action = d.FOLLOW  # the cue sees the target clearly: the box may not stay behind
+        else:
+            action = int(self.policy(obs, outcomes))
+        if on_decision is not None:
+            on_decision(obs, outcomes, action)
+        box, confidence = self.outcome(action, frame, cues, pscore, penalty, first, second)
+        self.decided[action] += 1
+        self.history = self.history[1:] + [action]
+        if action == d.KEEP:
+            self.lost_frames += 1
+            return tuple(float(v) for v in self.box), 0.0
+        self.lost_frames = 0
+        s1 = float(cues.score[first])
+        self.mean_score = (
+            s1 if self.mean_score is None else (1 - MEAN_RATE) * self.mean_score + MEAN_RATE * s1
+        )
+        logit = max(float(cues.logits[first]), 1e-3)
+        mean = self.mean_logit
+        self.mean_logit = logit if mean is None else (1 - MEAN_RATE) * mean + MEAN_RATE * logit
+        self.box = box
+        return tuple(float(v) for v in box), clamp(confidence, 0.0, 1.0)
+
+    def outcome(self, action, frame, cues, pscore, penalty, first, second) -> tuple[np.ndarray, float]:
+        if action == d.KEEP:
+            return self.box.copy(), 0.0
+        if action == d.WIDEN:
+            wide = self.model.search(frame, self.box, WIDE)
+            wscore, wpenalty = penalised(wide, self.box[2:], PENALTY_K, WIDE_WINDOW)
+            best = np.unravel_index(int(np.argmax(wscore)), wscore.shape)
+            return self._moved(wide, wpenalty, best, 1.0), self._confidence(wide, best)
+        cell = second if action == d.SECOND else first
+        rate = {d.HOLD_SIZE: 0.0, d.RESIZE: math.inf}.get(action, 1.0)
+        return self._moved(cues, penalty, cell, rate), self._confidence(cues, cell)
+
+    def _confidence(self, cues: SiameseCues, cell) -> float:
+        """The cell's log-odds against their running mean at the followed target (the windowed score stays
+        above 0.3 at the centre with no target in view, and the probability saturates near 1)."""
+        logit = float(cues.logits[cell])
+        return logit / self.mean_logit if self.mean_logit else 1.0
+
+    def outcomes(self, frame, cues, pscore, penalty, first, second) -> np.ndarray:
+        """(N_ACTIONS, 4): the box each decision would give this frame."""
+        return np.array(
+            [self.outcome(a, frame, cues, pscore, penalty, first, second)[0] for a in range(d.N_ACTIONS)]
+        )
+
+    def _moved(self, cues: SiameseCues, penalty: np.ndarray, cell, rate: float) -> np.ndarray:
+        """The cell's box: its centre, and its size blended into the present one at SiamBAN's rate times
+        `rate` (0: the size stays, inf: the cell's size whole)."""
+        pred = cues.boxes[cell]
+        lr = 1.0 if math.isinf(rate) else min(1.0, rate * float(penalty[cell] * cues.score[cell]) * SIZE_RATE)
+        cx, cy = pred[0] + pred[2] / 2, pred[1] + pred[3] / 2
+        w = lr * pred[2] + (1 - lr) * self.box[2]
+        h = lr * pred[3] + (1 - lr) * self.box[3]
+        height, width = self.frame_shape
+        cx, cy = clamp(cx, 0.0, width), clamp(cy, 0.0, height)
+        w, h = clamp(w, MIN_SIDE, width), clamp(h, MIN_SIDE, height)
+        return np.array([cx - w / 2, cy - h / 2, w, h])
+
+    # -- what the Q-network sees -----------------------------------------------------------------------------
+
+    def state(self, cues: SiameseCues, pscore: np.ndarray, first, second) -> np.ndarray:
+        """STATE_SIZE numbers: the two best cells' scores and where they lead, the score map's shape, how
+        long the target has been taken as gone, where the box is in the frame, the last decisions."""
+        score, n = cues.score, cues.score.shape[0]
+        s1, s2 = float(score[first]), float(score[second])
+        side = math.sqrt(self.box[2] * self.box[3])
+        pred = cues.boxes[first]
+        cx, cy = self.box[0] + self.box[2] / 2, self.box[1] + self.box[3] / 2
+        px, py = pred[0] + pred[2] / 2, pred[1] + pred[3] / 2
+        height, width = self.frame_shape
+        edge = min(cx, width - cx, cy, height - cy) / max(self.box[2], self.box[3])
+        f = np.array(
+            [
+                s1,
+                float(pscore[first]),
+                float(pscore[first]) - float(pscore[second]),
+                s2,
+                min(s2 / max(s1, 1e-3), 2.0),
+                math.hypot(first[0] - second[0], first[1] - second[1]) / n,
+                clamp((px - cx) / side, -3.0, 3.0),
+                clamp((py - cy) / side, -3.0, 3.0),
+                clamp(math.log(max(pred[2], 1.0) / self.box[2]), -1.0, 1.0),
+                clamp(math.log(max(pred[3], 1.0) / self.box[3]), -1.0, 1.0),
+                min(s1 / self.mean_score, 3.0) if self.mean_score else 1.0,
+                float(score.mean()),
+                float((score > 0.5 * s1).mean()),
+                min(self.lost_frames / 10.0, 1.0),
+                clamp(edge, 0.0, 3.0) / 3.0,
+                math.log(side / math.sqrt(width * height)) / 3.0,
+            ],
+            np.float32,
+        )
+        hist = np.zeros(d.HISTORY * d.N_ACTIONS, np.float32)
+        for k, a in enumerate(self.history):
+            hist[k * d.N_ACTIONS + a] = 1.0
+        return np.concatenate([f, hist])

@@ -1,0 +1,173 @@
+"""The project's tracker (agent.siamdqn): NanoTrack's Siamese cue, the Q-network's decisions, its training."""
+
+from __future__ import annotations
+
+import json
+
+import cv2
+import numpy as np
+import pytest
+
+from skytrack.agent import siamdqn
+from skytrack.agent.metrics import rect_iou
+from skytrack.agent.siamdqn import decisions as d
+from skytrack.agent.siamdqn.siamese import SiameseModel, SiameseNet, penalised
+from skytrack.agent.trackers import TrackerError, make_tracker
+
+
+def _scene(n: int = 30, seed: int = 0, gone: range = range(0)):
+    """Frames of a patterned car-sized patch moving over a textured ground; `gone`: frames without it."""
+    rng = np.random.default_rng(seed)
+    ground = cv2.resize(rng.integers(60, 140, (24, 32, 3), dtype=np.uint8), (320, 240))
+    patch = np.zeros((20, 32, 3), np.uint8)
+    patch[:, :, 2] = 200
+    patch[5:15, 4:28] = (30, 220, 240)
+    patch[8:12, 10:22] = (250, 250, 250)
+    frames, boxes = [], []
+    for i in range(n):
+        frame = ground.copy()
+        x, y = 60 + 4 * i, 100 + 2 * np.sin(i / 4)
+        if i in gone:
+            boxes.append((np.nan,) * 4)
+        else:
+            xi, yi = int(round(x)), int(round(y))
+            frame[yi : yi + 20, xi : xi + 32] = patch
+            boxes.append((xi, yi, 32, 20))
+        frames.append(frame)
+    return frames, np.array(boxes, float)
+
+
+def test_the_siamese_cue_scores_the_target_where_it_is():
+    frames, boxes = _scene()
+    model = SiameseModel(SiameseNet.shared(), frames[0], boxes[0])
+    cues = model.search(frames[3], boxes[0])
+    assert cues.score.shape == (16, 16) and cues.boxes.shape == (16, 16, 4)
+    pscore, penalty = penalised(cues, boxes[0][2:], 0.04, 0.3)
+    best = np.unravel_index(int(np.argmax(pscore)), pscore.shape)
+    assert rect_iou(cues.boxes[best][None], boxes[3][None])[0] > 0.6
+    assert 0 < penalty.min() <= penalty.max() <= 1.0
+
+
+@pytest.mark.parametrize("name", ["dqn", "dqn-peak"])
+def test_tracker_follows_a_moving_target(name):
+    frames, boxes = _scene()
+    tracker = make_tracker(name)
+    tracker.init(frames[0], tuple(boxes[0]))
+    ious = [rect_iou(np.array([tracker.update(f)[0]]), b[None])[0] for f, b in zip(frames[1:], boxes[1:])]
+    assert np.mean(ious) > 0.7, ious
+
+
+def test_state_is_finite_and_of_the_documented_size():
+    frames, boxes = _scene()
+    seen = []
+    tracker = siamdqn.SiamDqnTracker(mode="policy", policy=lambda obs, outcomes: d.FOLLOW)
+    tracker.init(frames[0], tuple(boxes[0]))
+    for f in frames[1:5]:
+        tracker.update(f, on_decision=lambda obs, outcomes, action: seen.append((obs, outcomes())))
+    for obs, outcomes in seen:
+        assert obs.shape == (siamdqn.STATE_SIZE,) and np.isfinite(obs).all()
+        assert outcomes.shape == (siamdqn.N_ACTIONS, 4) and np.isfinite(outcomes).all()
+    # keep leaves the box where it was; hold-size keeps its size
+    assert np.allclose(seen[0][1][d.KEEP], boxes[0])
+    assert np.allclose(seen[0][1][d.HOLD_SIZE][2:], boxes[0][2:])
+
+
+def test_keep_reports_the_target_gone_and_leaves_the_box():
+    frames, boxes = _scene()
+    tracker = siamdqn.SiamDqnTracker(mode="policy", policy=lambda obs, outcomes: d.KEEP)
+    tracker.init(frames[0], tuple(boxes[0]))
+    box, confidence = tracker.update(frames[1])
+    assert confidence == 0.0 and np.allclose(box, boxes[0])
+    assert tracker.lost_frames == 1
+
+
+@pytest.mark.parametrize("name", ["dqn", "dqn-peak"])
+def test_confidence_falls_while_the_target_is_gone_and_the_target_is_found_again(name):
+    frames, boxes = _scene(36, gone=range(12, 18))
+    tracker = make_tracker(name)
+    tracker.init(frames[0], tuple(boxes[0]))
+    out = [tracker.update(f) for f in frames[1:]]
+    confidence = np.array([c for _, c in out])
+    gone = np.isnan(boxes[1:, 0])
+    assert confidence[gone].max() < 0.5 * confidence[~gone][:10].mean(), confidence
+    after = [rect_iou(np.array([b]), g[None])[0] for (b, _), g in zip(out[24:], boxes[25:])]
+    assert np.mean(after) > 0.6, after
+
+
+def test_expert_and_reward():
+    ious = np.array([0.5, 0.51, 0.6, 0.1, 0.3, 0.4])
+    assert d.expert(ious, True) == d.RESIZE
+    assert d.expert(np.array([0.5, 0.51, 0.5, 0.1, 0.3, 0.4]), True) == d.FOLLOW  # 0.01 < the margin
+    assert d.expert(ious, False) == d.KEEP
+    assert d.reward(ious, d.RESIZE, True) == pytest.approx(1.0) and d.reward(ious, d.SECOND, True) == -1.0
+    assert d.reward(ious, d.FOLLOW, True) == 0.0
+    assert d.reward(ious, d.KEEP, False) == 1.0 and d.reward(ious, d.FOLLOW, False) == -1.0
+
+
+def test_bad_frames_and_boxes_are_refused_clearly():
+    frames, boxes = _scene(3)
+    tracker = make_tracker("dqn-peak")
+    with pytest.raises(ValueError, match="first box"):
+        tracker.init(frames[0], (np.nan, 0, 10, 10))
+    with pytest.raises(ValueError, match="H x W x 3"):
+        tracker.init(frames[0][:, :, 0], tuple(boxes[0]))
+    tracker.init(frames[0], tuple(boxes[0]))
+    with pytest.raises(ValueError, match="H x W x 3"):
+        tracker.update(np.zeros((240, 320, 4), np.uint8))
+
+
+def test_missing_model_files_say_where_they_belong(tmp_path):
+    with pytest.raises(siamdqn.SiameseError, match="nanotrack_backbone_sim.onnx"):
+        SiameseNet(tmp_path)
+    (tmp_path / "nanotrack_backbone_sim.onnx").write_bytes(b"not a model")
+    (tmp_path / "nanotrack_head_sim.onnx").write_bytes(b"not a model")
+    with pytest.raises(siamdqn.SiameseError, match="cannot load"):
+        SiameseNet(tmp_path)
+
+
+def test_missing_weights_say_how_to_make_them(monkeypatch, tmp_path):
+    monkeypatch.setattr(siamdqn, "WEIGHTS", tmp_path / "none.npz")
+    with pytest.raises(TrackerError, match="train"):
+        make_tracker("dqn")
+
+
+def _write_clip(folder, frames, boxes):
+    (folder / "img").mkdir(parents=True)
+    for i, f in enumerate(frames, 1):
+        cv2.imwrite(str(folder / "img" / f"{i:04d}.jpg"), f)
+    (folder / "groundtruth_rect.txt").write_text("\n".join(",".join(f"{v:.0f}" for v in b) for b in boxes))
+
+
+def test_training_reads_real_clips_and_is_deterministic(tmp_path):
+    from skytrack.training.config import SiamTrackerArgs
+    from skytrack.training.siam_tracker import train
+
+    frames, boxes = _scene(16)
+    _write_clip(tmp_path / "clips" / "patch", frames, boxes)
+    tiny = dict(
+        data=tmp_path / "clips", sim_sequences=1, frames=8, epochs=2, rl_passes=1, val_sequences=1, threads=1
+    )
+    reports = [
+        train(SiamTrackerArgs(**tiny, out=tmp_path / k / "siam_dqn.npz"), progress=lambda _: None)
+        for k in "ab"
+    ]
+    assert reports[0]["dqn"]["steps"] > 0
+    for name in ("siam_dqn.npz", "siam_dqn_pretrained.npz"):
+        wa = siamdqn.load_weights(tmp_path / "a" / name)
+        wb = siamdqn.load_weights(tmp_path / "b" / name)
+        assert all(np.array_equal(wa[k], wb[k]) for k in wa)
+    report = json.loads((tmp_path / "a" / "siam_dqn.json").read_text())
+    assert report["args"]["data"] == str(tmp_path / "clips")
+    tracker = siamdqn.SiamDqnTracker(siamdqn.load_weights(tmp_path / "a" / "siam_dqn.npz"))
+    tracker.init(frames[0], tuple(boxes[0]))
+    assert np.isfinite(tracker.update(frames[1])[0]).all()
+
+
+def test_training_names_a_broken_clip_folder(tmp_path):
+    from skytrack.agent.datasets import DatasetError
+    from skytrack.training.config import SiamTrackerArgs
+    from skytrack.training.siam_tracker import train
+
+    (tmp_path / "clips" / "broken" / "img").mkdir(parents=True)
+    with pytest.raises(DatasetError, match="broken"):
+        train(SiamTrackerArgs(data=tmp_path / "clips", sim_sequences=0), progress=lambda _: None)
