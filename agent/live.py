@@ -44,7 +44,10 @@ log = logging.getLogger("skytrack.agent")
 PX4_OFFBOARD = 6
 PX4_HOLD = (4, 3)  # AUTO.LOITER: main and sub mode
 SEARCH_YAW_RATE = math.radians(10.0)
-LINK_TIMEOUT_S = 1.5
+# The autopilot link is up while any message of the autopilot arrives (it streams telemetry at 10 Hz and
+# more; its HEARTBEAT tells which system it is), with MAVSDK's timeout. On heartbeats alone with 1.5 s, one
+# heartbeat 0.6 s late on a loaded machine stopped the setpoints and the offboard-loss failsafe took Hold.
+LINK_TIMEOUT_S = 3.0
 FRAME_TIMEOUT_S = 1.0
 OFFBOARD_CONFIRM_S = 3.0  # a heartbeat must show OFFBOARD this soon after we asked for it
 LOST_AFTER_S = 1.0
@@ -121,6 +124,7 @@ class LiveAgent:
         self._last_hb_tx = 0.0
         self._last_status_tx = 0.0
         self._autopilot_seen = 0.0
+        self._autopilot_system: int | None = None  # from its first HEARTBEAT
         self.mode = (0, 0)
         self.telemetry = Telemetry((0.0, 0.0, 0.0), 0.0, 0.0, 0.0, 0.0, 0.0)
         self.latencies_ms: deque[float] = deque(maxlen=20000)  # frame published -> setpoint sent, the latest
@@ -159,7 +163,7 @@ class LiveAgent:
                 log.info("autopilot link up on %s", self.config.mavlink)
             else:
                 log.warning(
-                    "no autopilot on %s (no HEARTBEAT for %.1f s); still listening",
+                    "no autopilot on %s (nothing from it for %.1f s); still listening",
                     self.config.mavlink,
                     LINK_TIMEOUT_S,
                 )
@@ -281,7 +285,10 @@ class LiveAgent:
             if msg is None:
                 return
             t = msg.get_type()
+            if msg.get_srcComponent() == 1 and msg.get_srcSystem() == self._autopilot_system:
+                self._autopilot_seen = time.monotonic()
             if t == "HEARTBEAT" and msg.get_srcComponent() == 1 and msg.autopilot != M.MAV_AUTOPILOT_INVALID:
+                self._autopilot_system = msg.get_srcSystem()
                 self._autopilot_seen = time.monotonic()
                 armed = bool(msg.base_mode & M.MAV_MODE_FLAG_SAFETY_ARMED)
                 if not armed:
