@@ -1,11 +1,11 @@
 """The Siamese cue: NanoTrack v2's pretrained backbone and head (Apache-2.0), onnxruntime on one thread.
 
 The backbone turns a 127x127 view of the target into an 8x8x48 template and a square search view around the
-last box into a 16x16x48 map (255x255; smaller views give smaller maps, so the search can shrink when the
-target is steady); the head correlates the two and answers, per cell of the map, how likely the target is
-centred there and where its edges are. Post-processing is SiamBAN's / NanoTrack's (pysot): a penalty on
-changes of size and aspect against the present box, a cosine window against jumps. The raw score map is
-kept too: the Q-network reads it.
+last box (255x255) into a 16x16x48 map (the head takes that size only: a wider search is a wider view seen
+at a smaller scale, against a template made at that scale); the head correlates the two and answers, per
+cell of the map, how likely the target is centred there and where its edges are. Post-processing is
+SiamBAN's / NanoTrack's (pysot): a penalty on changes of size and aspect against the present box, a cosine
+window against jumps. The raw score map is kept too: the Q-network reads it.
 """
 
 from __future__ import annotations
