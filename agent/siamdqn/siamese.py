@@ -10,6 +10,7 @@ window against jumps. The raw score map is kept too: the Q-network reads it.
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass
 from pathlib import Path
@@ -41,12 +42,15 @@ def _session(model: bytes | str):
     return ort.InferenceSession(model, options, providers=["CPUExecutionProvider"])
 
 
-def _dynamic_backbone(path: Path) -> bytes:
-    """The backbone's graph with its input and output sizes left open: its convolutions take any view."""
+def _open_sizes(path: Path, keep: tuple[str, ...] = ()) -> bytes:
+    """The graph with the spatial sizes of its inputs and outputs left open (but those named in `keep`): the
+    backbone's convolutions take a view of any size."""
     import onnx
 
     graph = onnx.load(str(path))
     for tensor in (*graph.graph.input, *graph.graph.output):
+        if tensor.name in keep:
+            continue
         for dim in tensor.type.tensor_type.shape.dim[2:]:
             dim.ClearField("dim_value")
             dim.dim_param = f"{tensor.name}_side"
@@ -65,8 +69,8 @@ class SiameseNet:
             if not path.is_file():
                 raise SiameseError(f"{path}: missing (NanoTrack v2's ONNX files ship in {MODEL_DIR})")
         try:
-            self.backbone = _session(_dynamic_backbone(backbone))
-            self.head = _session(_dynamic_head(head))
+            self.backbone = _session(_open_sizes(backbone))
+            self.head = _session(_open_sizes(head, keep=("input1",)))
         except Exception as e:  # onnx / onnxruntime raise their own types for broken files
             raise SiameseError(f"{model_dir}: cannot load NanoTrack's ONNX files: {e}") from None
 
@@ -86,20 +90,6 @@ class SiameseNet:
     def correlate(self, template: np.ndarray, search: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         cls, loc = self.head.run(None, {"input1": template, "input2": search})
         return cls[0], loc[0]
-
-
-def _dynamic_head(path: Path) -> bytes:
-    import onnx
-
-    graph = onnx.load(str(path))
-    for tensor in (*graph.graph.input, *graph.graph.output):
-        if tensor.name == "input1":
-            continue
-        for dim in tensor.type.tensor_type.shape.dim[2:]:
-            dim.ClearField("dim_value")
-            dim.dim_param = "map_side"
-    del graph.graph.value_info[:]
-    return graph.SerializeToString()
 
 
 def context_side(size: np.ndarray) -> float:
@@ -166,6 +156,12 @@ class SiameseModel:
         return SiameseCues(score, logits, boxes, scale, centre)
 
 
+@functools.cache
+def _hanning(n: int) -> np.ndarray:
+    """The n x n cosine window (computed once per size)."""
+    return np.outer(np.hanning(n), np.hanning(n))
+
+
 def penalised(cues: SiameseCues, size: np.ndarray, penalty_k: float, window: float) -> tuple:
     """SiamBAN's post-processing: (pscore, penalty); pscore mixes the penalised score with a cosine window."""
     w, h = cues.boxes[..., 2], cues.boxes[..., 3]
@@ -179,7 +175,5 @@ def penalised(cues: SiameseCues, size: np.ndarray, penalty_k: float, window: flo
     r_c = (size[0] / size[1]) / (w / h)
     r_c = np.maximum(r_c, 1.0 / r_c)
     penalty = np.exp(-(r_c * s_c - 1.0) * penalty_k)
-    n = cues.score.shape[0]
-    hann = np.outer(np.hanning(n), np.hanning(n))
-    pscore = penalty * cues.score * (1 - window) + hann * window
+    pscore = penalty * cues.score * (1 - window) + _hanning(cues.score.shape[0]) * window
     return pscore, penalty

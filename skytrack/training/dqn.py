@@ -114,6 +114,24 @@ def margin_loss(net, batch: dict, margin: float = MARGIN, q: torch.Tensor | None
     return (loss * known).sum() / known.sum().clamp(min=1.0)
 
 
+def learn_step(net, target, optimizer, batch: dict, gamma: float, double: bool, margin_weight: float = 0.0):
+    """One gradient step of the recurrent DQN: the TD loss, plus DQfD's margin loss times `margin_weight`
+    where it is > 0, gradients clipped to norm 10. Returns (loss, Q of the actions taken)."""
+    loss, q_taken, q_all = td_loss(net, target, batch, gamma, double)
+    if margin_weight > 0:
+        loss = loss + margin_weight * margin_loss(net, batch, q=q_all)
+    optimizer.zero_grad()
+    loss.backward()
+    torch.nn.utils.clip_grad_norm_(net.parameters(), 10.0)
+    optimizer.step()
+    return loss.item(), q_taken
+
+
+def numpy_weights(net) -> dict[str, np.ndarray]:
+    """The network's state as float32 NumPy arrays (what the NumPy inference and the .npz files take)."""
+    return {k: v.detach().cpu().numpy().astype(np.float32) for k, v in net.state_dict().items()}
+
+
 def plot_history(h: History, folder: Path) -> list[Path]:
     import matplotlib
 
@@ -169,14 +187,8 @@ def train(args: Args) -> dict:
     episodes = 0
 
     def learn(batch: dict) -> tuple[float, torch.Tensor]:
-        loss, q_taken, q_all = td_loss(q, target, batch, args.gamma, args.double_dqn)
-        if args.expert:
-            loss = loss + args.expert_margin_weight * margin_loss(q, batch, q=q_all)
-        optimizer.zero_grad()
-        loss.backward()
-        torch.nn.utils.clip_grad_norm_(q.parameters(), 10.0)
-        optimizer.step()
-        return loss.item(), q_taken
+        margin = args.expert_margin_weight if args.expert else 0.0
+        return learn_step(q, target, optimizer, batch, args.gamma, args.double_dqn, margin)
 
     if args.resume:
         ckpt = torch.load(args.resume, weights_only=False)

@@ -107,8 +107,7 @@ def collect(sequences, mixes, rng: np.random.Generator, progress) -> list:
                 obs.append(o)
                 labels.append(label)
                 rewards.append([d.reward(ious, a, visible) for a in range(d.N_ACTIONS)])
-                u = rng.random()
-                if u < mix:
+                if rng.random() < mix:
                     return label
                 return d.FOLLOW if rng.random() < 0.8 else int(rng.integers(d.N_ACTIONS))
 
@@ -204,7 +203,7 @@ def reinforce(net, sequences, args: SiamTrackerArgs, rng: np.random.Generator, p
 
     from skytrack.agent.replay import SequenceReplayMemory
     from skytrack.training.actor import linear_schedule
-    from skytrack.training.dqn import margin_loss, td_loss
+    from skytrack.training.dqn import learn_step
 
     target = copy.deepcopy(net)
     opt = torch.optim.Adam(net.parameters(), lr=args.rl_lr)
@@ -229,13 +228,8 @@ def reinforce(net, sequences, args: SiamTrackerArgs, rng: np.random.Generator, p
                 steps += 1
                 if steps > 4 * args.batch and steps % args.train_frequency == 0:
                     batch = memory.sample(args.batch)
-                    loss, _, q_all = td_loss(net, target, batch, args.gamma, True)
-                    loss = loss + args.expert_margin_weight * margin_loss(net, batch, q=q_all)
-                    opt.zero_grad()
-                    loss.backward()
-                    torch.nn.utils.clip_grad_norm_(net.parameters(), 10.0)
-                    opt.step()
-                    losses.append(float(loss.detach()))
+                    loss, _ = learn_step(net, target, opt, batch, args.gamma, True, args.expert_margin_weight)
+                    losses.append(loss)
                     updates += 1
                     if updates % args.target_sync == 0:
                         target.load_state_dict(net.state_dict())
@@ -260,10 +254,6 @@ def reinforce(net, sequences, args: SiamTrackerArgs, rng: np.random.Generator, p
     }
 
 
-def _weights(net) -> dict[str, np.ndarray]:
-    return {k: v.detach().cpu().numpy().astype(np.float32) for k, v in net.state_dict().items()}
-
-
 def auc(weights, sequences) -> float:
     """Success AUC over the sequences with these weights ("peak": always follow)."""
     from skytrack.agent.evaluation import aggregate, run_sequence
@@ -279,7 +269,7 @@ def train(args: SiamTrackerArgs, progress=print) -> dict:
     import torch
 
     from skytrack.agent.qnet import RecurrentQNetwork
-    from skytrack.training.dqn import seed_everything
+    from skytrack.training.dqn import numpy_weights, seed_everything
     from skytrack.training.tracker import SequenceMaker
 
     seed_everything(args.seed)
@@ -297,11 +287,11 @@ def train(args: SiamTrackerArgs, progress=print) -> dict:
     report["pretrain"] = pretrain(net, streams, args, rng, progress)
     out = Path(args.out)
     out.parent.mkdir(parents=True, exist_ok=True)
-    np.savez(out.with_name(out.stem + "_pretrained.npz"), **_weights(net))
+    np.savez(out.with_name(out.stem + "_pretrained.npz"), **numpy_weights(net))
     progress(
         f"pretrained weights: {out.with_name(out.stem + '_pretrained.npz')} ({time.monotonic() - t0:.0f} s)"
     )
-    pretrained = _weights(net)
+    pretrained = numpy_weights(net)
     torch.manual_seed(args.seed + 1)
     report["dqn"] = reinforce(net, sequences, args, np.random.default_rng(args.seed + 1), progress)
     # validation (rendered, seeds from seed + 5000: neither training's nor make-sequences' 10000) picks what
@@ -310,10 +300,14 @@ def train(args: SiamTrackerArgs, progress=print) -> dict:
     val = [maker.sequence(args.frames) for _ in range(args.val_sequences)]
     report["validation"] = {
         name: auc(w, val)
-        for name, w in (("peak", "peak"), ("pretrained", pretrained), ("dqn", _weights(net)))
+        for name, w in (("peak", "peak"), ("pretrained", pretrained), ("dqn", numpy_weights(net)))
     }
     progress(f"validation AUC: {report['validation']}")
-    final = _weights(net) if report["validation"]["dqn"] >= report["validation"]["pretrained"] else pretrained
+    final = (
+        numpy_weights(net)
+        if report["validation"]["dqn"] >= report["validation"]["pretrained"]
+        else pretrained
+    )
     report["shipped"] = "dqn" if final is not pretrained else "pretrained"
     np.savez(out, **final)
     report["seconds"] = time.monotonic() - t0

@@ -194,10 +194,6 @@ def _iou(box: np.ndarray, gt: np.ndarray) -> float:
     return float(rect_iou(box[None], gt[None])[0])
 
 
-def _weights(net) -> dict[str, np.ndarray]:
-    return {k: v.detach().cpu().numpy().astype(np.float32) for k, v in net.state_dict().items()}
-
-
 def evaluate_sim(weights_or_mode, sequences: list[RenderedSequence]) -> dict:
     """Success AUC etc. of the tracker (weights: dqn; "peak": the ablation) on rendered sequences."""
     if isinstance(weights_or_mode, str):
@@ -369,7 +365,7 @@ def reinforce(net, maker: SequenceMaker, args: TrackerArgs, rng: np.random.Gener
 
     from skytrack.agent.replay import SequenceReplayMemory
     from skytrack.training.actor import linear_schedule
-    from skytrack.training.dqn import margin_loss, td_loss
+    from skytrack.training.dqn import learn_step
 
     target = copy.deepcopy(net)
     opt = torch.optim.Adam(net.parameters(), lr=args.rl_lr)
@@ -398,14 +394,10 @@ def reinforce(net, maker: SequenceMaker, args: TrackerArgs, rng: np.random.Gener
                 steps += 1
                 if steps > max(args.learning_starts, memory.seq_len) and steps % args.train_frequency == 0:
                     batch = memory.sample(args.batch)
-                    loss, _, q_all = td_loss(net, target, batch, args.gamma, args.double)
-                    if args.expert_margin_weight > 0:
-                        loss = loss + args.expert_margin_weight * margin_loss(net, batch, q=q_all)
-                    opt.zero_grad()
-                    loss.backward()
-                    torch.nn.utils.clip_grad_norm_(net.parameters(), 10.0)
-                    opt.step()
-                    losses.append(float(loss.detach()))
+                    loss, _ = learn_step(
+                        net, target, opt, batch, args.gamma, args.double, args.expert_margin_weight
+                    )
+                    losses.append(loss)
                     updates += 1
                     if updates % args.target_sync == 0:
                         target.load_state_dict(net.state_dict())
@@ -451,7 +443,7 @@ def train(args: TrackerArgs, progress=print) -> dict:
     import torch
 
     from skytrack.agent.qnet import RecurrentQNetwork
-    from skytrack.training.dqn import seed_everything
+    from skytrack.training.dqn import numpy_weights, seed_everything
 
     seed_everything(args.seed)
     torch.set_num_threads(args.threads)
@@ -482,7 +474,7 @@ def train(args: TrackerArgs, progress=print) -> dict:
     else:  # Q-learning only, from pretrained weights
         net.load_state_dict({k: torch.from_numpy(v) for k, v in boxdqn.load_weights(args.pretrained).items()})
         report["pretrain"] = {"from": str(args.pretrained)}
-    pretrained = _weights(net)
+    pretrained = numpy_weights(net)
     report["held_out"]["dqn-peak"] = evaluate_sim("peak", test)
     report["held_out"]["dqn-pretrained"] = evaluate_sim(pretrained, test)
     progress(
@@ -498,7 +490,7 @@ def train(args: TrackerArgs, progress=print) -> dict:
         np.random.default_rng(args.seed + 1),
         progress,
     )
-    final = _weights(net)
+    final = numpy_weights(net)
     report["held_out"]["dqn"] = evaluate_sim(final, test)
     progress(
         f"held-out AUC after DQN: {report['held_out']['dqn']['auc']:.3f} ({time.monotonic() - t0:.0f} s)"
