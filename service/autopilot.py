@@ -215,6 +215,8 @@ class Autopilot:
         self._said: dict[str, tuple[int, int, int]] = {}  # cause -> (second, said in it, held back)
 
         self._arm_time_us = 0
+        self.takeoff_time_us = 0  # sim time of the last take-off since arming (0: none), FLIGHT_INFORMATION
+        self.motor_test: dict[int, tuple[float, int]] = {}  # motor index -> (ESC 0..1, until this sim time)
         self._took_off = False
         self._landed_since_us = 0
         self._land_candidate_us: int | None = None
@@ -271,6 +273,36 @@ class Autopilot:
             text = f"{text} (+{held} held back)"
         self._said[cause] = (window, count + 1, 0)
         self.statustexts.append((severity, text[:50]))
+
+    def _count_flight(self) -> None:
+        """COM_FLIGHT_UUID counts flights: one more at every arming, saved with the parameters (PX4)."""
+        self.params.set("COM_FLIGHT_UUID", int(self.params["COM_FLIGHT_UUID"]) + 1)
+
+    @property
+    def arm_time_us(self) -> int:
+        """Sim time of the arming, 0 while disarmed (PX4's vehicle_status.armed_time)."""
+        return self._arm_time_us if self.armed else 0
+
+    def test_motor(self, motor: int, value: float, timeout_s: float) -> CommandResult:
+        """PX4's motor test (Commander::handle_command_motor_test and handleCommandActuatorTest): motor
+        `motor` (0-based) at `value` (0..1 of full throttle; below 0 stops it) for at most 3 s, disarmed only
+        and with COM_MOT_TEST_EN set; the ESC output falls back to 0 when the time is up."""
+        if self.armed or int(self.params["COM_MOT_TEST_EN"]) != 1:
+            return CommandResult.DENIED
+        if value < 0.0:
+            self.motor_test.pop(motor, None)
+            return CommandResult.ACCEPTED
+        timeout_us = int(timeout_s * 1e6) if 0 < timeout_s <= 3.0 else 3_000_000
+        self.motor_test[motor] = (min(value, 1.0), self.time_us + timeout_us)
+        self.say(Severity.INFO, f"Motor test: motor {motor + 1} at {value * 100:.0f} %")
+        return CommandResult.ACCEPTED
+
+    def _motor_test_esc(self) -> list[float]:
+        """The ESC outputs while disarmed: 0, except a motor under test until its time is up."""
+        for motor, (_, until) in list(self.motor_test.items()):
+            if self.time_us >= until:
+                del self.motor_test[motor]
+        return [self.motor_test[i][0] if i in self.motor_test else 0.0 for i in range(4)]
 
     def params_changed(self) -> None:
         self.controller.gains = ControlGains.from_params(self.params)
@@ -347,6 +379,9 @@ class Autopilot:
             return CommandResult.TEMPORARILY_REJECTED
         self.armed = True
         self._arm_time_us = self.time_us
+        self.takeoff_time_us = 0
+        self.motor_test.clear()
+        self._count_flight()
         self._took_off = False
         self.controller.reset()
         self._yaw_sp = self._yaw()
@@ -362,7 +397,8 @@ class Autopilot:
         self.armed = True
         self.landed = False
         self._took_off = True
-        self._arm_time_us = self.time_us
+        self._arm_time_us = self.takeoff_time_us = self.time_us
+        self._count_flight()
         self.controller.reset()
         self._enter(FlightMode.HOLD)
         self.say(Severity.INFO, "Started in the air, holding")
@@ -739,7 +775,7 @@ class Autopilot:
             # falling (force-disarmed in the air) is not landed and may not arm.
             self.landed = math.sqrt(sum(v * v for v in state.velocity)) < 0.5
             self._land_candidate_us = None
-            self.esc = [0.0, 0.0, 0.0, 0.0]
+            self.esc = self._motor_test_esc() if self.motor_test else [0.0, 0.0, 0.0, 0.0]
             return self.esc
 
         self._check_failsafes(state)
@@ -853,6 +889,8 @@ class Autopilot:
         if self.landed:
             if wants_to_climb and (s.position[2] < -0.3 or s.velocity[2] < -0.3):
                 self.landed = False
+                if not self._took_off:
+                    self.takeoff_time_us = self.time_us
                 self._took_off = True
                 self._land_candidate_us = None
             elif (

@@ -25,7 +25,7 @@ from skytrack.service.calibration import is_cancel, kind_of
 from skytrack.service.identity import MSG_ID_AVAILABLE_MODES, available_modes, protocol_version
 from skytrack.service.modes import FlightMode
 from skytrack.sim.camera import Gimbal
-from skytrack.sim.faults import MOTORS, Faults
+from skytrack.sim.faults import CAMERA_FAILURES, CAMERA_UNIT, MOTORS, Faults
 
 M = mavlink
 
@@ -139,8 +139,9 @@ class CommandHandlers:
 
     def _inject_failure(self, p: Params) -> CommandResult:
         """PX4's failure injection, behind SYS_FAILURE_EN: motors off or back on (instance 1..4, 0 all),
-        the battery empty or back to normal, the GPS without a fix or back; other units and failure types
-        are UNSUPPORTED, as PX4 answers those its simulation does not model."""
+        the battery empty or back to normal, the GPS without a fix or back, and the camera's frames
+        (skytrack's unit CAMERA_UNIT, sim/faults.py); other units and failure types are UNSUPPORTED, as
+        PX4 answers those its simulation does not model."""
         ap = self.autopilot
         if int(ap.params["SYS_FAILURE_EN"]) != 1:
             ap.say(Severity.CRITICAL, "Failure injection disabled")
@@ -148,6 +149,13 @@ class CommandHandlers:
         if not all(math.isfinite(v) for v in p[:3]) or self.faults is None:
             return CommandResult.DENIED if self.faults is not None else CommandResult.UNSUPPORTED
         unit, kind, instance = (int(round(v)) for v in p[:3])
+        if unit == CAMERA_UNIT:  # skytrack's unit for the camera's frames: every failure type but WRONG
+            if kind not in CAMERA_FAILURES:
+                return CommandResult.UNSUPPORTED
+            self.faults.camera = kind
+            name = "ok" if kind == M.FAILURE_TYPE_OK else M.enums["FAILURE_TYPE"][kind].name[13:].lower()
+            ap.say(Severity.WARNING, f"Failure injected: camera frames {name}")
+            return CommandResult.ACCEPTED
         if kind not in (M.FAILURE_TYPE_OK, M.FAILURE_TYPE_OFF):
             return CommandResult.UNSUPPORTED
         off = kind == M.FAILURE_TYPE_OFF
@@ -167,6 +175,32 @@ class CommandHandlers:
             ap.say(Severity.WARNING, f"Failure injected: battery {'empty' if off else 'ok'}")
             return CommandResult.ACCEPTED
         return CommandResult.UNSUPPORTED
+
+    def _motor_test(self, p: Params) -> CommandResult:
+        """MAV_CMD_DO_MOTOR_TEST as PX4: motor param1 (1-based), throttle type 0 (percent) only, param3
+        percent, param4 timeout (s, at most 3), one motor at a time (param5 count <= 1)."""
+        if not all(math.isfinite(v) for v in p[:5]):
+            return CommandResult.DENIED
+        motor, kind, count = int(p[0] + 0.5) - 1, int(p[1] + 0.5), int(p[4] + 0.5)
+        if kind != M.MOTOR_TEST_THROTTLE_PERCENT or count > 1:
+            return CommandResult.UNSUPPORTED
+        if not 0 <= motor < MOTORS:
+            return CommandResult.DENIED
+        value = min(max(p[2] / 100.0, 0.0), 1.0)
+        return self.autopilot.test_motor(motor, value if value > 0 else -1.0, p[3])
+
+    def _actuator_test(self, p: Params) -> CommandResult:
+        """MAV_CMD_ACTUATOR_TEST as PX4 (QGroundControl's motor sliders): param1 value -1..1 (NaN: off),
+        param2 timeout (s; <= 0 releases), param5 the output function (1..: motor, or 1101.. PX4's own)."""
+        if not (math.isfinite(p[1]) and math.isfinite(p[4])):
+            return CommandResult.DENIED
+        function = int(p[4] + 0.5)
+        motor = function - 1 if function < 1000 else function - 1101
+        if not 0 <= motor < MOTORS:
+            return CommandResult.UNSUPPORTED
+        if p[1] <= 0 or not math.isfinite(p[0]):
+            return self.autopilot.test_motor(motor, -1.0, 0.0)
+        return self.autopilot.test_motor(motor, min(max(p[0], 0.0), 1.0), p[1])
 
     def _set_home(self, p: Params) -> CommandResult:
         use_current = math.isfinite(p[0]) and p[0] > 0.5
@@ -396,6 +430,8 @@ COMMANDS: dict[int, Callable[[CommandHandlers, Params], CommandResult]] = {
     M.MAV_CMD_DO_FLIGHTTERMINATION: CommandHandlers._flight_termination,
     M.MAV_CMD_INJECT_FAILURE: CommandHandlers._inject_failure,
     M.MAV_CMD_DO_SET_HOME: CommandHandlers._set_home,
+    M.MAV_CMD_DO_MOTOR_TEST: CommandHandlers._motor_test,
+    M.MAV_CMD_ACTUATOR_TEST: CommandHandlers._actuator_test,
     M.MAV_CMD_DO_LAND_START: CommandHandlers._land_start,
     M.MAV_CMD_DO_ORBIT: CommandHandlers._orbit,
     M.MAV_CMD_DO_SET_ROI_LOCATION: CommandHandlers._set_roi_location,

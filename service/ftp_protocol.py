@@ -3,10 +3,8 @@
 What it serves:
 - `/log/`: the SITL's flight logs (.tlog), newest last, the one being written at its size when opened;
 - `@PARAM/param.pck`: every parameter in the packed form MAVProxy and ArduPilot's ground stations fetch
-  instead of PARAM_REQUEST_LIST (`?withdefaults=1` adds each default that differs).
-
-Component metadata (COMPONENT_METADATA and the files it points to) is not served: pymavlink's dialects
-do not define the message, and QGroundControl falls back to its built-in PX4 definitions.
+  instead of PARAM_REQUEST_LIST (`?withdefaults=1` adds each default that differs);
+- `/etc/extras/`: the component metadata COMPONENT_METADATA points at (`component_metadata.py`), as PX4.
 
 Operations: ListDirectory, OpenFileRO, ReadFile, BurstReadFile, CalcFileCRC32, TerminateSession,
 ResetSessions. Writes (create, write, remove, rename, truncate, mkdir, rmdir, open for writing) get NAK
@@ -22,6 +20,7 @@ from dataclasses import dataclass
 
 from pymavlink.dialects.v20 import common as mavlink
 
+from skytrack.service import component_metadata
 from skytrack.service.params import PARAMS, ParamStore, ParamType
 
 M = mavlink
@@ -99,7 +98,11 @@ class FtpProtocol:
         """A directory's entries (name, size; None for a directory), or None if it is not served."""
         d = directory.strip("/")
         if d == "":
-            return [("log", None), ("@PARAM", None)]
+            return [("log", None), ("@PARAM", None), ("etc", None)]
+        if d == "etc":
+            return [("extras", None)]
+        if d == component_metadata.EXTRAS_DIR:
+            return [(name, len(data)) for name, data in component_metadata.files().items()]
         if d == "log":
             if self.tlog is not None:
                 self.tlog.flush()  # the log being written, at its size now
@@ -115,6 +118,8 @@ class FtpProtocol:
         if name == PARAM_PATH:
             return param_pck(self.autopilot.params, "withdefaults=1" in query)
         parts = name.strip("/").split("/")
+        if "/".join(parts[:-1]) == component_metadata.EXTRAS_DIR:
+            return component_metadata.files().get(parts[-1])
         if len(parts) == 2 and parts[0] == "log":
             for p in self._logs():
                 if p.name == parts[1]:

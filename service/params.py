@@ -84,6 +84,10 @@ PARAMS: tuple[ParamSpec, ...] = (
         "Offboard-loss action: 0 Position, 1 Altitude, 2 Manual, 3 Return, 4 Land, 5 Hold, "
         "6 Terminate, 7 Disarm (PX4: 0; Hold here, since no RC is attached).",
     ),
+    _i(
+        "COM_MOT_TEST_EN", 1, 0, 1, "Motor test: 1 lets DO_MOTOR_TEST / ACTUATOR_TEST spin a motor, disarmed."
+    ),
+    _i("COM_FLIGHT_UUID", 0, 0, 2147483647, "Flight number: counts up at every arming (FLIGHT_INFORMATION)."),
     _f("COM_DISARM_LAND", 2.0, -1.0, 20.0, "Auto-disarm this long after landing, s (<0: never)."),
     _f("COM_DISARM_PRFLT", 10.0, -1.0, 60.0, "Auto-disarm if not taken off this long after arming, s."),
     _i(

@@ -23,6 +23,7 @@ from skytrack.service.endpoint import MavlinkEndpoint
 from skytrack.service.params import ParamStore
 from skytrack.sim.camera import CameraPose, Gimbal, Renderer, TargetTruth
 from skytrack.sim.clock import SimClock
+from skytrack.sim.faults import FrameFailure
 from skytrack.sim.scenario import Scenario, load_scenario
 from skytrack.sim.vehicle import Multicopter
 from skytrack.sim.video import VideoStreamer, VideoTarget
@@ -86,6 +87,8 @@ class Sitl:
                     config.vehicle_name,
                     jpeg_quality=self.scenario.camera.jpeg_quality,
                 )
+        camera = self.scenario.camera
+        self.frame_failure = FrameFailure(self.vehicle.faults, camera.rate_hz, self.scenario.seed)
         self.video: VideoStreamer | None = None
         if config.video and self.renderer is not None and with_mavlink:
             self.video = VideoStreamer(VideoTarget.parse(config.video_target), self.scenario.camera.rate_hz)
@@ -171,10 +174,12 @@ class Sitl:
         pose = self.gimbal.pose((n, e, d - self.vehicle.rest_height_m), s.euler[2])
         image, truths = self.renderer.render(pose, self.world.target_states())
         self.frame = CameraFrame(self.clock.time_us, image, pose, truths)
-        if self.publisher is not None:
-            self.publisher.publish(self.clock.time_us, image, pose, truths)
-        if self.video is not None:
-            self.video.push(image)
+        sent = self.frame_failure.apply(self.frame)  # an injected camera failure (sim/faults.py)
+        if sent is not None:
+            if self.publisher is not None:
+                self.publisher.publish(sent.time_us, sent.image, sent.pose, sent.truths)
+            if self.video is not None:
+                self.video.push(sent.image)
         return self.frame
 
     def stop(self) -> None:

@@ -10,6 +10,7 @@ import struct
 from pymavlink.dialects.v20 import common as mavlink
 
 from skytrack.service.autopilot import Autopilot, CommandResult
+from skytrack.service.component_metadata import MSG_ID_COMPONENT_METADATA, component_metadata
 from skytrack.service.config import TelemetryConfig
 from skytrack.service.identity import (
     MSG_ID_CURRENT_MODE,
@@ -90,6 +91,7 @@ class TelemetryStreams:
             M.MAVLINK_MSG_ID_MISSION_CURRENT: interval_of(telemetry.mission_current_hz),
             MSG_ID_CURRENT_MODE: interval_of(0.5),  # and on every change, as PX4 sends it
             M.MAVLINK_MSG_ID_ORBIT_EXECUTION_STATUS: interval_of(2.0),  # only while orbiting
+            M.MAVLINK_MSG_ID_SERVO_OUTPUT_RAW: interval_of(1.0),  # PX4's SERVO_OUTPUT_RAW_0 at 1 Hz
         }
         if gimbal is not None:
             self._default_intervals[M.MAVLINK_MSG_ID_GIMBAL_DEVICE_ATTITUDE_STATUS] = interval_of(
@@ -114,6 +116,9 @@ class TelemetryStreams:
             MSG_ID_PROTOCOL_VERSION: protocol_version,
             MSG_ID_CURRENT_MODE: lambda: current_mode(self.autopilot.mode),
             M.MAVLINK_MSG_ID_ORBIT_EXECUTION_STATUS: self._orbit_status,
+            M.MAVLINK_MSG_ID_SERVO_OUTPUT_RAW: self._servo_output_raw,
+            M.MAVLINK_MSG_ID_FLIGHT_INFORMATION: self._flight_information,
+            MSG_ID_COMPONENT_METADATA: lambda: component_metadata(self._boot_ms()),
         }
         if gimbal is not None:
             self._builders[M.MAVLINK_MSG_ID_GIMBAL_DEVICE_ATTITUDE_STATUS] = self._gimbal_attitude
@@ -383,6 +388,27 @@ class TelemetryStreams:
             0x26AC,
             0x0011,
             0x5359_5452_4143_4B00 | self.sysid,
+        )
+
+    def _servo_output_raw(self) -> mavlink.MAVLink_message:
+        """The four ESC outputs as PWM: 1000 us stopped, 2000 us full (a motor test shows here)."""
+        pwm = [int(round(1000 + 1000 * min(max(e, 0.0), 1.0))) for e in self.autopilot.esc]
+        return self.mav.servo_output_raw_encode(self.autopilot.time_us & 0xFFFFFFFF, 0, *pwm, *[0] * 4)
+
+    def _flight_information(self) -> mavlink.MAVLink_message:
+        """As PX4 fills it: arming and take-off times (us since boot, 0 when not armed or not yet flown),
+        the flight number COM_FLIGHT_UUID."""
+        ap = self.autopilot
+
+        def since_boot(t_us: int) -> int:
+            return max(t_us - ap.boot_us, 0) if t_us and ap.armed else 0
+
+        return self.mav.flight_information_encode(
+            self._boot_ms(),
+            since_boot(ap.arm_time_us),
+            since_boot(ap.takeoff_time_us),
+            int(ap.params["COM_FLIGHT_UUID"]),
+            0,
         )
 
     def _orbit_status(self) -> mavlink.MAVLink_message | None:

@@ -250,3 +250,35 @@ def test_motion_blur_smears_a_turning_view_and_noise_is_seeded():
         float(np.abs(cv2.Laplacian(cv2.cvtColor(f, cv2.COLOR_BGR2GRAY), cv2.CV_32F)).mean()) for f in frames
     ]
     assert lap[1] < 0.8 * lap[0]
+
+
+def test_frame_failures_drop_repeat_delay_and_thin_the_frames():
+    from dataclasses import dataclass
+
+    from skytrack.sim import faults as F
+
+    @dataclass
+    class Frame:
+        time_us: int
+        image: np.ndarray
+
+    faults = F.Faults()
+    failure = F.FrameFailure(faults, rate_hz=30.0, seed=1)
+    frames = [Frame(i, np.full((4, 4, 3), i, np.uint8)) for i in range(60)]
+
+    def run(kind, n=60):
+        faults.camera = kind
+        return [failure.apply(f) for f in frames[:n]]
+
+    assert all(out is f for out, f in zip(run(F.FRAME_OK), frames))
+    assert run(F.FRAME_OFF) == [None] * 60
+    stuck = run(F.FRAME_STUCK)
+    assert all((s.image == 0).all() for s in stuck) and [s.time_us for s in stuck] == list(range(60))
+    assert sum(o is not None for o in run(F.FRAME_SLOW)) == 60 // F.SLOW_EVERY
+    delayed = run(F.FRAME_DELAYED)
+    late = int(F.DELAY_S * 30)
+    assert delayed[:late] == [None] * late and [d.time_us for d in delayed[late:]] == list(range(60 - late))
+    kept = sum(o is not None for o in run(F.FRAME_INTERMITTENT, 60))
+    assert 15 <= kept <= 45
+    garbage = run(F.FRAME_GARBAGE, 1)[0]
+    assert garbage.image.shape == (4, 4, 3) and garbage.time_us == 0

@@ -605,3 +605,119 @@ def test_follow_me_flies_behind_the_target_and_holds_when_it_is_lost(sitl_proces
     said = gcs.recv("STATUSTEXT", 10, cond=lambda m: "target lost" in m.text)
     assert said is not None, gcs.statustexts[-5:]
     gcs.wait_for(lambda m: math.hypot(m.vx, m.vy) < 0.3, 15, "the hold")
+
+
+def _servo(gcs, until, what: str, timeout: float = 5.0):
+    return gcs.wait_for(until, timeout, what, "SERVO_OUTPUT_RAW")
+
+
+def test_motor_test_spins_one_motor_disarmed_as_px4_and_flight_information(sitl_process, client_for):
+    _, gcs = _gcs(sitl_process, client_for)
+    test, actuator = M.MAV_CMD_DO_MOTOR_TEST, M.MAV_CMD_ACTUATOR_TEST
+    # motor 2 at 30 % for 1 s: its output alone, then back to stopped when the time is up
+    assert gcs.command(test, 2, M.MOTOR_TEST_THROTTLE_PERCENT, 30, 1.0, 0) == ACCEPTED
+    spun = _servo(gcs, lambda m: m.servo2_raw > 1000, "motor 2 spinning")
+    assert spun.servo2_raw == 1300 and (spun.servo1_raw, spun.servo3_raw, spun.servo4_raw) == (1000,) * 3
+    _servo(gcs, lambda m: m.servo2_raw == 1000, "motor 2 stopped after its 1 s")
+    # QGroundControl's sliders: ACTUATOR_TEST, motor 3 as PX4's function 1103, released by a 0 timeout
+    assert gcs.command(actuator, 0.5, 2.0, 0, 0, 1103) == ACCEPTED
+    assert _servo(gcs, lambda m: m.servo3_raw > 1000, "motor 3 spinning").servo3_raw == 1500
+    assert gcs.command(actuator, NAN, 0, 0, 0, 1103) == ACCEPTED
+    _servo(gcs, lambda m: m.servo3_raw == 1000, "motor 3 released")
+    # PX4's refusals: another throttle type or several motors UNSUPPORTED, no such motor or NaN DENIED
+    UNSUPPORTED = 3
+    assert gcs.command(test, 1, M.MOTOR_TEST_THROTTLE_PWM, 1500, 1, 0) == UNSUPPORTED
+    assert gcs.command(test, 1, 0, 30, 1, 4) == UNSUPPORTED
+    assert gcs.command(test, 9, 0, 30, 1, 0) == DENIED
+    assert gcs.command(test, NAN, 0, 30, 1, 0) == DENIED
+    assert gcs.command(actuator, 0.5, 1.0, 0, 0, 40) == UNSUPPORTED  # a servo: the F450 has none
+    assert _param_set(gcs, "COM_MOT_TEST_EN", 0, M.MAV_PARAM_TYPE_INT32) is not None
+    assert gcs.command(test, 1, 0, 30, 1, 0) == DENIED
+    assert _param_set(gcs, "COM_MOT_TEST_EN", 1, M.MAV_PARAM_TYPE_INT32) is not None
+
+    # FLIGHT_INFORMATION: nothing armed yet; then the arming time and flight number 1, the take-off time
+    assert gcs.command(M.MAV_CMD_REQUEST_MESSAGE, M.MAVLINK_MSG_ID_FLIGHT_INFORMATION) == ACCEPTED
+    info = gcs.last["FLIGHT_INFORMATION"]
+    assert (info.arming_time_utc, info.takeoff_time_utc, info.flight_uuid) == (0, 0, 0)
+    assert gcs.command(M.MAV_CMD_COMPONENT_ARM_DISARM, 1) == ACCEPTED
+    assert gcs.command(test, 1, 0, 30, 1, 0) == DENIED  # armed: no motor test
+    assert gcs.command(M.MAV_CMD_REQUEST_MESSAGE, M.MAVLINK_MSG_ID_FLIGHT_INFORMATION) == ACCEPTED
+    armed = gcs.last["FLIGHT_INFORMATION"]
+    assert 0 < armed.arming_time_utc <= armed.time_boot_ms * 1000 and armed.takeoff_time_utc == 0
+    assert armed.flight_uuid == 1
+    assert gcs.command(M.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, NAN, NAN, NAN, NAN) == ACCEPTED
+    gcs.wait_for(lambda m: m.z < -1.0, 30, "takeoff")
+    assert gcs.command(M.MAV_CMD_REQUEST_MESSAGE, M.MAVLINK_MSG_ID_FLIGHT_INFORMATION) == ACCEPTED
+    flying = gcs.last["FLIGHT_INFORMATION"]
+    assert flying.arming_time_utc == armed.arming_time_utc
+    assert armed.arming_time_utc < flying.takeoff_time_utc <= flying.time_boot_ms * 1000
+
+
+def test_component_metadata_points_at_parameter_metadata_on_ftp(sitl_process, client_for):
+    import json
+    import lzma
+
+    from skytrack.service.component_metadata import ComponentMetadataMessage
+
+    _, gcs = _gcs(sitl_process, client_for)
+    assert gcs.command(M.MAV_CMD_REQUEST_MESSAGE, 397) == ACCEPTED
+    size = ComponentMetadataMessage.unpacker.size
+    _, crc, uri = ComponentMetadataMessage.unpacker.unpack(_payload(gcs, 397).ljust(size, b"\0"))
+    uri = uri.rstrip(b"\0").decode()
+    assert uri == "mftp://etc/extras/component_general.json.xz"  # PX4's
+
+    ftp = _Ftp(gcs)
+
+    def download(path: str) -> bytes:
+        ((op, session, _, data, _),) = ftp.request(4, path.encode(), session=2)
+        assert op == 128, f"open {path}: NAK {data}"
+        length, got = struct.unpack("<I", data)[0], bytearray()
+        while len(got) < length:
+            chunks = ftp.request(15, session=session, offset=len(got), size=239, replies=64)
+            for op, _, ofs, chunk, _ in chunks:
+                assert op == 128 and ofs == len(got)
+                got += chunk
+        assert ftp.request(1, session=session)[0][0] == 128
+        return bytes(got)
+
+    general_xz = download(uri.removeprefix("mftp://"))
+    assert zlib.crc32(general_xz) == crc
+    general = json.loads(lzma.decompress(general_xz))
+    (entry,) = [t for t in general["metadataTypes"] if t["type"] == 1]  # COMP_METADATA_TYPE_PARAMETER
+    parameters_xz = download(entry["uri"].removeprefix("mftp://"))
+    assert zlib.crc32(parameters_xz) == entry["fileCrc"]
+    parameters = {p["name"]: p for p in json.loads(lzma.decompress(parameters_xz))["parameters"]}
+    assert set(parameters) == {s.name for s in PARAMS}
+    hover = parameters["MPC_THR_HOVER"]
+    assert hover["type"] == "Float" and hover["shortDesc"]
+    assert hover["min"] <= hover["default"] <= hover["max"]
+    assert parameters["SYS_FAILURE_EN"]["type"] == "Int32"
+    ((op, _, _, data, _),) = ftp.request(3, b"/etc/extras")
+    assert op == 128 and b"Fparameters.json.xz" in data
+
+
+def test_camera_frames_fail_as_injected_and_come_back(sitl_process, client_for):
+    from skytrack.ground.zenoh_io import ZenohConfig
+    from skytrack.probe import probe
+    from skytrack.sim.faults import CAMERA_UNIT
+
+    sitl, gcs = _gcs(sitl_process, client_for, speed=1.0)
+    zenoh = ZenohConfig(connect=[sitl.zenoh])
+    inject = M.MAV_CMD_INJECT_FAILURE
+    assert gcs.command(inject, CAMERA_UNIT, M.FAILURE_TYPE_OFF, 0) == DENIED  # SYS_FAILURE_EN is 0
+    assert _param_set(gcs, "SYS_FAILURE_EN", 1, M.MAV_PARAM_TYPE_INT32) is not None
+    assert probe(zenoh, 1.5)["frames"] >= 30  # the camera's 30 Hz before the failure
+
+    assert gcs.command(inject, CAMERA_UNIT, M.FAILURE_TYPE_OFF, 0) == ACCEPTED
+    assert probe(zenoh, 1.5, wait_first_s=2.0)["frames"] == 0
+    assert gcs.command(inject, CAMERA_UNIT, M.FAILURE_TYPE_SLOW, 0) == ACCEPTED
+    slow = probe(zenoh, 2.0)
+    assert abs(slow["rate_sim_hz"] - 30 / 4) < 0.5, slow
+    assert gcs.command(inject, CAMERA_UNIT, M.FAILURE_TYPE_GARBAGE, 0) == ACCEPTED
+    noise = probe(zenoh, 1.0)
+    assert abs(noise["mean_pixel"] - 127.5) < 3, noise  # uniform noise, not the city
+    assert gcs.command(inject, CAMERA_UNIT, M.FAILURE_TYPE_WRONG, 0) == 3  # UNSUPPORTED
+    assert gcs.command(inject, CAMERA_UNIT, M.FAILURE_TYPE_OK, 0) == ACCEPTED
+    back = probe(zenoh, 1.5)
+    assert abs(back["rate_sim_hz"] - 30.0) < 0.5 and abs(back["mean_pixel"] - 127.5) > 3, back
+    assert any("camera frames slow" in t for t in gcs.statustexts), gcs.statustexts[-5:]
