@@ -6,6 +6,12 @@ API sends to 14540+N, so:
 
 python -m skytrack.scripts.fleet --vehicles 3 --altitude 10 --hover 10
 python -m skytrack.scripts.fleet --address udpin://0.0.0.0:14541 --address udpin://0.0.0.0:14542
+
+With `--track SECONDS` each vehicle's companion computer tracks its own target instead of the hover
+(`skytrack agent --auto-acquire car` beside every instance: docker/compose.fleet.yaml), and the script
+reports, per vehicle, how much of the time its agent tracked:
+
+python -m skytrack.scripts.fleet --vehicles 3 --altitude 20 --track 60
 """
 
 from __future__ import annotations
@@ -14,7 +20,7 @@ import argparse
 import asyncio
 from pathlib import Path
 
-from skytrack.scripts import takeoff_hover
+from skytrack.scripts import takeoff_hover, track
 from skytrack.scripts.common import add_signing_flag
 
 API_PORT = 14540  # instance N's offboard API sends to API_PORT + N
@@ -40,6 +46,22 @@ async def run(
     return list(await asyncio.gather(*flights))
 
 
+async def run_tracking(
+    addresses: list[str],
+    altitude_m: float = 20.0,
+    seconds: float = 60.0,
+    spacing_m: float = 3.0,
+    signing_key: Path | None = None,
+) -> list[dict]:
+    """Each vehicle up to its height, then its agent picks and follows its own target for `seconds`, then
+    all land; returns each vehicle's figures (tracked_fraction, ...), in the order of `addresses`."""
+    flights = (
+        track.run(address, altitude_m=altitude_m + i * spacing_m, seconds=seconds, signing_key=signing_key)
+        for i, address in enumerate(addresses)
+    )
+    return list(await asyncio.gather(*flights))
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--vehicles", type=int, default=3, help="instances 0..N-1 on PX4's ports")
@@ -49,10 +71,20 @@ def main() -> None:
     parser.add_argument("--altitude", type=float, default=10.0, help="the first vehicle's altitude, m")
     parser.add_argument("--spacing", type=float, default=3.0, help="each next vehicle this much higher, m")
     parser.add_argument("--hover", type=float, default=5.0, help="seconds to hover")
+    parser.add_argument(
+        "--track", type=float, metavar="SECONDS", help="each vehicle's agent tracks its own target this long"
+    )
     add_signing_flag(parser)
     args = parser.parse_args()
     addresses = args.address or addresses_for(args.vehicles)
-    asyncio.run(run(addresses, args.altitude, args.hover, args.spacing, signing_key=args.signing_key))
+    if args.track is None:
+        asyncio.run(run(addresses, args.altitude, args.hover, args.spacing, signing_key=args.signing_key))
+        return
+    figures = asyncio.run(
+        run_tracking(addresses, args.altitude, args.track, args.spacing, signing_key=args.signing_key)
+    )
+    for address, f in zip(addresses, figures):
+        print(f"{address}: tracked {f.get('tracked_fraction', 0.0):.0%} of {f.get('tracked_s', 0.0):.0f} s")
 
 
 if __name__ == "__main__":

@@ -55,7 +55,7 @@ class TrackingStatus:
     log: list[tuple[float, int]] = field(default_factory=list)
 
     def on_message(self, message) -> None:
-        if message.system_id != 1 or message.component_id != CAMERA_COMPONENT:
+        if message.component_id != CAMERA_COMPONENT:  # any system id: each link is one vehicle's (-i N)
             return
         fields = json.loads(message.fields_json)
         self.status = int(fields["tracking_status"])
@@ -75,9 +75,10 @@ async def run(
     land: bool = True,
     signing_key: Path | None = None,
 ) -> dict:
-    """Fly the tracking flight; returns the figures it measured."""
-    if (rect is None) == (point is None):
-        raise ValueError("give exactly one of rect or point")
+    """Fly the tracking flight; returns the figures it measured. Without a rect or a point the agent picks
+    its target itself (`skytrack agent --auto-acquire car`) once the vehicle hovers."""
+    if rect is not None and point is not None:
+        raise ValueError("give a rect or a point, not both")
     mavsdk, drone = await connect(address, signing_key=signing_key)
     telemetry, action, camera = TelemetryAsync(drone), ActionAsync(drone), CameraAsync(drone)
     direct = MavlinkDirectAsync(drone)
@@ -100,11 +101,14 @@ async def run(
             if rect is not None:
                 print("-- Asking the camera to track rectangle (%.3f, %.3f)-(%.3f, %.3f)" % rect)
                 await camera.track_rectangle(CAMERA_COMPONENT, *rect)
-            else:
+            elif point is not None:
                 print("-- Asking the camera to track point (%.3f, %.3f) radius %.3f" % (*point, radius))
                 await camera.track_point(CAMERA_COMPONENT, point[0], point[1], radius)
+            else:
+                print("-- Waiting for the agent to pick its target (auto-acquire)")
+            wait_s = 10 if rect or point else 30  # picking its own target takes the agent a detection
             figures["offboard_s"] = await w.until(
-                lambda s: s.flight_mode == "OFFBOARD", 10, "the agent taking OFFBOARD"
+                lambda s: s.flight_mode == "OFFBOARD", wait_s, "the agent taking OFFBOARD"
             )
             print("-- The agent flies (OFFBOARD)")
             start = time.monotonic()
@@ -150,7 +154,7 @@ def _floats(text: str, n: int) -> tuple[float, ...]:
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--address", default=DEFAULT_ADDRESS, help="MAVSDK connection URL")
-    target = parser.add_mutually_exclusive_group(required=True)
+    target = parser.add_mutually_exclusive_group()  # neither: the agent picks the target (--auto-acquire)
     target.add_argument(
         "--rect", type=lambda t: _floats(t, 4), help="x0,y0,x1,y1 of the target in the image, 0..1"
     )

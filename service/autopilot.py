@@ -25,7 +25,7 @@ from skytrack.service.control import (
     esc_from_thrust,
 )
 from skytrack.service.geofence import Zone, zone_breach, zones_of
-from skytrack.service.mission import POSITION_COMMANDS, Cmd, Frame, MissionItem, MissionType
+from skytrack.service.mission import PAYLOAD_COMMANDS, POSITION_COMMANDS, Cmd, Frame, MissionItem, MissionType
 from skytrack.service.modes import STICK_MODES, FlightMode
 from skytrack.service.params import ParamStore
 from skytrack.sim.faults import Faults
@@ -204,6 +204,7 @@ class Autopilot:
         self.controller = MulticopterController(ControlGains.from_params(params), self.dt)
         self.statustexts: deque[tuple[Severity, str]] = deque(maxlen=64)
         self.reached: deque[int] = deque(maxlen=64)
+        self.payload_commands: deque[MissionItem] = deque(maxlen=64)  # mission items for the gimbal, camera
 
         self.armed = False
         self.mode = FlightMode.HOLD
@@ -892,6 +893,7 @@ class Autopilot:
                 if not self._took_off:
                     self.takeoff_time_us = self.time_us
                 self._took_off = True
+                self.say(Severity.INFO, "Takeoff detected")  # PX4's commander says so
                 self._land_candidate_us = None
             elif (
                 p["COM_DISARM_PRFLT"] > 0
@@ -1296,6 +1298,10 @@ class Autopilot:
         if cmd == Cmd.DO_CHANGE_SPEED:
             if item.param2 > 0:
                 self._mission_speed = item.param2
+            self._advance_item()
+            return TrajectorySetpoint(position=self._here()), speed
+        if cmd in PAYLOAD_COMMANDS:  # done at once, in passing (the endpoint points the gimbal)
+            self.payload_commands.append(item)
             self._advance_item()
             return TrajectorySetpoint(position=self._here()), speed
         if cmd == Cmd.NAV_LAND:

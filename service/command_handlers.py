@@ -77,6 +77,22 @@ class CommandHandlers:
         params = (msg.param1, msg.param2, msg.param3, msg.param4, lat, lon, alt)
         self._ack(msg, self._command(msg.command, params))
 
+    def _mission_payload_command(self, item) -> None:
+        """A mission's gimbal or region-of-interest item, run as the command it is (the camera's own items
+        change nothing: the simulated camera streams all the time)."""
+        nan = float("nan")
+        if item.command in (M.MAV_CMD_DO_SET_ROI_LOCATION, M.MAV_CMD_DO_SET_ROI):  # x, y, z: a location
+            lat, lon = (nan, nan) if item.x == 0 and item.y == 0 else (item.x * 1e-7, item.y * 1e-7)
+            alt = item.z + self.autopilot.home_global[2] if item.frame in (3, 6) else item.z
+            rest = (lat, lon, alt)
+        else:  # params 5, 6 as they are (the gimbal manager's flags, ...)
+            rest = (float(item.x), float(item.y), item.z)
+        result = self._command(item.command, (item.param1, item.param2, item.param3, item.param4, *rest))
+        if result not in (CommandResult.ACCEPTED, CommandResult.UNSUPPORTED):
+            self.autopilot.say(
+                Severity.WARNING, f"Mission item {item.seq} (command {item.command}): {result.name}"
+            )
+
     def _command(self, command: int, p: Params) -> CommandResult:
         handler = COMMANDS.get(command)
         return CommandResult.UNSUPPORTED if handler is None else handler(self, p)

@@ -228,6 +228,8 @@ class MavlinkEndpoint(
             self.send(self.mav.statustext_encode(severity, text.encode()[:50]))
         while ap.reached:
             self.send(self.mav.mission_item_reached_encode(ap.reached.popleft()))
+        while ap.payload_commands:
+            self._mission_payload_command(ap.payload_commands.popleft())
         self._point_gimbal_at_roi()
         self._send_due_streams(now_us)
         self._send_param_burst()

@@ -47,6 +47,44 @@ class Cmd(IntEnum):
     NAV_TAKEOFF = 22
     DO_CHANGE_SPEED = 178
     DO_LAND_START = 189  # marks where the planned landing starts (MAV_CMD_DO_LAND_START jumps there)
+    # done as the mission reaches them, as PX4's navigator does (the endpoint runs them: payload_commands)
+    DO_SET_ROI_LOCATION = 195
+    DO_SET_ROI_NONE = 197
+    DO_SET_ROI = 201
+    DO_MOUNT_CONTROL = 205
+    DO_GIMBAL_MANAGER_PITCHYAW = 1000
+    DO_GIMBAL_MANAGER_CONFIGURE = 1001
+    # for a MAVLink camera: PX4 forwards them; the simulated camera streams all along: they change nothing
+    DO_DIGICAM_CONTROL = 203
+    DO_SET_CAM_TRIGG_DIST = 206
+    IMAGE_START_CAPTURE = 2000
+    IMAGE_STOP_CAPTURE = 2001
+    DO_TRIGGER_CONTROL = 2003
+    VIDEO_START_CAPTURE = 2500
+    VIDEO_STOP_CAPTURE = 2501
+    SET_CAMERA_MODE = 530
+    SET_CAMERA_ZOOM = 531
+
+
+PAYLOAD_COMMANDS = frozenset(
+    {
+        Cmd.DO_SET_ROI_LOCATION,
+        Cmd.DO_SET_ROI_NONE,
+        Cmd.DO_SET_ROI,
+        Cmd.DO_MOUNT_CONTROL,
+        Cmd.DO_GIMBAL_MANAGER_PITCHYAW,
+        Cmd.DO_GIMBAL_MANAGER_CONFIGURE,
+        Cmd.DO_DIGICAM_CONTROL,
+        Cmd.DO_SET_CAM_TRIGG_DIST,
+        Cmd.IMAGE_START_CAPTURE,
+        Cmd.IMAGE_STOP_CAPTURE,
+        Cmd.DO_TRIGGER_CONTROL,
+        Cmd.VIDEO_START_CAPTURE,
+        Cmd.VIDEO_STOP_CAPTURE,
+        Cmd.SET_CAMERA_MODE,
+        Cmd.SET_CAMERA_ZOOM,
+    }
+)
 
 
 class Frame(IntEnum):

@@ -57,11 +57,13 @@ TIERS = {
     "test_mavlink_pymavlink": "integration",
     "test_mavproxy": "integration",
     "test_mavsdk": "integration",
+    "test_mavsdk_examples": "integration",
     "test_params_store": "integration",
     "test_ray_training": "integration",
     "test_signing": "integration",
     "test_zenoh_camera": "integration",
     "test_compose": "e2e",
+    "test_compose_fleet": "e2e",
 }
 
 

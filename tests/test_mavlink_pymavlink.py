@@ -6,6 +6,7 @@ Parameters, missions, mode changes, every failsafe, the link layout, and the
 
 from __future__ import annotations
 
+import math
 import struct
 import subprocess
 import sys
@@ -16,6 +17,7 @@ from pymavlink import mavutil
 from tests.conftest import wait_until
 
 M = mavutil.mavlink
+NAN = float("nan")
 AUTO, POSCTL, OFFBOARD = 4, 3, 6
 TAKEOFF, LOITER, MISSION, RTL, LAND = 2, 3, 4, 5, 6
 ACCEPTED, TEMP_REJECTED, DENIED, UNSUPPORTED = 0, 1, 2, 3
@@ -248,8 +250,12 @@ def test_mission_upload_download_clear_and_fly(sitl_process, client_for):
     _, gcs = _gcs(sitl_process, client_for)
     gcs.command(M.MAV_CMD_GET_HOME_POSITION)
     home = gcs.recv("HOME_POSITION", 5)
+    mission = M.MAV_FRAME_MISSION
     items = [
         _item(home, M.MAV_CMD_NAV_TAKEOFF, alt=5.0),
+        # payload items as MAVSDK's mission plugin writes them: the gimbal up to -20 deg (from -60), a photo
+        (mission, M.MAV_CMD_DO_GIMBAL_MANAGER_PITCHYAW, 0, 1, -20.0, 0.0, NAN, NAN, 0, 0, 0.0),
+        (mission, M.MAV_CMD_IMAGE_START_CAPTURE, 0, 1, 0.0, 0.0, 1.0, 0.0, 0, 0, NAN),
         _item(home, M.MAV_CMD_NAV_WAYPOINT, dn=15.0, alt=6.0, p1=1.0),
         _item(home, M.MAV_CMD_NAV_LOITER_TIME, dn=15.0, de=10.0, alt=6.0, p1=2.0),
         _item(home, M.MAV_CMD_NAV_RETURN_TO_LAUNCH, frame=M.MAV_FRAME_MISSION, alt=0.0),
@@ -277,10 +283,17 @@ def test_mission_upload_download_clear_and_fly(sitl_process, client_for):
     reached = set()
     end = time.monotonic() + 90
     disarmed = False
+    highest_pitch = -90.0
     while time.monotonic() < end and not disarmed:
-        m = gcs.recv(["MISSION_ITEM_REACHED", "HEARTBEAT", "MISSION_CURRENT"], 1.0)
+        m = gcs.recv(
+            ["MISSION_ITEM_REACHED", "HEARTBEAT", "MISSION_CURRENT", "GIMBAL_DEVICE_ATTITUDE_STATUS"], 1.0
+        )
         if m is None:
             continue
+        if m.get_type() == "GIMBAL_DEVICE_ATTITUDE_STATUS":
+            w, x, y, z = m.q
+            pitch = math.degrees(math.asin(max(-1.0, min(1.0, 2 * (w * y - z * x)))))
+            highest_pitch = max(highest_pitch, pitch)
         if m.get_type() == "MISSION_ITEM_REACHED":
             reached.add(m.seq)
         if (
@@ -290,8 +303,9 @@ def test_mission_upload_download_clear_and_fly(sitl_process, client_for):
             and not m.base_mode & M.MAV_MODE_FLAG_SAFETY_ARMED
         ):
             disarmed = True
-    assert {0, 1, 2} <= reached, (reached, gcs.statustexts[-5:])
+    assert {0, 1, 2, 3, 4} <= reached, (reached, gcs.statustexts[-5:])
     assert disarmed, gcs.statustexts[-5:]
+    assert highest_pitch > -25.0  # the mission's gimbal item raised the camera
 
     gcs.mav.mission_clear_all_send(1, 1, 0)
     assert gcs.recv("MISSION_ACK", 3).type == M.MAV_MISSION_ACCEPTED
