@@ -87,6 +87,7 @@ class LiveAgent:
         self.frames_dropped = 0
         self._drop_logged: dict[str, float] = {}
         self.frames_received = 0
+        self._status_write_failed = False
         self._source: tuple[str, int] | None = None  # the camera publisher followed: Zenoh id, entity id
         self._source_seq = -1
         self._source_rx = 0.0
@@ -288,6 +289,9 @@ class LiveAgent:
             if msg.get_srcComponent() == 1 and msg.get_srcSystem() == self._autopilot_system:
                 self._autopilot_seen = time.monotonic()
             if t == "HEARTBEAT" and msg.get_srcComponent() == 1 and msg.autopilot != M.MAV_AUTOPILOT_INVALID:
+                if msg.get_srcSystem() != self._autopilot_system:
+                    # a component of that vehicle: its system id (MAV_SYS_ID, PX4 SITL's instance N + 1)
+                    self.conn.mav.srcSystem = msg.get_srcSystem()
                 self._autopilot_system = msg.get_srcSystem()
                 self._autopilot_seen = time.monotonic()
                 armed = bool(msg.base_mode & M.MAV_MODE_FLAG_SAFETY_ARMED)
@@ -490,11 +494,16 @@ class LiveAgent:
             self._auto_done = True
             self._start((max(0.0, x / w), max(0.0, y / h), min(1.0, (x + bw) / w), min(1.0, (y + bh) / h)))
 
+    @property
+    def autopilot_system(self) -> int:
+        """The autopilot's system id, from its HEARTBEAT (1 until one arrives)."""
+        return self._autopilot_system or 1
+
     def _send_setpoint(self, cmd: VelocityCommand) -> None:
         mask = 0b0000_0101_1100_0111  # velocity + yaw rate (ignore position, acceleration, yaw)
         self.conn.mav.set_position_target_local_ned_send(
             0,
-            1,
+            self.autopilot_system,
             1,
             M.MAV_FRAME_BODY_NED,
             mask,
@@ -517,7 +526,7 @@ class LiveAgent:
             and self.mode[0] != PX4_OFFBOARD
         ):
             self.conn.mav.command_long_send(
-                1,
+                self.autopilot_system,
                 1,
                 M.MAV_CMD_DO_SET_MODE,
                 0,
@@ -583,10 +592,15 @@ class LiveAgent:
         path = self.config.status_file
         tmp = path.with_name(path.name + ".tmp")
         try:
+            path.parent.mkdir(parents=True, exist_ok=True)  # a folder of its own (one per vehicle)
             tmp.write_text(json.dumps(status))
             tmp.replace(path)  # readers never see half a file
         except OSError as exc:
-            log.warning("cannot write %s: %s", path, exc)
+            if not self._status_write_failed:  # said once, not once a second
+                log.warning("cannot write %s: %s", path, exc)
+            self._status_write_failed = True
+        else:
+            self._status_write_failed = False
 
     def run(self, duration_s: float | None = None) -> dict:
         import signal
