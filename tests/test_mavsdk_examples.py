@@ -67,6 +67,11 @@ EXAMPLES: dict[str, Example] = {
     "do_orbit": Example(120, (r"Do orbit",), modes=("ORBIT",)),  # it ends as it commands Return
     "mission": Example(240, (r"Mission progress: 3/3",), modes=("MISSION",)),
     "mission_raw": Example(40, (r"-- Done",)),
+    "offboard_velocity_body": Example(
+        120, (r"-- Fly a circle sideways", r"-- Stopping offboard"), modes=("OFFBOARD",)
+    ),
+    "all_params": Example(40, (r"MPC_XY_VEL_MAX: ", r"SYS_FAILURE_EN: 0")),
+    "tune": Example(30, (r"Tune played",)),  # PLAY_TUNE_V2: the simulated vehicle has no buzzer to play it
     "telemetry": Example(15),  # its run() only starts the printing tasks: it ends at once, also against PX4
     # MAVSDK 3.x shows the hash's first 10 hex digits, the 10th overwritten by its string's NUL (as with PX4)
     "firmware_version": Example(30, (r"flight_sw_git_hash: [0-9a-f]{9}",)),
