@@ -30,6 +30,13 @@ def addresses_for(vehicles: int) -> list[str]:
     return [f"udpin://0.0.0.0:{API_PORT + n}" for n in range(vehicles)]
 
 
+async def _together(fly, addresses: list[str], altitude_m: float, spacing_m: float) -> list[dict]:
+    """fly(address, altitude) for every vehicle at once, each `spacing_m` higher than the one before (apart
+    in height as well as on the map); each vehicle's figures, in the order of `addresses`."""
+    flights = (fly(address, altitude_m + i * spacing_m) for i, address in enumerate(addresses))
+    return list(await asyncio.gather(*flights))
+
+
 async def run(
     addresses: list[str],
     altitude_m: float = 10.0,
@@ -37,13 +44,12 @@ async def run(
     spacing_m: float = 3.0,
     signing_key: Path | None = None,
 ) -> list[dict]:
-    """Each vehicle at `altitude_m + i * spacing_m` (apart in height as well as on the map); returns each
-    vehicle's figures, in the order of `addresses`."""
-    flights = (
-        takeoff_hover.run(address, altitude_m + i * spacing_m, hover_s, signing_key=signing_key)
-        for i, address in enumerate(addresses)
-    )
-    return list(await asyncio.gather(*flights))
+    """Each vehicle takes off, hovers `hover_s` and lands."""
+
+    def fly(address: str, altitude: float):
+        return takeoff_hover.run(address, altitude, hover_s, signing_key=signing_key)
+
+    return await _together(fly, addresses, altitude_m, spacing_m)
 
 
 async def run_tracking(
@@ -54,12 +60,12 @@ async def run_tracking(
     signing_key: Path | None = None,
 ) -> list[dict]:
     """Each vehicle up to its height, then its agent picks and follows its own target for `seconds`, then
-    all land; returns each vehicle's figures (tracked_fraction, ...), in the order of `addresses`."""
-    flights = (
-        track.run(address, altitude_m=altitude_m + i * spacing_m, seconds=seconds, signing_key=signing_key)
-        for i, address in enumerate(addresses)
-    )
-    return list(await asyncio.gather(*flights))
+    all land (figures: tracked_fraction, ...)."""
+
+    def fly(address: str, altitude: float):
+        return track.run(address, altitude_m=altitude, seconds=seconds, signing_key=signing_key)
+
+    return await _together(fly, addresses, altitude_m, spacing_m)
 
 
 def main() -> None:
