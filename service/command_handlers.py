@@ -62,29 +62,35 @@ class CommandHandlers:
         params = (msg.param1, msg.param2, msg.param3, msg.param4, msg.param5, msg.param6, msg.param7)
         self._ack(msg, self._command(msg.command, params))
 
-    def _on_command_int(self, msg: mavlink.MAVLink_message) -> None:
+    def _location(self, x: int, y: int, z: float, frame: int) -> tuple[float, float, float]:
+        """COMMAND_INT's or a mission item's x, y, z as latitude and longitude in degrees (NaN when both
+        are 0: here) and the altitude AMSL (a relative altitude above home made absolute)."""
         nan = float("nan")
-        lat, lon = (nan, nan) if msg.x == 0 and msg.y == 0 else (msg.x * 1e-7, msg.y * 1e-7)
-        alt = msg.z
-        if msg.frame in (M.MAV_FRAME_GLOBAL_RELATIVE_ALT, M.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT):
-            alt = msg.z + self.autopilot.home_global[2]
-        elif (
-            msg.frame not in (M.MAV_FRAME_GLOBAL, M.MAV_FRAME_GLOBAL_INT)
-            and msg.command == M.MAV_CMD_DO_REPOSITION
-        ):
+        lat, lon = (nan, nan) if x == 0 and y == 0 else (x * 1e-7, y * 1e-7)
+        if frame in (M.MAV_FRAME_GLOBAL_RELATIVE_ALT, M.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT):
+            return lat, lon, z + self.autopilot.home_global[2]
+        return lat, lon, z
+
+    def _on_command_int(self, msg: mavlink.MAVLink_message) -> None:
+        relative = (M.MAV_FRAME_GLOBAL_RELATIVE_ALT, M.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT)
+        absolute = (M.MAV_FRAME_GLOBAL, M.MAV_FRAME_GLOBAL_INT)
+        if msg.command == M.MAV_CMD_DO_REPOSITION and msg.frame not in relative + absolute:
             self._ack(msg, CommandResult.UNSUPPORTED)
             return
-        params = (msg.param1, msg.param2, msg.param3, msg.param4, lat, lon, alt)
+        params = (
+            msg.param1,
+            msg.param2,
+            msg.param3,
+            msg.param4,
+            *self._location(msg.x, msg.y, msg.z, msg.frame),
+        )
         self._ack(msg, self._command(msg.command, params))
 
     def _mission_payload_command(self, item) -> None:
         """A mission's gimbal or region-of-interest item, run as the command it is (the camera's own items
         change nothing: the simulated camera streams all the time)."""
-        nan = float("nan")
         if item.command in (M.MAV_CMD_DO_SET_ROI_LOCATION, M.MAV_CMD_DO_SET_ROI):  # x, y, z: a location
-            lat, lon = (nan, nan) if item.x == 0 and item.y == 0 else (item.x * 1e-7, item.y * 1e-7)
-            alt = item.z + self.autopilot.home_global[2] if item.frame in (3, 6) else item.z
-            rest = (lat, lon, alt)
+            rest = self._location(item.x, item.y, item.z, item.frame)
         else:  # params 5, 6 as they are (the gimbal manager's flags, ...)
             rest = (float(item.x), float(item.y), item.z)
         result = self._command(item.command, (item.param1, item.param2, item.param3, item.param4, *rest))

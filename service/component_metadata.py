@@ -6,8 +6,8 @@ PX4's URI is `mftp://etc/extras/component_general.json.xz`; the files here are t
 (MAVLink's component_metadata general schema, version 1, and PX4's parameter metadata, version 1),
 xz-compressed with CRC32 checks, built from the parameter table (`service/params.py`) once per process.
 
-COMPONENT_METADATA (id 397) is in no pymavlink dialect: it is built with pymavlink's own message
-machinery (CRC extra 182, as MAVLink's common.xml defines it), as identity.py builds PROTOCOL_VERSION."""
+COMPONENT_METADATA (id 397) is in no pymavlink dialect: identity.HandBuiltMessage builds it (CRC extra 182,
+as MAVLink's common.xml defines it), as it builds PROTOCOL_VERSION."""
 
 from __future__ import annotations
 
@@ -17,8 +17,7 @@ import struct
 import zlib
 from functools import cache
 
-from pymavlink.dialects.v20 import common as mavlink
-
+from skytrack.service.identity import HandBuiltMessage
 from skytrack.service.params import PARAMS, ParamType
 
 MSG_ID_COMPONENT_METADATA = 397
@@ -29,7 +28,7 @@ GENERAL_URI = f"mftp://{EXTRAS_DIR}/{GENERAL_FILE}"
 COMP_METADATA_TYPE_PARAMETER = 1
 
 
-class ComponentMetadataMessage(mavlink.MAVLink_message):
+class ComponentMetadataMessage(HandBuiltMessage):
     """COMPONENT_METADATA: time_boot_ms, file_crc (uint32), uri (char[100])."""
 
     id = MSG_ID_COMPONENT_METADATA
@@ -38,16 +37,6 @@ class ComponentMetadataMessage(mavlink.MAVLink_message):
     ordered_fieldnames = fieldnames
     crc_extra = 182
     unpacker = struct.Struct("<II100s")
-
-    def __init__(self, time_boot_ms: int, file_crc: int, uri: str):
-        mavlink.MAVLink_message.__init__(self, self.id, self.msgname)
-        self._fieldnames = self.fieldnames
-        self._instance_field, self._instance_offset = None, -1
-        self.time_boot_ms, self.file_crc, self.uri = time_boot_ms, file_crc, uri
-
-    def pack(self, mav: mavlink.MAVLink, force_mavlink1: bool = False) -> bytes:
-        body = self.unpacker.pack(self.time_boot_ms, self.file_crc, self.uri.encode())
-        return self._pack(mav, self.crc_extra, body, force_mavlink1=force_mavlink1)
 
 
 def _xz(document: dict) -> bytes:

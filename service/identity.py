@@ -38,7 +38,31 @@ STANDARD_MODES = {
 }
 
 
-class ProtocolVersionMessage(mavlink.MAVLink_message):
+class HandBuiltMessage(mavlink.MAVLink_message):
+    """A message no pymavlink dialect defines, packed and signed by pymavlink's own machinery. A subclass
+    names its id, msgname, fieldnames (in wire order), crc_extra and the struct of its payload (`unpacker`);
+    text fields are packed as UTF-8."""
+
+    id: int
+    msgname: str
+    fieldnames: list[str]
+    crc_extra: int
+    unpacker: struct.Struct
+
+    def __init__(self, *values) -> None:
+        mavlink.MAVLink_message.__init__(self, self.id, self.msgname)
+        self._fieldnames = self.fieldnames
+        self._instance_field, self._instance_offset = None, -1
+        for name, value in zip(self.fieldnames, values, strict=True):
+            setattr(self, name, value)
+
+    def pack(self, mav: mavlink.MAVLink, force_mavlink1: bool = False) -> bytes:
+        values = (getattr(self, name) for name in self.fieldnames)
+        body = self.unpacker.pack(*(v.encode() if isinstance(v, str) else v for v in values))
+        return self._pack(mav, self.crc_extra, body, force_mavlink1=force_mavlink1)
+
+
+class ProtocolVersionMessage(HandBuiltMessage):
     """PROTOCOL_VERSION: version, min_version, max_version (uint16), spec_version_hash and
     library_version_hash (uint8[8]); CRC extra 217, as MAVLink's minimal.xml defines it."""
 
@@ -48,18 +72,6 @@ class ProtocolVersionMessage(mavlink.MAVLink_message):
     ordered_fieldnames = fieldnames
     crc_extra = 217
     unpacker = struct.Struct("<HHH8s8s")
-
-    def __init__(self, version: int, min_version: int, max_version: int, spec: bytes, library: bytes):
-        mavlink.MAVLink_message.__init__(self, self.id, self.msgname)
-        self._fieldnames = self.fieldnames
-        self._instance_field, self._instance_offset = None, -1
-        self.version, self.min_version, self.max_version = version, min_version, max_version
-        self.spec_version_hash, self.library_version_hash = spec, library
-
-    def pack(self, mav: mavlink.MAVLink, force_mavlink1: bool = False) -> bytes:
-        versions = (self.version, self.min_version, self.max_version)
-        body = self.unpacker.pack(*versions, self.spec_version_hash, self.library_version_hash)
-        return self._pack(mav, self.crc_extra, body, force_mavlink1=force_mavlink1)
 
 
 @cache

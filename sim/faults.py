@@ -78,7 +78,9 @@ class FrameFailure:
     _count: int = 0
     _stuck: Any = None
     _late: deque = field(default_factory=deque)
-    _rng: np.random.Generator | None = None
+
+    def __post_init__(self) -> None:
+        self._rng = np.random.default_rng(self.seed)
 
     def apply(self, frame):
         kind = self.faults.camera
@@ -96,8 +98,7 @@ class FrameFailure:
                 self._stuck = frame.image
             return replace(frame, image=self._stuck)
         if kind == FRAME_GARBAGE:
-            rng = self._generator()
-            return replace(frame, image=rng.integers(0, 256, size=frame.image.shape, dtype=np.uint8))
+            return replace(frame, image=self._rng.integers(0, 256, size=frame.image.shape, dtype=np.uint8))
         if kind == FRAME_SLOW:
             return frame if self._count % SLOW_EVERY == 0 else None
         if kind == FRAME_DELAYED:
@@ -106,10 +107,5 @@ class FrameFailure:
                 return None
             return self._late.popleft()
         if kind == FRAME_INTERMITTENT:
-            return frame if self._generator().random() < 0.5 else None
+            return frame if self._rng.random() < 0.5 else None
         return frame
-
-    def _generator(self) -> np.random.Generator:
-        if self._rng is None:
-            self._rng = np.random.default_rng(self.seed)
-        return self._rng
