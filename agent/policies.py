@@ -105,8 +105,9 @@ FLIGHT_WEIGHTS = WEIGHTS_DIR / "flight_dqn.pt"
 # x 10 seeds: 95.8 % against 98.0 %; car-turns 89.0 %).
 FLIGHT_TRACKER = "cf-dqn-norefine"
 # What the PID flies through: the correlation-filter tracker, which re-detects the car after it passes under
-# trees. The Siamese `dqn` tracks real footage better but drifts or stops there (PID through it, all built-ins
-# x 10 seeds: 90.1 % in view, under trees 44.8 %, against 98.2 % through cf-dqn; docs/tracking.md).
+# trees. The Siamese `dqn` tracks real footage better but still loses some cars there (PID through it, all
+# built-ins x 10 seeds: 94.9 % in view, under trees 72.9 %, against 98.2 % and 95.6 % through cf-dqn;
+# docs/tracking.md).
 FLIGHT_DEFAULT_TRACKER = "cf-dqn"
 
 

@@ -15,8 +15,9 @@ from skytrack.agent.siamdqn.siamese import SiameseModel, SiameseNet, penalised
 from skytrack.agent.trackers import TrackerError, make_tracker
 
 
-def _scene(n: int = 30, seed: int = 0, gone: range = range(0)):
-    """Frames of a patterned car-sized patch moving over a textured ground; `gone`: frames without it."""
+def _scene(n: int = 30, seed: int = 0, gone: range = range(0), jump: int = 0):
+    """Frames of a patterned car-sized patch moving over a textured ground; `gone`: frames without it;
+    `jump`: pixels it is further right after them."""
     rng = np.random.default_rng(seed)
     ground = cv2.resize(rng.integers(60, 140, (24, 32, 3), dtype=np.uint8), (320, 240))
     patch = np.zeros((20, 32, 3), np.uint8)
@@ -26,7 +27,7 @@ def _scene(n: int = 30, seed: int = 0, gone: range = range(0)):
     frames, boxes = [], []
     for i in range(n):
         frame = ground.copy()
-        x, y = 60 + 4 * i, 100 + 2 * np.sin(i / 4)
+        x, y = 60 + 4 * i + (jump if len(gone) and i >= gone.stop else 0), 100 + 2 * np.sin(i / 4)
         if i in gone:
             boxes.append((np.nan,) * 4)
         else:
@@ -55,6 +56,47 @@ def test_tracker_follows_a_moving_target(name):
     tracker.init(frames[0], tuple(boxes[0]))
     ious = [rect_iou(np.array([tracker.update(f)[0]]), b[None])[0] for f, b in zip(frames[1:], boxes[1:])]
     assert np.mean(ious) > 0.7, ious
+
+
+def test_the_opened_head_gives_the_shipped_numbers_and_takes_wider_views():
+    import onnxruntime as ort
+
+    from skytrack.agent.siamdqn.siamese import MODEL_DIR
+
+    rng = np.random.default_rng(0)
+    template = rng.standard_normal((1, 48, 8, 8)).astype(np.float32)
+    search = rng.standard_normal((1, 48, 16, 16)).astype(np.float32)
+    shipped = ort.InferenceSession(
+        str(MODEL_DIR / "nanotrack_head_sim.onnx"), providers=["CPUExecutionProvider"]
+    )
+    feeds = {"input1": template, "input2": search}
+    for theirs, ours in zip(shipped.run(None, feeds), SiameseNet.shared().head.run(None, feeds)):
+        assert np.allclose(theirs, ours, atol=1e-5)
+    frames, boxes = _scene()
+    model = SiameseModel(SiameseNet.shared(), frames[0], boxes[0])
+    wide = model.search(frames[3], boxes[0], instance=511)
+    assert wide.score.shape == (32, 32)
+    best = np.unravel_index(int(np.argmax(wide.score)), wide.score.shape)
+    assert rect_iou(wide.boxes[best][None], boxes[3][None])[0] > 0.6
+
+
+def test_re_detection_finds_a_target_back_outside_the_normal_view():
+    """The target vanishes and comes back 30 px further on than it would be, beyond the normal search view's
+    reach: while the tracker keeps (the Q-network's decision; here a scripted one), the wide view finds it."""
+    frames, boxes = _scene(30, gone=range(10, 17), jump=30)
+    results = {}
+    for keeps in (True, False):
+        tracker = siamdqn.SiamDqnTracker(
+            mode="policy",
+            policy=lambda obs, outcomes: (
+                d.KEEP if keeps and tracker.frames >= 9 and not tracker.redetections else d.FOLLOW
+            ),
+        )
+        tracker.init(frames[0], tuple(boxes[0]))
+        out = [tracker.update(f)[0] for f in frames[1:]]
+        results[keeps] = np.mean([rect_iou(np.array([b]), g[None])[0] for b, g in zip(out[20:], boxes[21:])])
+        assert tracker.redetections == (1 if keeps else 0)
+    assert results[True] > 0.6 and results[False] < 0.3, results
 
 
 def test_state_is_finite_and_of_the_documented_size():

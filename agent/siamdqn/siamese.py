@@ -1,9 +1,10 @@
 """The Siamese cue: NanoTrack v2's pretrained backbone and head (Apache-2.0), onnxruntime on one thread.
 
 The backbone turns a 127x127 view of the target into an 8x8x48 template and a square search view around the
-last box (255x255) into a 16x16x48 map (the head takes that size only: a wider search is a wider view seen
-at a smaller scale, against a template made at that scale); the head correlates the two and answers, per
-cell of the map, how likely the target is centred there and where its edges are. Post-processing is
+last box (255x255) into a 16x16x48 map; the head correlates the two and answers, per cell of the map, how
+likely the target is centred there and where its edges are. Both graphs are opened in memory to take
+views of other sizes: the tracker's re-detection searches a view twice as wide at the same scale (a 32x32
+map). Post-processing is
 SiamBAN's / NanoTrack's (pysot): a penalty on changes of size and aspect against the present box, a cosine
 window against jumps. The raw score map is kept too: the Q-network reads it.
 """
@@ -58,6 +59,38 @@ def _open_sizes(path: Path, keep: tuple[str, ...] = ()) -> bytes:
     return graph.SerializeToString()
 
 
+def _open_head(path: Path) -> bytes:
+    """The head with its search input's size left open. Its pixelwise correlation reshapes the product of
+    template and search back to the search's 16x16 cells with a constant; that shape is now read from the
+    search's own map (the same numbers at 16x16; tests/test_siamdqn.py checks)."""
+    import onnx
+    from onnx import helper, numpy_helper
+
+    graph = onnx.load_from_string(_open_sizes(path, keep=("input1",)))
+    g = graph.graph
+    nodes = []
+    for node in g.node:
+        if node.op_type == "Reshape" and node.output[0].endswith("/Reshape_2_output_0"):
+            branch = node.output[0].split("/")[1]  # corr_pw_cls, corr_pw_reg
+            search = f"/{branch}/conv_search/conv_search.0/Conv_output_0"
+            nodes += [
+                helper.make_node("Shape", [search], [f"{branch}/search_shape"]),
+                helper.make_node(
+                    "Slice", [f"{branch}/search_shape", "hw_first", "hw_end"], [f"{branch}/search_hw"]
+                ),
+                helper.make_node(
+                    "Concat", ["corr_lead", f"{branch}/search_hw"], [f"{branch}/corr_shape"], axis=0
+                ),
+            ]
+            node.input[1] = f"{branch}/corr_shape"
+        nodes.append(node)
+    for name, value in (("hw_first", [2]), ("hw_end", [4]), ("corr_lead", [1, -1])):
+        g.initializer.append(numpy_helper.from_array(np.array(value, np.int64), name))
+    del g.node[:]
+    g.node.extend(nodes)
+    return graph.SerializeToString()
+
+
 class SiameseNet:
     """The two ONNX sessions; shared by every tracker of a process (they hold no per-target state)."""
 
@@ -70,7 +103,10 @@ class SiameseNet:
                 raise SiameseError(f"{path}: missing (NanoTrack v2's ONNX files ship in {MODEL_DIR})")
         try:
             self.backbone = _session(_open_sizes(backbone))
+            # the normal search through the head as shipped (its fixed 16x16 shapes run faster); the wide one
+            # through the opened head
             self.head = _session(_open_sizes(head, keep=("input1",)))
+            self.wide_head = _session(_open_head(head))
         except Exception as e:  # onnx / onnxruntime raise their own types for broken files
             raise SiameseError(f"{model_dir}: cannot load NanoTrack's ONNX files: {e}") from None
 
@@ -88,7 +124,8 @@ class SiameseNet:
         return self.backbone.run(None, {"input": blob})[0]
 
     def correlate(self, template: np.ndarray, search: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        cls, loc = self.head.run(None, {"input1": template, "input2": search})
+        head = self.head if search.shape[2] == INSTANCE // STRIDE + 1 else self.wide_head
+        cls, loc = head.run(None, {"input1": template, "input2": search})
         return cls[0], loc[0]
 
 
@@ -133,10 +170,12 @@ class SiameseModel:
             z: net.features(view(frame, centre, context_side(size) * z, EXEMPLAR, self.fill)) for z in zooms
         }
 
-    def search(self, frame: np.ndarray, box: np.ndarray, zoom: float = 1.0) -> SiameseCues:
-        """The cues in a view `zoom` times wider per side than the normal one (the head takes 255-pixel views
-        only: a wider view is seen at a smaller scale, against the template made at that scale)."""
-        instance = INSTANCE
+    def search(
+        self, frame: np.ndarray, box: np.ndarray, zoom: float = 1.0, instance: int = INSTANCE
+    ) -> SiameseCues:
+        """The cues in a view of `instance` pixels around the box. `zoom` > 1: a view that many times wider
+        per side seen at a smaller scale, against the template made at that scale; `instance` > INSTANCE: a
+        wider view at the same scale (a larger map)."""
         centre, size = box[:2] + box[2:] / 2, box[2:]
         scale = EXEMPLAR / (context_side(size) * zoom)
         side = instance / scale

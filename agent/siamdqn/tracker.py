@@ -14,7 +14,7 @@ from skytrack.agent.boxdqn.numeric import clamp
 from skytrack.agent.boxdqn.qnet import NumpyQNet
 from skytrack.agent.interfaces import Box, Tracker
 from skytrack.agent.siamdqn import decisions as d
-from skytrack.agent.siamdqn.siamese import SiameseCues, SiameseModel, SiameseNet, penalised
+from skytrack.agent.siamdqn.siamese import INSTANCE, STRIDE, SiameseCues, SiameseModel, SiameseNet, penalised
 
 # SiamBAN's post-processing, tuned on ../shared/data/train (never on the evaluation clips)
 PENALTY_K = 0.04
@@ -23,9 +23,25 @@ SIZE_RATE = 0.55
 WIDE = 1.6  # widen's view is this many times wider per side than the normal one
 WIDE_WINDOW = 0.2
 DECISION_MARGIN = 0.2  # the network departs from follow only for a decision whose Q beats follow's by this
-KEEP_BELOW = 0.5  # keep is taken only while the best cell's confidence is below this (else: follow)
+KEEP_BELOW = 0.9  # keep is taken only while the best cell's confidence is below this (else: follow)
 MEAN_RATE = 0.1  # the running mean of the best score while the target is followed
 MIN_SIDE = 4.0
+# Re-detection. From a keep decision (the Q-network takes the target as gone), or a box whose width or height
+# strays SIZE_STRANGE times from its usual size (the box slid onto the background while the target was
+# hidden), and for VERIFY_FRAMES after, every VERIFY_EVERY-th frame searches a view twice as wide per side at
+# the target's usual scale (REDETECT_VIEW pixels: a 32x32 map) with no window against jumps. If a cell away
+# from the box beats the box's own cells by JUMP_MARGIN in log-odds and reaches REDETECT_MIN of the followed
+# target's, the box goes there: a target back from behind a tree's crown, or from outside the normal view.
+# (Chosen on the training clips and closed-loop seeds 100-109, never on the evaluation clips or the reported
+# seeds.)
+VERIFY_FRAMES = 30
+VERIFY_EVERY = 6
+REDETECT_VIEW = 2 * INSTANCE + 1
+JUMP_MARGIN = 2.0
+REDETECT_MIN = 0.8
+SIZE_MEMORY = 0.05  # the running mean of the box's size on confident frames: the scale re-detection uses
+SIZE_CONFIDENT = 0.8  # (confident: at least this)
+SIZE_STRANGE = 1.5
 
 
 class SiamDqnTracker(Tracker):
@@ -59,6 +75,10 @@ class SiamDqnTracker(Tracker):
         self.mean_score: float | None = None
         self.mean_logit: float | None = None  # the best cell's log-odds while the target is followed
         self.lost_frames = 0
+        self.usual_size = self.box[2:].copy()
+        self.unsure = 0  # frames left in which re-detection looks
+        self.frames = 0
+        self.redetections = 0
         if self.mode == "dqn":
             self.q = NumpyQNet(self.weights)
             self.q_state = self.q.initial_state()
@@ -100,6 +120,20 @@ class SiamDqnTracker(Tracker):
         box, confidence = self.outcome(action, frame, cues, pscore, penalty, first, second)
         self.decided[action] += 1
         self.history = self.history[1:] + [action]
+        self.frames += 1
+        strange = np.abs(np.log(box[2:] / self.usual_size)).max() > math.log(SIZE_STRANGE)
+        if action == d.KEEP or strange:
+            self.unsure = VERIFY_FRAMES
+        elif self.unsure > 0:
+            self.unsure -= 1
+        if self.unsure > 0 and self.frames % VERIFY_EVERY == 0:
+            found = self._redetect(frame, box)
+            if found is not None:
+                box, confidence, logit = found
+                action = d.FOLLOW
+                self.redetections += 1
+                cues.logits[first] = logit  # the running means take the re-detected target's
+                cues.score[first] = 1.0 / (1.0 + math.exp(-logit))
         if action == d.KEEP:
             self.lost_frames += 1
             return tuple(float(v) for v in self.box), 0.0
@@ -112,7 +146,34 @@ class SiamDqnTracker(Tracker):
         mean = self.mean_logit
         self.mean_logit = logit if mean is None else (1 - MEAN_RATE) * mean + MEAN_RATE * logit
         self.box = box
+        if confidence >= SIZE_CONFIDENT:
+            self.usual_size += SIZE_MEMORY * (box[2:] - self.usual_size)
         return tuple(float(v) for v in box), clamp(confidence, 0.0, 1.0)
+
+    def _redetect(self, frame: np.ndarray, box: np.ndarray) -> tuple[np.ndarray, float, float] | None:
+        """(box, confidence, log-odds) of the target found away from `box` in the wide view, or None."""
+        if not self.mean_logit:
+            return None
+        size = self.usual_size
+        centre = box[:2] + box[2:] / 2
+        wide = self.model.search(frame, np.r_[centre - size / 2, size], instance=REDETECT_VIEW)
+        pscore, penalty = penalised(wide, size, PENALTY_K, 0.0)
+        best = np.unravel_index(int(np.argmax(pscore)), pscore.shape)
+        n = pscore.shape[0]
+        # the cells around the box's centre: what the box already has
+        c = np.round((centre - wide.centre) * wide.scale / STRIDE).astype(int) + n // 2
+        here = wide.logits[max(0, c[1] - 1) : c[1] + 2, max(0, c[0] - 1) : c[0] + 2]
+        held = float(here.max()) if here.size else -math.inf
+        logit = float(wide.logits[best])
+        if abs(best[0] - c[1]) <= 1 and abs(best[1] - c[0]) <= 1:
+            return None
+        if logit < held + JUMP_MARGIN or logit < REDETECT_MIN * self.mean_logit:
+            return None
+        pred = wide.boxes[best]
+        height, width = self.frame_shape
+        cx, cy = clamp(pred[0] + pred[2] / 2, 0.0, width), clamp(pred[1] + pred[3] / 2, 0.0, height)
+        w, h = (pred[2:] + size) / 2  # halfway between the cell's size and the usual one
+        return np.array([cx - w / 2, cy - h / 2, w, h]), logit / self.mean_logit, logit
 
     def outcome(self, action, frame, cues, pscore, penalty, first, second) -> tuple[np.ndarray, float]:
         if action == d.KEEP:
