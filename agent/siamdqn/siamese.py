@@ -4,9 +4,8 @@ The backbone turns a 127x127 view of the target into an 8x8x48 template and a sq
 last box (255x255) into a 16x16x48 map; the head correlates the two and answers, per cell of the map, how
 likely the target is centred there and where its edges are. Both graphs are opened in memory to take
 views of other sizes: the tracker's re-detection searches a view twice as wide at the same scale (a 32x32
-map). Post-processing is
-SiamBAN's / NanoTrack's (pysot): a penalty on changes of size and aspect against the present box, a cosine
-window against jumps. The raw score map is kept too: the Q-network reads it.
+map). Post-processing is SiamBAN's / NanoTrack's (pysot): a penalty on changes of size and aspect against
+the present box, a cosine window against jumps. The raw score map is kept too: the Q-network reads it.
 """
 
 from __future__ import annotations
@@ -103,10 +102,7 @@ class SiameseNet:
                 raise SiameseError(f"{path}: missing (NanoTrack v2's ONNX files ship in {MODEL_DIR})")
         try:
             self.backbone = _session(_open_sizes(backbone))
-            # the normal search through the head as shipped (its fixed 16x16 shapes run faster); the wide one
-            # through the opened head
-            self.head = _session(_open_sizes(head, keep=("input1",)))
-            self.wide_head = _session(_open_head(head))
+            self.head = _session(_open_head(head))
         except Exception as e:  # onnx / onnxruntime raise their own types for broken files
             raise SiameseError(f"{model_dir}: cannot load NanoTrack's ONNX files: {e}") from None
 
@@ -124,8 +120,7 @@ class SiameseNet:
         return self.backbone.run(None, {"input": blob})[0]
 
     def correlate(self, template: np.ndarray, search: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        head = self.head if search.shape[2] == INSTANCE // STRIDE + 1 else self.wide_head
-        cls, loc = head.run(None, {"input1": template, "input2": search})
+        cls, loc = self.head.run(None, {"input1": template, "input2": search})
         return cls[0], loc[0]
 
 

@@ -126,23 +126,24 @@ class SiamDqnTracker(Tracker):
             self.unsure = VERIFY_FRAMES
         elif self.unsure > 0:
             self.unsure -= 1
+        # what the running means take: the followed cell's score and log-odds, or the re-detected target's
+        best_score, best_logit = float(cues.score[first]), float(cues.logits[first])
         if self.unsure > 0 and self.frames % VERIFY_EVERY == 0:
             found = self._redetect(frame, box)
             if found is not None:
-                box, confidence, logit = found
+                box, confidence, best_logit = found
+                best_score = float(np.float32(1.0 / (1.0 + math.exp(-best_logit))))  # as the map holds it
                 action = d.FOLLOW
                 self.redetections += 1
-                cues.logits[first] = logit  # the running means take the re-detected target's
-                cues.score[first] = 1.0 / (1.0 + math.exp(-logit))
         if action == d.KEEP:
             self.lost_frames += 1
             return tuple(float(v) for v in self.box), 0.0
         self.lost_frames = 0
-        s1 = float(cues.score[first])
+        s1 = best_score
         self.mean_score = (
             s1 if self.mean_score is None else (1 - MEAN_RATE) * self.mean_score + MEAN_RATE * s1
         )
-        logit = max(float(cues.logits[first]), 1e-3)
+        logit = max(best_logit, 1e-3)
         mean = self.mean_logit
         self.mean_logit = logit if mean is None else (1 - MEAN_RATE) * mean + MEAN_RATE * logit
         self.box = box
