@@ -230,7 +230,7 @@ def test_bad_scenario_files_name_file_field_and_reason(tmp_path, text, field, re
 
 
 def test_unknown_scenario_name_lists_the_builtins():
-    with pytest.raises(ScenarioError, match="built in: car-follow, car-straight"):
+    with pytest.raises(ScenarioError, match="built in: car-dusk-trees, car-fast, car-follow, car-gusts"):
         load_scenario("no-such-scenario")
 
 

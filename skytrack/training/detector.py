@@ -33,7 +33,7 @@ from skytrack.agent.detector import (
 )
 from skytrack.agent.metrics import rect_iou
 from skytrack.sim.camera import CameraPose, Renderer, camera_rotation
-from skytrack.sim.scenario import Behaviour, TargetKind, TargetSpec, builtin_names, load_scenario
+from skytrack.sim.scenario import Behaviour, TargetKind, TargetSpec, load_scenario
 from skytrack.sim.world import World, city_for
 
 PALETTE = [
@@ -56,12 +56,18 @@ class Scene:
     kinds: list[str]
 
 
+# The cities labelled frames and sequences are drawn from: the first six built-in scenarios. Fixed, so that a
+# seed gives the same frames and sequences (the shipped weights' and the reported test sets) when scenarios
+# are added for the flight policy.
+SCENE_SCENARIOS = ("car-follow", "car-straight", "car-turns", "look-alikes", "pedestrian-walk", "under-trees")
+
+
 class SceneMaker:
     """Random labelled frames; the same seed gives the same frames."""
 
     def __init__(self, seed: int) -> None:
         self.rng = np.random.default_rng(seed)
-        self.names = builtin_names()
+        self.names = list(SCENE_SCENARIOS)
         self._renderers: dict[str, Renderer] = {}
         self._world: World | None = None
         self._scenario_name = ""

@@ -52,7 +52,6 @@ from skytrack.agent.boxdqn import expert_action
 from skytrack.agent.evaluation import aggregate, run_sequence
 from skytrack.agent.metrics import rect_iou
 from skytrack.sim.camera import CameraPose, Renderer, camera_rotation
-from skytrack.sim.scenario import builtin_names
 from skytrack.sim.world import World
 from skytrack.training.config import TrackerArgs
 
@@ -82,12 +81,12 @@ class SequenceMaker:
     """Random labelled sequences; the same seed gives the same sequences."""
 
     def __init__(self, seed: int, loose: float = LOOSE) -> None:
-        from skytrack.training.detector import SceneMaker
+        from skytrack.training.detector import SCENE_SCENARIOS, SceneMaker
 
         self.loose = loose
         self.rng = np.random.default_rng(seed)
         self.scenes = SceneMaker(seed)  # its crowded cities
-        self.names = builtin_names()
+        self.names = list(SCENE_SCENARIOS)
         self._renderers: dict[str, Renderer] = {}
         self.made = 0
 
