@@ -127,6 +127,9 @@ class TargetTruth:
     east: float
     yaw: float
     speed_mps: float
+    # the fraction of its footprint inside the frame, hidden or not: where the camera points, apart from
+    # occlusion (a car under a tree's crown in the frame's middle: visible 0, in frame 1)
+    in_frame_fraction: float = 0.0
 
 
 def sun_vector(time_of_day_h: float) -> np.ndarray:
@@ -423,23 +426,24 @@ class Renderer:
         total = int(mask.sum())
         if total == 0:
             return TargetTruth(box=None, visible_fraction=0.0, **base)
+        fx0, fy0 = max(0, -x0), max(0, -y0)
+        fx1, fy1 = min(w, k.width - x0), min(h, k.height - y0)
+        in_frame = int(mask[fy0:fy1, fx0:fx1].sum()) / total
         for _, occ_polys, circle in drawn[slot + 1 :]:
             for p in occ_polys:
                 cv2.fillConvexPoly(mask, p - offset, 0, cv2.LINE_8, SHIFT)
             if circle is not None:
                 (cx, cy), r = circle
                 cv2.circle(mask, (cx - offset[0], cy - offset[1]), r, 0, -1, cv2.LINE_8, SHIFT)
-        fx0, fy0 = max(0, -x0), max(0, -y0)
-        fx1, fy1 = min(w, k.width - x0), min(h, k.height - y0)
         inside = mask[fy0:fy1, fx0:fx1]
         visible = int(inside.sum())
         if visible == 0:
-            return TargetTruth(box=None, visible_fraction=0.0, **base)
+            return TargetTruth(box=None, visible_fraction=0.0, in_frame_fraction=in_frame, **base)
         ys, xs = np.nonzero(inside)
         bx0, by0 = xs.min() + fx0 + x0, ys.min() + fy0 + y0
         bx1, by1 = xs.max() + fx0 + x0, ys.max() + fy0 + y0
         box = (float(bx0), float(by0), float(bx1 - bx0 + 1), float(by1 - by0 + 1))
-        return TargetTruth(box=box, visible_fraction=visible / total, **base)
+        return TargetTruth(box=box, visible_fraction=visible / total, in_frame_fraction=in_frame, **base)
 
     def _sensor_effects(self, img: np.ndarray, pose: CameraPose) -> np.ndarray:
         if self.config.motion_blur:

@@ -606,7 +606,9 @@ def eval_closed_loop(
     report = {"policy": policy, "tracker": tracker, "duration_s": duration, **summarise(traces)}
     o = report["overall"]
     print(
-        f"{policy}: in view {o['in_view_fraction']:.1%}, centre error {o['mean_center_error']}, "
+        f"{policy}: in view {o['in_view_fraction']:.1%} "
+        f"(in the frame, hidden or not, {o['in_frame_fraction']:.1%}), "
+        f"centre error {o['mean_center_error']}, "
         f"box-size error {o['box_size_error']}, first loss {o['time_to_first_loss_s']} s, "
         f"crashes {o['crashes']}, geofence breaches {o['geofence_breaches']} ({len(traces)} runs)"
     )

@@ -82,6 +82,12 @@ def test_occlusion_by_a_tree_gives_the_visible_fraction():
     assert 0.05 < truth.visible_fraction < 0.95
     assert abs(truth.visible_fraction - seen) < 0.05
     assert unoccluded.visible_fraction > 0.99
+    # hidden in part, but all of it inside the frame: where the camera points, apart from the occlusion
+    assert truth.in_frame_fraction > 0.99 and unoccluded.in_frame_fraction > 0.99
+    # under a crown wider than the car: no box, nothing visible, still in the frame
+    world.city.trees[:] = [Tree(0.0, 2.0, 5.0, 6.0, (30, 90, 30))]
+    hidden = Renderer(world.city, sc.lighting, sc.camera, sc.seed).render(pose, world.target_states())[1][0]
+    assert hidden.box is None and hidden.visible_fraction == 0.0 and hidden.in_frame_fraction > 0.99
 
 
 def test_target_out_of_view_has_no_box():
@@ -90,7 +96,7 @@ def test_target_out_of_view_has_no_box():
     r = Renderer(world.city, sc.lighting, sc.camera, sc.seed)
     g = Gimbal(sc.camera)
     _, (truth,) = r.render(g.pose((0.0, 0.0, -30.0), math.pi), world.target_states())
-    assert truth.box is None and truth.visible_fraction == 0.0
+    assert truth.box is None and truth.visible_fraction == 0.0 and truth.in_frame_fraction == 0.0
 
 
 @pytest.mark.parametrize(

@@ -154,6 +154,7 @@ def test_closed_loop_command_writes_json_and_plots(tmp_path):
     o = report["overall"]
     for key in (
         "in_view_fraction",
+        "in_frame_fraction",
         "mean_center_error",
         "box_size_error",
         "time_to_first_loss_s",
@@ -162,6 +163,7 @@ def test_closed_loop_command_writes_json_and_plots(tmp_path):
     ):
         assert key in o
     assert o["in_view_fraction"] > 0.9 and o["crashes"] == 0
+    assert o["in_frame_fraction"] >= o["in_view_fraction"]  # what is seen is in the frame
     assert "car-straight/seed1" in report["runs"]
     assert list((tmp_path / "plots").glob("*.png"))
 

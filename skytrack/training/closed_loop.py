@@ -36,6 +36,7 @@ class RunTrace:
     centre_error: list[float] = field(default_factory=list)  # NaN when not in view
     size_error: list[float] = field(default_factory=list)
     in_view: list[bool] = field(default_factory=list)
+    in_frame: list[bool] = field(default_factory=list)  # in the frame, hidden or not: the camera points there
     crashed: bool = False
     geofence_breach: bool = False
 
@@ -46,6 +47,7 @@ class RunTrace:
         first_loss = next((t for t, v in zip(self.times, self.in_view) if not v), None)
         return {
             "in_view_fraction": float(in_view.mean()) if len(in_view) else 0.0,
+            "in_frame_fraction": float(np.mean(self.in_frame)) if self.in_frame else 0.0,
             "mean_center_error": float(np.nanmean(ce)) if np.isfinite(ce).any() else None,
             "box_size_error": float(np.nanmean(se)) if np.isfinite(se).any() else None,
             "time_to_first_loss_s": first_loss,
@@ -102,6 +104,7 @@ def run_episode(
             trace.drone.append(info["drone"])
             trace.target.append(info["target"])
             trace.in_view.append(bool(info["in_view"]))
+            trace.in_frame.append(bool(info["in_frame"]))
             if info["in_view"]:
                 ce, se = _errors(truth.box, env)
             else:
@@ -120,7 +123,13 @@ def run_episode(
 
 def summarise(traces: list[RunTrace]) -> dict:
     runs = {f"{t.scenario}/seed{t.seed}": t.metrics() for t in traces}
-    keys = ("in_view_fraction", "mean_center_error", "box_size_error", "time_to_first_loss_s")
+    keys = (
+        "in_view_fraction",
+        "in_frame_fraction",
+        "mean_center_error",
+        "box_size_error",
+        "time_to_first_loss_s",
+    )
     overall = {}
     for k in keys:
         vals = [r[k] for r in runs.values() if r[k] is not None]

@@ -75,7 +75,7 @@ class EnvConfig:
     episode_s: float = 60.0
     altitude_m: float = 25.0
     lost_timeout_s: float = 3.0
-    min_visible: float = 0.2  # truth visible fraction that counts as "in view"
+    min_visible: float = 0.2  # truth visible fraction that counts as "in view" (and in-frame one: "in frame")
     reward: RewardConfig = RewardConfig()
     image_scale: float = (
         1.0  # render (and track) at this fraction of the scenario's camera size; observations are normalised
@@ -338,7 +338,8 @@ class TrackingEnv(gym.Env):
         truncated = now - self.t0 >= cfg.episode_s
         obs = self._obs(self.box, self.confidence, telemetry_of(sim), self.command)
         info = self._info(truth)
-        info.update(crashed=crashed, geofence_breach=fenced, lost=lost, in_view=visible)
+        in_frame = truth is not None and truth.in_frame_fraction >= cfg.min_visible
+        info.update(crashed=crashed, geofence_breach=fenced, lost=lost, in_view=visible, in_frame=in_frame)
         self._label(info)
         return obs, r, terminated, truncated, info
 
