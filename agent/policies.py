@@ -101,12 +101,12 @@ class PidVisualServo:
 
 FLIGHT_WEIGHTS = WEIGHTS_DIR / "flight_dqn.pt"
 # The tracking unit the shipped flight weights were trained through: its boxes keep their aspect. Through
-# `cf-dqn`, whose refiner's boxes follow a turning car's, the policy kept the car in view less (all built-ins
-# x 10 seeds: 95.8 % against 98.0 %; car-turns 89.0 %).
+# `cf-dqn`, whose refiner's boxes follow a turning car's, the policy kept the car in view less (the six
+# built-ins x 10 seeds: 95.8 % against 98.0 %; car-turns 89.0 %).
 FLIGHT_TRACKER = "cf-dqn-norefine"
 # What the PID flies through: the correlation-filter tracker, which re-detects the car after it passes under
-# trees. The Siamese `dqn` tracks real footage better but still loses some cars there (PID through it, all
-# built-ins x 10 seeds: 94.9 % in view, under trees 72.9 %, against 98.2 % and 95.6 % through cf-dqn;
+# trees. The Siamese `dqn` tracks real footage better but still loses some cars there (PID through it, the
+# six built-ins x 10 seeds: 94.9 % in view, under trees 72.9 %, against 97.8 % and 95.7 % through cf-dqn;
 # docs/tracking.md).
 FLIGHT_DEFAULT_TRACKER = "cf-dqn"
 
