@@ -10,7 +10,8 @@ from __future__ import annotations
 import json
 import platform
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -19,6 +20,19 @@ import numpy as np
 from skytrack.agent import metrics
 from skytrack.agent.datasets import Sequence
 from skytrack.agent.interfaces import Tracker
+
+
+@contextmanager
+def repeatable() -> Iterator[None]:
+    """The native thread pools (OpenBLAS in NumPy and in OpenCV, OpenMP in torch) at one thread while an
+    evaluation runs, so a run gives the same figures in process and as a Ray task (Ray starts its workers
+    with OMP_NUM_THREADS=1). Split over two threads, a matrix product sums in another order; that moves a
+    box by 1e-9 pixel at the first frame, and a closed-loop run is chaotic enough to grow that into a lost
+    target (the PID on look-alikes seed 3 for 60 s: 98.5 % in view on two threads, 19.2 % on one)."""
+    from threadpoolctl import threadpool_limits
+
+    with threadpool_limits(limits=1):
+        yield
 
 
 @dataclass
@@ -46,18 +60,18 @@ def run_sequence(
 ) -> SequenceResult:
     boxes = np.zeros((len(seq.frames), 4))
     confidences = np.ones(len(seq.frames))
-    first = seq.image(0)
-    tracker.init(first, tuple(seq.groundtruth[0]))
-    boxes[0] = seq.groundtruth[0]
     spent = 0.0
-    for i in range(1, len(seq.frames)):
-        frame = seq.image(i)
-        start = time.perf_counter()
-        box, confidence = tracker.update(frame)
-        spent += time.perf_counter() - start
-        boxes[i], confidences[i] = box, confidence
-        if on_frame:
-            on_frame()
+    with repeatable():
+        tracker.init(seq.image(0), tuple(seq.groundtruth[0]))
+        boxes[0] = seq.groundtruth[0]
+        for i in range(1, len(seq.frames)):
+            frame = seq.image(i)
+            start = time.perf_counter()
+            box, confidence = tracker.update(frame)
+            spent += time.perf_counter() - start
+            boxes[i], confidences[i] = box, confidence
+            if on_frame:
+                on_frame()
     result = SequenceResult(
         seq.name, boxes, spent, len(seq.frames), confidences, ~metrics.valid_frames(seq.groundtruth)
     )

@@ -17,6 +17,7 @@ from pathlib import Path
 import numpy as np
 
 from skytrack.agent import policies
+from skytrack.agent.evaluation import repeatable
 from skytrack.agent.policies import FLIGHT_WEIGHTS
 from skytrack.service.autopilot import OffboardFrame, OffboardSetpoint
 from skytrack.training.env import EnvConfig, TrackingEnv, telemetry_of
@@ -87,38 +88,43 @@ def run_episode(
     env = TrackingEnv(EnvConfig(scenario=scenario, tracker=tracker, episode_s=duration_s))
     trace = RunTrace(scenario, seed, policy)
     try:
-        env.reset(seed=seed)
-        flyer = None
-        if policy != ORACLE:
-            flyer = policies.POLICIES[policy].build(
-                env.width, env.height, env.config.altitude_m, seed=seed, weights=weights
-            )
-        while True:
-            if flyer is None:
-                command = oracle_setpoint(env)
-            else:
-                command = flyer.act(env.box, env.confidence, telemetry_of(env.sim))
-            _, truth = env.advance(command)
-            _, _, terminated, truncated, info = env.outcome(truth)
-            trace.times.append(info["time_s"])
-            trace.drone.append(info["drone"])
-            trace.target.append(info["target"])
-            trace.in_view.append(bool(info["in_view"]))
-            trace.in_frame.append(bool(info["in_frame"]))
-            if info["in_view"]:
-                ce, se = _errors(truth.box, env)
-            else:
-                ce = se = float("nan")
-            trace.centre_error.append(ce)
-            trace.size_error.append(se)
-            trace.crashed |= info["crashed"]
-            trace.geofence_breach |= info["geofence_breach"]
-            # a lost target ends a training episode, but evaluation flies on to the time limit
-            if truncated or info["crashed"] or info["geofence_breach"]:
-                break
+        with repeatable():
+            _fly(env, policy, seed, weights, trace)
     finally:
         env.close()
     return trace
+
+
+def _fly(env: TrackingEnv, policy: str, seed: int, weights: Path, trace: RunTrace) -> None:
+    env.reset(seed=seed)
+    flyer = None
+    if policy != ORACLE:
+        flyer = policies.POLICIES[policy].build(
+            env.width, env.height, env.config.altitude_m, seed=seed, weights=weights
+        )
+    while True:
+        if flyer is None:
+            command = oracle_setpoint(env)
+        else:
+            command = flyer.act(env.box, env.confidence, telemetry_of(env.sim))
+        _, truth = env.advance(command)
+        _, _, terminated, truncated, info = env.outcome(truth)
+        trace.times.append(info["time_s"])
+        trace.drone.append(info["drone"])
+        trace.target.append(info["target"])
+        trace.in_view.append(bool(info["in_view"]))
+        trace.in_frame.append(bool(info["in_frame"]))
+        if info["in_view"]:
+            ce, se = _errors(truth.box, env)
+        else:
+            ce = se = float("nan")
+        trace.centre_error.append(ce)
+        trace.size_error.append(se)
+        trace.crashed |= info["crashed"]
+        trace.geofence_breach |= info["geofence_breach"]
+        # a lost target ends a training episode, but evaluation flies on to the time limit
+        if truncated or info["crashed"] or info["geofence_breach"]:
+            return
 
 
 def summarise(traces: list[RunTrace]) -> dict:
