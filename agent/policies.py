@@ -119,13 +119,20 @@ def require_weights(path: Path) -> Path:
 
 
 class DqnPolicy:
-    """The trained recurrent Q-network flying the seed's discrete velocity changes, greedily.
+    """The trained recurrent Q-network flying the seed's discrete velocity changes, greedily, within an
+    altitude band.
 
     It sees what it saw in training: the tracker's box and confidence with their
     history, telemetry and the velocity it commands (agent.flight.ObservationBuilder).
+    Its actions also steer the vertical speed, and with the target lost for long it
+    can keep a descent going (car-gusts seed 13, 60 s: from 25 m into the ground
+    in 45 s). So outside `altitude_m` +- ALTITUDE_BAND_M the vertical command is
+    held back to the band's edge, as the command it then sees in its observation.
     """
 
-    def __init__(self, width: int, height: int, weights: Path = FLIGHT_WEIGHTS) -> None:
+    def __init__(
+        self, width: int, height: int, weights: Path = FLIGHT_WEIGHTS, altitude_m: float = 25.0
+    ) -> None:
         import torch
 
         from skytrack.agent.qnet import RecurrentQNetwork
@@ -135,6 +142,7 @@ class DqnPolicy:
         self.net.load_state_dict(torch.load(weights, map_location="cpu", weights_only=True))
         self.net.eval()
         self._obs = ObservationBuilder(width, height)
+        self.band = (altitude_m - ALTITUDE_BAND_M, altitude_m + ALTITUDE_BAND_M)
         self.reset()
 
     def reset(self) -> None:
@@ -148,8 +156,26 @@ class DqnPolicy:
         obs = self._obs(box if confidence > 0 else None, confidence, telemetry, self.command)
         with torch.no_grad():
             q, self._state = self.net.step(torch.from_numpy(obs)[None], self._state, torch.zeros(1))
-        self.command = self.command.apply(int(q.argmax(1)))
+        self.command = within_band(self.command.apply(int(q.argmax(1))), telemetry.altitude_m, self.band)
         return self.command
+
+
+ALTITUDE_BAND_M = 5.0  # how far from its altitude a policy that steers its own vertical speed may go
+BAND_K = 0.6  # outside the band: at most this vertical speed per metre beyond its edge, towards it (m/s/m)
+
+
+def within_band(command: VelocityCommand, altitude_m: float, band: tuple[float, float]) -> VelocityCommand:
+    """`command` with its vertical speed no further out of `band` (low, high metres): below it, no descent
+    and a climb of BAND_K per metre short; above it, the same the other way."""
+    low, high = band
+    down = command.down
+    if altitude_m < low:
+        down = min(down, BAND_K * (altitude_m - low))
+    elif altitude_m > high:
+        down = max(down, BAND_K * (altitude_m - high))
+    else:
+        return command
+    return VelocityCommand(command.forward, command.right, down, command.yaw_rate).clipped()
 
 
 class RandomPolicy:
@@ -191,7 +217,7 @@ POLICIES: dict[str, PolicyEntry] = {
         altitude_m=20.0,
     ),
     "dqn": PolicyEntry(
-        lambda w, h, altitude_m, seed=0, weights=None: DqnPolicy(w, h, weights or FLIGHT_WEIGHTS),
+        lambda w, h, altitude_m, seed=0, weights=None: DqnPolicy(w, h, weights or FLIGHT_WEIGHTS, altitude_m),
         "the trained recurrent DQN (it holds the 25 m it was trained at)",
         altitude_m=25.0,
         tracker=FLIGHT_TRACKER,

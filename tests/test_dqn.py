@@ -296,6 +296,35 @@ def test_dqn_policy_flies_its_weights_in_closed_loop(tmp_path):
     assert len(trace.times) >= 55 and not trace.crashed
 
 
+def test_dqn_policy_that_keeps_descending_stops_at_its_altitude_band(tmp_path):
+    """A network that always picks DOWN (as the shipped one did for 45 s after losing a car in a gust) sinks
+    at 25 m, but below the band's floor its command no longer descends, and further below it climbs."""
+    import torch
+
+    from skytrack.agent.flight import N_FLIGHT_ACTIONS, FlightAction, ObservationBuilder, Telemetry
+    from skytrack.agent.policies import ALTITUDE_BAND_M, DqnPolicy
+    from skytrack.agent.qnet import RecurrentQNetwork
+
+    net = RecurrentQNetwork(ObservationBuilder.SIZE, N_FLIGHT_ACTIONS)
+    state = net.state_dict()
+    state["head.2.weight"].zero_()
+    state["head.2.bias"].zero_()
+    state["head.2.bias"][FlightAction.DOWN] = 1.0
+    weights = tmp_path / "down.pt"
+    torch.save(state, weights)
+    policy = DqnPolicy(640, 480, weights, altitude_m=25.0)
+
+    def at(altitude: float):
+        return policy.act(None, 0.0, Telemetry((0.0, 0.0, 0.0), altitude, 0.0, 0.0, 0.0, 0.0))
+
+    assert [at(25.0).down for _ in range(3)] == pytest.approx([0.25, 0.5, 0.75])  # it does sink
+    floor = 25.0 - ALTITUDE_BAND_M
+    assert at(floor - 0.01).down <= 0.0  # not below the band
+    climbing = at(floor - 3.0).down
+    assert climbing < -1.0  # well below: back up
+    assert at(floor + 1.0).down == pytest.approx(climbing + 0.25)  # back inside: its own steps again
+
+
 def test_training_with_ray_actors_is_the_same_for_a_seed(tmp_path):
     """Two Ray actors fly rounds while the learner learns; weights change at set steps,
     so two
