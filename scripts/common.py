@@ -127,10 +127,14 @@ class Watch:
 
     async def until(self, condition, timeout_s: float, what: str) -> float:
         """Wait until condition(self) holds; returns the seconds it took."""
-        start = time.monotonic()
+        start, vehicle_start = time.monotonic(), self.vehicle_time_s
         while not condition(self):
             if time.monotonic() - start > timeout_s:
-                raise TimeoutError(f"{what} did not happen within {timeout_s:.0f} s")
+                raise TimeoutError(
+                    f"{what} did not happen within {timeout_s:.0f} s; then: {0.0 - self.down:.1f} m up, "
+                    f"{self.flight_mode}, armed {self.armed}, in air {self.in_air}, "
+                    f"{self.vehicle_time_s - vehicle_start:.1f} s passed on the vehicle's clock"
+                )
             await asyncio.sleep(0.05)
         return time.monotonic() - start
 
