@@ -99,6 +99,33 @@ def test_re_detection_finds_a_target_back_outside_the_normal_view():
     assert results[True] > 0.6 and results[False] < 0.3, results
 
 
+def test_the_usual_size_resists_a_shrinking_box_only_while_re_detection_looks():
+    """A box that shrinks while re-detection looks may sit on background: the usual size (re-detection's
+    scale) follows it ten times slower; a growing box (an approaching target) is learnt at the full rate."""
+    from skytrack.agent.siamdqn.tracker import SIZE_MEMORY, SIZE_MEMORY_SHRINKING, learn_usual_size
+
+    usual = np.array([22.0, 45.0])
+    thin, big = np.array([10.0, 45.0]), np.array([40.0, 80.0])
+    slow, full = usual + SIZE_MEMORY_SHRINKING * (thin - usual), usual + SIZE_MEMORY * (thin - usual)
+    np.testing.assert_allclose(learn_usual_size(usual, thin, unsure=True), slow)
+    np.testing.assert_allclose(learn_usual_size(usual, thin, unsure=False), full)
+    np.testing.assert_allclose(learn_usual_size(usual, big, unsure=True), usual + SIZE_MEMORY * (big - usual))
+    for _ in range(30):  # a second of frames on the thin piece: re-detection's scale stays near the target's
+        usual = learn_usual_size(usual, thin, unsure=True)
+    assert usual[0] > 20.0
+
+
+def test_the_pid_through_dqn_finds_the_car_again_after_a_tree_crown():
+    """Closed loop, under-trees seed 105 (a validation seed): 3.5 s in, the car passes under a crown and the
+    box slides onto a thin piece of background beside it, confident. Re-detection must bring it back to the
+    car, and the camera keep it in view after the crown."""
+    from skytrack.training.closed_loop import run_episode
+
+    trace = run_episode("pid", "under-trees", 105, 12.0, "dqn")
+    after = np.array(trace.in_view)[int(6 * 30) :]  # from 6 s: the crown is behind the car
+    assert after.mean() > 0.9, after.mean()
+
+
 def test_state_is_finite_and_of_the_documented_size():
     frames, boxes = _scene()
     seen = []

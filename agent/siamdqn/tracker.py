@@ -41,7 +41,20 @@ JUMP_MARGIN = 2.0
 REDETECT_MIN = 0.8
 SIZE_MEMORY = 0.05  # the running mean of the box's size on confident frames: the scale re-detection uses
 SIZE_CONFIDENT = 0.8  # (confident: at least this)
+# While re-detection looks, a box smaller than the usual size on either side teaches it ten times slower:
+# the box may have slid onto a thin piece of background while the target was hidden, and at the full rate
+# the usual size became that piece's within a second, the box no longer looked strange and re-detection
+# stopped (a car under a tree's crown, under-trees seed 105, a validation seed). Growth keeps the full
+# rate: slowed too, it lost an approaching car on a training clip (car16_1, AUC 0.679 -> 0.548),
+# re-detection searching at a scale far too small.
+SIZE_MEMORY_SHRINKING = 0.005
 SIZE_STRANGE = 1.5
+
+
+def learn_usual_size(usual: np.ndarray, size: np.ndarray, unsure: bool) -> np.ndarray:
+    """The running mean of the box's size after a confident frame of `size` (`unsure`: re-detection looks)."""
+    rate = SIZE_MEMORY_SHRINKING if unsure and (size < usual).any() else SIZE_MEMORY
+    return usual + rate * (size - usual)
 
 
 class SiamDqnTracker(Tracker):
@@ -148,7 +161,7 @@ class SiamDqnTracker(Tracker):
         self.mean_logit = logit if mean is None else (1 - MEAN_RATE) * mean + MEAN_RATE * logit
         self.box = box
         if confidence >= SIZE_CONFIDENT:
-            self.usual_size += SIZE_MEMORY * (box[2:] - self.usual_size)
+            self.usual_size = learn_usual_size(self.usual_size, box[2:], unsure=self.unsure > 0)
         return tuple(float(v) for v in box), clamp(confidence, 0.0, 1.0)
 
     def _redetect(self, frame: np.ndarray, box: np.ndarray) -> tuple[np.ndarray, float, float] | None:
