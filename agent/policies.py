@@ -104,11 +104,11 @@ FLIGHT_WEIGHTS = WEIGHTS_DIR / "flight_dqn.pt"
 # `cf-dqn`, whose refiner's boxes follow a turning car's, the policy kept the car in view less (the six
 # built-ins x 10 seeds: 95.8 % against 98.0 %; car-turns 89.0 %).
 FLIGHT_TRACKER = "cf-dqn-norefine"
-# What the PID flies through: the correlation-filter tracker, which re-detects the car after it passes under
-# trees. The Siamese `dqn` tracks real footage better but still loses some cars there (PID through it, the
-# six built-ins x 10 seeds: 94.9 % in view, under trees 72.9 %, against 97.8 % and 95.7 % through cf-dqn;
-# docs/tracking.md).
-FLIGHT_DEFAULT_TRACKER = "cf-dqn"
+# What the PID flies through: the Siamese `dqn`, chosen on validation seeds (six hard scenarios x seeds
+# 100-104, 60 s: 93.3 % in view against 81.2 % through cf-dqn) and confirmed on the protocol (all ten
+# built-ins x seeds 0-19, 60 s: 93.4 % against 89.1 %, 21 runs below 90 % against 41). It still loses more
+# cars under trees than cf-dqn, whose re-detection searches by colour (72.4 % against 95.9 % there).
+FLIGHT_DEFAULT_TRACKER = "dqn"
 
 
 def require_weights(path: Path) -> Path:

@@ -172,7 +172,7 @@ def demo(
     seconds: float = typer.Option(60.0, help="track: how long the agent follows the car."),
     tracker: str | None = typer.Option(
         None,
-        help="track: the agent's tracking unit (default: cf-dqn; with --policy dqn, cf-dqn-norefine, which "
+        help="track: the agent's tracking unit (default: dqn; with --policy dqn, cf-dqn-norefine, which "
         "its weights were trained through).",
     ),
     policy: str = typer.Option("pid", help=f"track: the agent's flight policy: {LIVE_POLICIES}."),
@@ -539,7 +539,7 @@ def eval_closed_loop(
     tracker: str | None = typer.Option(
         None,
         help="Tracking unit the policy sees through (any `eval tracker` name; "
-        "default: cf-dqn; with --policy dqn, cf-dqn-norefine, which its weights were trained through).",
+        "default: dqn; with --policy dqn, cf-dqn-norefine, which its weights were trained through).",
     ),
     json_out: Path | None = typer.Option(None, "--json", help="Write the metrics here as JSON."),
     plots: Path | None = typer.Option(None, help="Top-down trajectory and error plots into this folder."),
@@ -559,10 +559,10 @@ def eval_closed_loop(
 
     if policy not in FLOWN:
         _fail(f"unknown policy {policy!r}; known: {', '.join(FLOWN)}")
-    from skytrack.agent.policies import default_tracker
+    from skytrack.agent.policies import FLIGHT_DEFAULT_TRACKER, default_tracker
 
     tracker = tracker or (
-        default_tracker(policy) if policy in POLICIES else "cf-dqn"
+        default_tracker(policy) if policy in POLICIES else FLIGHT_DEFAULT_TRACKER
     )  # the oracle sees the truth
     _require_tracker(tracker)
     if POLICIES.get(policy) and POLICIES[policy].weights is not None:

@@ -21,7 +21,7 @@ import threading
 import time
 from pathlib import Path
 
-from skytrack.agent.policies import policy_entry
+from skytrack.agent.policies import FLIGHT_DEFAULT_TRACKER, policy_entry
 from skytrack.scripts.takeoff_hover import run as takeoff_hover
 from skytrack.scripts.track import run as track
 from skytrack.truth import TruthWatch
@@ -94,7 +94,7 @@ def _wait_ready(agent: _Proc, viewer: _Proc, status_file: Path, viewer_port: int
 def run(
     run_dir: Path,
     seconds: float = 60.0,
-    tracker: str = "cf-dqn",
+    tracker: str = FLIGHT_DEFAULT_TRACKER,
     policy: str = "pid",
     viewer_port: int | None = None,
     scenario: str = "car-follow",

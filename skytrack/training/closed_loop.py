@@ -18,7 +18,7 @@ import numpy as np
 
 from skytrack.agent import policies
 from skytrack.agent.evaluation import repeatable
-from skytrack.agent.policies import FLIGHT_WEIGHTS
+from skytrack.agent.policies import FLIGHT_DEFAULT_TRACKER, FLIGHT_WEIGHTS
 from skytrack.service.autopilot import OffboardFrame, OffboardSetpoint
 from skytrack.training.env import EnvConfig, TrackingEnv, telemetry_of
 
@@ -80,7 +80,7 @@ def run_episode(
     scenario: str,
     seed: int,
     duration_s: float = 60.0,
-    tracker: str = "cf-dqn",
+    tracker: str = FLIGHT_DEFAULT_TRACKER,
     weights: Path = FLIGHT_WEIGHTS,
 ) -> RunTrace:
     if policy not in POLICIES:
