@@ -26,7 +26,7 @@ from rich.console import Console
 
 from skytrack.agent import WEIGHTS_DIR
 from skytrack.agent.config import AgentConfig
-from skytrack.agent.policies import POLICIES
+from skytrack.agent.policies import FLIGHT_DEFAULT_TRACKER, FLIGHT_TRACKER, POLICIES
 from skytrack.agent.trackers import TRACKERS
 from skytrack.cli_options import from_dataclass, from_model
 from skytrack.service.config import SitlConfig
@@ -35,6 +35,10 @@ from skytrack.training.config import SiamTrackerArgs, TrackerArgs
 
 TRACKER_NAMES = ", ".join(TRACKERS)
 LIVE_POLICIES = ", ".join(name for name, entry in POLICIES.items() if entry.live)
+DEFAULT_TRACKERS = (
+    f"default: {FLIGHT_DEFAULT_TRACKER}; with --policy dqn, {FLIGHT_TRACKER}, "
+    "which its weights were trained through"
+)
 
 app = typer.Typer(add_completion=False, no_args_is_help=True, help=__doc__.splitlines()[0])
 console = Console(stderr=True, soft_wrap=True)
@@ -172,8 +176,7 @@ def demo(
     seconds: float = typer.Option(60.0, help="track: how long the agent follows the car."),
     tracker: str | None = typer.Option(
         None,
-        help="track: the agent's tracking unit (default: dqn; with --policy dqn, cf-dqn-norefine, which "
-        "its weights were trained through).",
+        help=f"track: the agent's tracking unit ({DEFAULT_TRACKERS}).",
     ),
     policy: str = typer.Option("pid", help=f"track: the agent's flight policy: {LIVE_POLICIES}."),
     viewer_port: int | None = typer.Option(
@@ -538,8 +541,7 @@ def eval_closed_loop(
     duration: float = typer.Option(60.0, help="Seconds of sim time per run."),
     tracker: str | None = typer.Option(
         None,
-        help="Tracking unit the policy sees through (any `eval tracker` name; "
-        "default: dqn; with --policy dqn, cf-dqn-norefine, which its weights were trained through).",
+        help=f"Tracking unit the policy sees through (any `eval tracker` name; {DEFAULT_TRACKERS}).",
     ),
     json_out: Path | None = typer.Option(None, "--json", help="Write the metrics here as JSON."),
     plots: Path | None = typer.Option(None, help="Top-down trajectory and error plots into this folder."),
@@ -559,7 +561,7 @@ def eval_closed_loop(
 
     if policy not in FLOWN:
         _fail(f"unknown policy {policy!r}; known: {', '.join(FLOWN)}")
-    from skytrack.agent.policies import FLIGHT_DEFAULT_TRACKER, default_tracker
+    from skytrack.agent.policies import default_tracker
 
     tracker = tracker or (
         default_tracker(policy) if policy in POLICIES else FLIGHT_DEFAULT_TRACKER
