@@ -99,6 +99,29 @@ def test_re_detection_finds_a_target_back_outside_the_normal_view():
     assert results[True] > 0.6 and results[False] < 0.3, results
 
 
+def test_re_detection_does_not_jump_further_than_its_reach(monkeypatch):
+    """The target of the test above comes back 2.6 of its sizes from where it was kept. With the reach cut
+    to 2 sizes re-detection leaves it (on validation runs, the wrong jumps went 3.5 sizes, onto another car
+    while the target was under a tree's crown; the right ones at most 2.3): the reach is what decides."""
+    from skytrack.agent.siamdqn import tracker as siam
+
+    frames, boxes = _scene(30, gone=range(10, 17), jump=30)
+    found, shipped = {}, siam.JUMP_REACH
+    for reach in (shipped, 2.0):
+        monkeypatch.setattr(siam, "JUMP_REACH", reach)
+        tracker = siamdqn.SiamDqnTracker(
+            mode="policy",
+            policy=lambda obs, outcomes: (
+                d.KEEP if tracker.frames >= 9 and not tracker.redetections else d.FOLLOW
+            ),
+        )
+        tracker.init(frames[0], tuple(boxes[0]))
+        for f in frames[1:20]:
+            tracker.update(f)
+        found[reach] = tracker.redetections
+    assert found == {shipped: 1, 2.0: 0}, found
+
+
 def test_the_usual_size_resists_a_shrinking_box_only_while_re_detection_looks():
     """A box that shrinks while re-detection looks may sit on background: the usual size (re-detection's
     scale) follows it ten times slower; a growing box (an approaching target) is learnt at the full rate."""
@@ -115,13 +138,15 @@ def test_the_usual_size_resists_a_shrinking_box_only_while_re_detection_looks():
     assert usual[0] > 20.0
 
 
-def test_the_pid_through_dqn_finds_the_car_again_after_a_tree_crown():
-    """Closed loop, under-trees seed 105 (a validation seed): 3.5 s in, the car passes under a crown and the
-    box slides onto a thin piece of background beside it, confident. Re-detection must bring it back to the
-    car, and the camera keep it in view after the crown."""
+@pytest.mark.parametrize("seed", [105, 116])
+def test_the_pid_through_dqn_finds_the_car_again_after_a_tree_crown(seed):
+    """Closed loop, under-trees, validation seeds. 3.5 s in, the car passes under a crown. Seed 105: the box
+    slides onto a thin piece of background beside it, confident; re-detection must bring it back to the car.
+    Seed 116: re-detection must not jump onto another car 3.5 sizes away while this one is hidden (it did,
+    and the camera followed that one). Either way the camera keeps the car in view after the crown."""
     from skytrack.training.closed_loop import run_episode
 
-    trace = run_episode("pid", "under-trees", 105, 12.0, "dqn")
+    trace = run_episode("pid", "under-trees", seed, 12.0, "dqn")
     after = np.array(trace.in_view)[int(6 * 30) :]  # from 6 s: the crown is behind the car
     assert after.mean() > 0.9, after.mean()
 

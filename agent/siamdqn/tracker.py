@@ -30,15 +30,18 @@ MIN_SIDE = 4.0
 # strays SIZE_STRANGE times from its usual size (the box slid onto the background while the target was
 # hidden), and for VERIFY_FRAMES after, every VERIFY_EVERY-th frame searches a view twice as wide per side at
 # the target's usual scale (REDETECT_VIEW pixels: a 32x32 map) with no window against jumps. If a cell away
-# from the box beats the box's own cells by JUMP_MARGIN in log-odds and reaches REDETECT_MIN of the followed
-# target's, the box goes there: a target back from behind a tree's crown, or from outside the normal view.
-# (Chosen on the training clips and closed-loop seeds 100-109, never on the evaluation clips or the reported
-# seeds.)
+# from the box, at most JUMP_REACH usual sizes from it, beats the box's own cells by JUMP_MARGIN in log-odds
+# and reaches REDETECT_MIN of the followed target's, the box goes there: a target back from behind a tree's
+# crown, or from outside the normal view (whose half side is two sizes). (Chosen on the training clips and
+# closed-loop seeds 100-134, never on the evaluation clips or the reported seeds: of 12 jumps on validation
+# runs, the 5 that found the target again were at most 2.3 sizes away and 1.1 to 2 times the followed
+# log-odds; the wrong ones were 3.5 sizes away, under a tree's crown onto another car, or below 0.9 times.)
 VERIFY_FRAMES = 30
 VERIFY_EVERY = 6
 REDETECT_VIEW = 2 * INSTANCE + 1
 JUMP_MARGIN = 2.0
-REDETECT_MIN = 0.8
+JUMP_REACH = 3.0
+REDETECT_MIN = 1.0
 SIZE_MEMORY = 0.05  # the running mean of the box's size on confident frames: the scale re-detection uses
 SIZE_CONFIDENT = 0.8  # (confident: at least this)
 # While re-detection looks, a box smaller than the usual size on either side teaches it ten times slower:
@@ -174,16 +177,20 @@ class SiamDqnTracker(Tracker):
         pscore, penalty = penalised(wide, size, PENALTY_K, 0.0)
         best = np.unravel_index(int(np.argmax(pscore)), pscore.shape)
         n = pscore.shape[0]
-        # the cells around the box's centre: what the box already has
+        # the cells around the box's centre: what the box already has; against the best's 3x3 the same way
+        # (where the score saturates, the best is the cell of the least penalised size, not the most likely)
         c = np.round((centre - wide.centre) * wide.scale / STRIDE).astype(int) + n // 2
         here = wide.logits[max(0, c[1] - 1) : c[1] + 2, max(0, c[0] - 1) : c[0] + 2]
         held = float(here.max()) if here.size else -math.inf
-        logit = float(wide.logits[best])
+        logit = float(wide.logits[max(0, best[0] - 1) : best[0] + 2, max(0, best[1] - 1) : best[1] + 2].max())
         if abs(best[0] - c[1]) <= 1 and abs(best[1] - c[0]) <= 1:
             return None
         if logit < held + JUMP_MARGIN or logit < REDETECT_MIN * self.mean_logit:
             return None
         pred = wide.boxes[best]
+        reach = np.hypot(*(pred[:2] + pred[2:] / 2 - centre)) / math.sqrt(size[0] * size[1])
+        if reach > JUMP_REACH:
+            return None
         height, width = self.frame_shape
         cx, cy = clamp(pred[0] + pred[2] / 2, 0.0, width), clamp(pred[1] + pred[3] / 2, 0.0, height)
         w, h = (pred[2:] + size) / 2  # halfway between the cell's size and the usual one
