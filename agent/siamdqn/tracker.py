@@ -67,6 +67,13 @@ def learn_usual_size(usual: np.ndarray, size: np.ndarray, unsure: bool) -> np.nd
     return usual + rate * (size - usual)
 
 
+def _most_likely_around(logits: np.ndarray, cell) -> float:
+    """The most likely of the 3x3 cells around `cell` (row, column) of a map; -inf if none is on it."""
+    r, c = int(cell[0]), int(cell[1])
+    around = logits[max(0, r - 1) : r + 2, max(0, c - 1) : c + 2]
+    return float(around.max()) if around.size else -math.inf
+
+
 class SiamDqnTracker(Tracker):
     def __init__(
         self,
@@ -187,22 +194,21 @@ class SiamDqnTracker(Tracker):
         pscore, penalty = penalised(wide, size, PENALTY_K, 0.0)
         best = np.unravel_index(int(np.argmax(pscore)), pscore.shape)
         n = pscore.shape[0]
-        # the cells around the box's centre: what the box already has; against the best's 3x3 the same way
-        # (where the score saturates, the best is the cell of the least penalised size, not the most likely)
-        c = np.round((centre - wide.centre) * wide.scale / STRIDE).astype(int) + n // 2
-        here = wide.logits[max(0, c[1] - 1) : c[1] + 2, max(0, c[0] - 1) : c[0] + 2]
-        held = float(here.max()) if here.size else -math.inf
-        logit = float(wide.logits[max(0, best[0] - 1) : best[0] + 2, max(0, best[1] - 1) : best[1] + 2].max())
-        if abs(best[0] - c[1]) <= 1 and abs(best[1] - c[0]) <= 1:
+        # the box's centre cell (row, column): what the box already has; the best cell is judged the same way
+        # (where the score saturates, it is the cell of the least penalised size, not the most likely)
+        c = tuple(np.round((centre - wide.centre) * wide.scale / STRIDE).astype(int)[::-1] + n // 2)
+        if abs(best[0] - c[0]) <= 1 and abs(best[1] - c[1]) <= 1:
             return None
+        held, logit = _most_likely_around(wide.logits, c), _most_likely_around(wide.logits, best)
         if logit < held + JUMP_MARGIN or logit < REDETECT_MIN * self.mean_logit:
             return None
         pred = wide.boxes[best]
-        reach = np.hypot(*(pred[:2] + pred[2:] / 2 - centre)) / math.sqrt(size[0] * size[1])
+        found = pred[:2] + pred[2:] / 2
+        reach = np.hypot(*(found - centre)) / math.sqrt(size[0] * size[1])
         if reach > JUMP_REACH and self.frames - self.looking_since < LOCAL_FRAMES:
             return None
         height, width = self.frame_shape
-        cx, cy = clamp(pred[0] + pred[2] / 2, 0.0, width), clamp(pred[1] + pred[3] / 2, 0.0, height)
+        cx, cy = clamp(found[0], 0.0, width), clamp(found[1], 0.0, height)
         w, h = (pred[2:] + size) / 2  # halfway between the cell's size and the usual one
         return np.array([cx - w / 2, cy - h / 2, w, h]), logit / self.mean_logit, logit
 
