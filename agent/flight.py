@@ -87,6 +87,36 @@ class VelocityCommand:
         )
 
 
+# A residual policy's own part (`residual_offset`): the seed's actions step an offset added to a base
+# controller's command (the PID visual servo), bounded and leaking back to zero: holding flies the base
+RESIDUAL_MAX = (3.0, 3.0, 0.5, math.radians(30.0))  # forward, right, down (m/s), yaw rate (rad/s)
+RESIDUAL_LEAK = 0.97  # per frame: an offset left alone halves in about 0.8 s at 30 frames/s
+
+
+def residual_offset(offset: VelocityCommand, action: int) -> VelocityCommand:
+    """The offset after one action: stepped as a command is, bounded by RESIDUAL_MAX, then leaked."""
+    stepped = offset.apply(action)
+    values = (stepped.forward, stepped.right, stepped.down, stepped.yaw_rate)
+    return VelocityCommand(
+        *(RESIDUAL_LEAK * max(-m, min(m, v)) for v, m in zip(values, RESIDUAL_MAX, strict=True))
+    )
+
+
+def with_offset(base: VelocityCommand, offset: VelocityCommand) -> VelocityCommand:
+    """The command flown: the base controller's plus the residual offset, within the command limits."""
+    return VelocityCommand(
+        base.forward + offset.forward,
+        base.right + offset.right,
+        base.down + offset.down,
+        base.yaw_rate + offset.yaw_rate,
+    ).clipped()
+
+
+def minus(a: VelocityCommand, b: VelocityCommand) -> VelocityCommand:
+    """a - b, component by component (what a residual would have to add to `b` to fly `a`)."""
+    return VelocityCommand(a.forward - b.forward, a.right - b.right, a.down - b.down, a.yaw_rate - b.yaw_rate)
+
+
 def expert_action(command: VelocityCommand, wanted: VelocityCommand) -> int:
     """The discrete action that takes `command` most of the way towards a demonstrator's `wanted` one (in
     steps of each action's size); HOLD when every component is within half a step."""

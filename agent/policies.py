@@ -23,6 +23,8 @@ from skytrack.agent.flight import (
     ObservationBuilder,
     Telemetry,
     VelocityCommand,
+    residual_offset,
+    with_offset,
 )
 from skytrack.agent.interfaces import Policy
 
@@ -100,6 +102,7 @@ class PidVisualServo:
 
 
 FLIGHT_WEIGHTS = WEIGHTS_DIR / "flight_dqn.pt"
+RESIDUAL_WEIGHTS = WEIGHTS_DIR / "flight_dqn_residual.pt"  # trained with `skytrack train --base pid`
 # The tracking unit the shipped flight weights were trained through: its boxes keep their aspect. Through
 # `cf-dqn`, whose refiner's boxes follow a turning car's, the policy kept the car in view less (the six
 # built-ins x 10 seeds: 95.8 % against 98.0 %; car-turns 89.0 %).
@@ -120,7 +123,8 @@ def require_weights(path: Path) -> Path:
 
 class DqnPolicy:
     """The trained recurrent Q-network flying the seed's discrete velocity changes, greedily, within an
-    altitude band.
+    altitude band; with `base="pid"`, its changes step an offset to the PID visual servo's command instead
+    (a residual policy: agent.flight.residual_offset), as it was trained (`skytrack train --base pid`).
 
     It sees what it saw in training: the tracker's box and confidence with their
     history, telemetry and the velocity it commands (agent.flight.ObservationBuilder).
@@ -131,7 +135,12 @@ class DqnPolicy:
     """
 
     def __init__(
-        self, width: int, height: int, weights: Path = FLIGHT_WEIGHTS, altitude_m: float = 25.0
+        self,
+        width: int,
+        height: int,
+        weights: Path = FLIGHT_WEIGHTS,
+        altitude_m: float = 25.0,
+        base: str | None = None,
     ) -> None:
         import torch
 
@@ -143,20 +152,34 @@ class DqnPolicy:
         self.net.eval()
         self._obs = ObservationBuilder(width, height)
         self.band = (altitude_m - ALTITUDE_BAND_M, altitude_m + ALTITUDE_BAND_M)
+        if base not in (None, "pid"):
+            raise ValueError(f"unknown base controller {base!r}; known: pid")
+        self.base = PidVisualServo(width, height, altitude_m) if base == "pid" else None
         self.reset()
 
     def reset(self) -> None:
         self._obs.reset()
         self._state = self.net.initial_state(1)
         self.command = VelocityCommand()
+        self.offset = VelocityCommand()
+        if self.base is not None:
+            self.base.reset()
 
     def act(self, box: Box | None, confidence: float, telemetry: Telemetry) -> VelocityCommand:
         import torch
 
-        obs = self._obs(box if confidence > 0 else None, confidence, telemetry, self.command)
+        steered = self.command if self.base is None else self.offset  # what its actions step
+        obs = self._obs(box if confidence > 0 else None, confidence, telemetry, steered)
         with torch.no_grad():
             q, self._state = self.net.step(torch.from_numpy(obs)[None], self._state, torch.zeros(1))
-        self.command = within_band(self.command.apply(int(q.argmax(1))), telemetry.altitude_m, self.band)
+        action = int(q.argmax(1))
+        if self.base is None:
+            command = self.command.apply(action)
+        else:
+            base = self.base.act(box, confidence, telemetry)
+            self.offset = residual_offset(self.offset, action)
+            command = with_offset(base, self.offset)
+        self.command = within_band(command, telemetry.altitude_m, self.band)
         return self.command
 
 
@@ -222,6 +245,14 @@ POLICIES: dict[str, PolicyEntry] = {
         altitude_m=25.0,
         tracker=FLIGHT_TRACKER,
         weights=FLIGHT_WEIGHTS,
+    ),
+    "dqn-residual": PolicyEntry(
+        lambda w, h, altitude_m, seed=0, weights=None: DqnPolicy(
+            w, h, weights or RESIDUAL_WEIGHTS, altitude_m, base="pid"
+        ),
+        "the trained recurrent DQN adding its offset to the PID visual servo's command (a residual policy)",
+        altitude_m=25.0,
+        weights=RESIDUAL_WEIGHTS,
     ),
     "random": PolicyEntry(
         lambda w, h, altitude_m, seed=0, weights=None: RandomPolicy(seed),

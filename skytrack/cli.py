@@ -59,14 +59,16 @@ def _require_tracker(name: str) -> None:
         _fail(str(exc))
 
 
-def _require_training_env(scenarios: list[str], setup: str, expert: str | None = None) -> None:
-    """Refuse unknown scenarios (or ones without a primary target), set-ups and experts before any actor
-    starts."""
+def _require_training_env(
+    scenarios: list[str], setup: str, expert: str | None = None, base: str | None = None
+) -> None:
+    """Refuse unknown scenarios (or ones without a primary target), set-ups, experts and base controllers
+    before any actor starts."""
     from skytrack.sim.scenario import ScenarioError
     from skytrack.training.env import EnvConfig, TrackingEnv
 
     try:
-        TrackingEnv(EnvConfig(scenario=tuple(scenarios), setup=setup, expert=expert)).close()
+        TrackingEnv(EnvConfig(scenario=tuple(scenarios), setup=setup, expert=expert, base=base)).close()
     except (ScenarioError, ValueError) as exc:
         _fail(str(exc))
 
@@ -535,8 +537,8 @@ def eval_closed_loop(
     policy: str = typer.Option(
         "pid", help=f"Policy: {', '.join(POLICIES)}, or oracle (follows the true target)."
     ),
-    weights: Path = typer.Option(
-        WEIGHTS_DIR / "flight_dqn.pt", help="dqn: the flight weights (from skytrack train)."
+    weights: Path | None = typer.Option(
+        None, help="A learned policy's flight weights (from skytrack train; default: its shipped ones)."
     ),
     duration: float = typer.Option(60.0, help="Seconds of sim time per run."),
     tracker: str | None = typer.Option(
@@ -570,6 +572,7 @@ def eval_closed_loop(
     if POLICIES.get(policy) and POLICIES[policy].weights is not None:
         from skytrack.agent.policies import require_weights
 
+        weights = weights or POLICIES[policy].weights
         try:
             require_weights(weights)
         except ValueError as exc:
@@ -876,6 +879,7 @@ TRAIN_FIELDS = [  # the training Args offered as flags; their type, default and 
     "end_e",
     "double_dqn",
     "expert",
+    "base",
     "expert_margin_weight",
     "expert_steps",
     "checkpoint_every",
@@ -895,7 +899,7 @@ def train(*, args: TrainArgs) -> None:
 
     if args.resume is not None and not args.resume.is_file():
         _fail(f"checkpoint {args.resume} does not exist")
-    _require_training_env(list(args.scenarios), args.setup, args.expert)
+    _require_training_env(list(args.scenarios), args.setup, args.expert, args.base)
     _require_tracker(args.tracker)
     if args.init is not None and not args.init.is_file():
         _fail(f"weights {args.init} do not exist")

@@ -383,3 +383,71 @@ def test_an_actor_that_fails_stops_the_run_with_its_traceback(tmp_path):
                 progress=False,
             )
         )
+
+
+def _always(tmp_path, action):
+    """Weights of a network that always picks `action`."""
+    import torch
+
+    from skytrack.agent.flight import N_FLIGHT_ACTIONS, ObservationBuilder
+    from skytrack.agent.qnet import RecurrentQNetwork
+
+    state = RecurrentQNetwork(ObservationBuilder.SIZE, N_FLIGHT_ACTIONS).state_dict()
+    state["head.2.weight"].zero_()
+    state["head.2.bias"].zero_()
+    state["head.2.bias"][action] = 1.0
+    path = tmp_path / f"always{int(action)}.pt"
+    torch.save(state, path)
+    return path
+
+
+def test_a_residual_policy_that_holds_flies_the_pid_and_its_offset_is_bounded_and_leaks(tmp_path):
+    """With base pid the network's actions step an offset to the PID's command: a network that always holds
+    flies exactly the PID; one that always pushes forward adds at most RESIDUAL_MAX, and the offset leaks
+    back to zero once it holds again."""
+    from skytrack.agent.flight import RESIDUAL_LEAK, RESIDUAL_MAX, FlightAction, Telemetry, residual_offset
+    from skytrack.agent.policies import DqnPolicy, PidVisualServo
+
+    tel = Telemetry((1.0, 0.5, 0.0), 24.0, 0.0, 0.0, 0.3, 0.0)
+    boxes = [(300 + 7 * k, 200 + 3 * k, 40, 30) for k in range(20)]
+    holding = DqnPolicy(640, 480, _always(tmp_path, FlightAction.HOLD), 25.0, base="pid")
+    pid = PidVisualServo(640, 480, 25.0)
+    for box in boxes:
+        assert holding.act(box, 1.0, tel) == pid.act(box, 1.0, tel)
+
+    pushing = DqnPolicy(640, 480, _always(tmp_path, FlightAction.FORWARD), 25.0, base="pid")
+    pid.reset()
+    for box in boxes:
+        flown, base = pushing.act(box, 1.0, tel), pid.act(box, 1.0, tel)
+        assert 0.0 < flown.forward - base.forward <= RESIDUAL_MAX[0] + 1e-9
+        assert (flown.right, flown.yaw_rate) == (base.right, base.yaw_rate)
+    assert pushing.offset.forward == pytest.approx(RESIDUAL_LEAK * RESIDUAL_MAX[0])  # saturated
+    offset = pushing.offset
+    for _ in range(30):
+        offset = residual_offset(offset, FlightAction.HOLD)
+    assert 0.0 < offset.forward < 0.5 * pushing.offset.forward  # a second of holding: below half
+
+
+def test_training_with_a_base_controller_labels_the_offset_towards_the_teacher(tmp_path):
+    """In the residual environment the observation carries the offset the actions step (not the command
+    flown), HOLD flies the PID exactly, and the teacher's labels move the offset towards its command."""
+    from skytrack.agent.flight import FlightAction, expert_action, minus
+    from skytrack.training.env import EnvConfig, TrackingEnv
+
+    config = EnvConfig(scenario="car-straight", base="pid", expert="follow", setup="hot", episode_s=3)
+    env = TrackingEnv(config)
+    try:
+        obs, info = env.reset(seed=2)
+        for _ in range(30):
+            base = env._base_command
+            assert info["expert_action"] == expert_action(env.offset, minus(env.follow_command(), base))
+            obs, _, _, _, info = env.step(FlightAction.HOLD)
+            assert env.command == base.clipped() and env.offset.forward == 0.0
+            assert obs[-4:].tolist() == [0.0, 0.0, 0.0, 0.0]  # the offset, not the PID's command
+        env.step(FlightAction.RIGHT)
+        # the PID never commands sideways: the command's right is the offset's
+        assert env.offset.right > 0 and env.command.right == pytest.approx(env.offset.right)
+    finally:
+        env.close()
+    with pytest.raises(ValueError, match="unknown base"):
+        TrackingEnv(EnvConfig(scenario="car-straight", base="lqr"))

@@ -28,6 +28,7 @@ def env_config(args: Args):
         image_scale=args.image_scale,
         expert=args.expert,
         setup=args.setup,
+        base=args.base,
     )
 
 

@@ -18,7 +18,7 @@ import numpy as np
 
 from skytrack.agent import policies
 from skytrack.agent.evaluation import repeatable
-from skytrack.agent.policies import FLIGHT_DEFAULT_TRACKER, FLIGHT_WEIGHTS
+from skytrack.agent.policies import FLIGHT_DEFAULT_TRACKER
 from skytrack.service.autopilot import OffboardFrame, OffboardSetpoint
 from skytrack.training.env import EnvConfig, TrackingEnv, telemetry_of
 
@@ -81,7 +81,7 @@ def run_episode(
     seed: int,
     duration_s: float = 60.0,
     tracker: str = FLIGHT_DEFAULT_TRACKER,
-    weights: Path = FLIGHT_WEIGHTS,
+    weights: Path | None = None,  # a learned policy's weights; none: its shipped ones
 ) -> RunTrace:
     if policy not in POLICIES:
         raise ValueError(f"unknown policy {policy!r}; known: {', '.join(POLICIES)}")
@@ -95,7 +95,7 @@ def run_episode(
     return trace
 
 
-def _fly(env: TrackingEnv, policy: str, seed: int, weights: Path, trace: RunTrace) -> None:
+def _fly(env: TrackingEnv, policy: str, seed: int, weights: Path | None, trace: RunTrace) -> None:
     env.reset(seed=seed)
     flyer = None
     if policy != ORACLE:

@@ -64,6 +64,10 @@ class Args:
     expert: str | None = None
     """the demonstrator: "pid", the PID visual servo (it sees what the agent sees), or "follow", a privileged
     teacher that follows the true target (simulation only); DQfD's large-margin loss keeps its action ahead"""
+    base: str | None = None
+    """a base controller the policy adds to: "pid", the PID visual servo, whose command the actions' offset
+    (bounded, leaking back to zero) is added to: a residual policy (env.BASES); none: the actions step the
+    command itself, as in the seed"""
     expert_margin_weight: float = 1.0
     """weight of that margin loss against the TD loss"""
     expert_steps: int = 0

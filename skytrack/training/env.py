@@ -30,7 +30,10 @@ from skytrack.agent.flight import (
     Telemetry,
     VelocityCommand,
     expert_action,
+    minus,
+    residual_offset,
     reward,
+    with_offset,
 )
 from skytrack.agent.interfaces import Tracker
 from skytrack.agent.trackers import make_tracker
@@ -49,6 +52,9 @@ EXPERTS = {
     "follow": "a privileged teacher (simulation only): flies to the standoff behind the true target with its "
     "true "
     "velocity as feed-forward, so it keeps following through occlusions",
+}
+BASES = {
+    "pid": "the PID visual servo: the agent's actions step an offset added to its command (residual policy)",
 }
 SETUPS = {
     "fly": "arm on the ground below the set-up point, take off and fly there (what a pilot does; ~10 s of "
@@ -82,6 +88,7 @@ class EnvConfig:
     )
     expert: str | None = None  # info["expert_action"] (DQfD labels): what EXPERTS' demonstrator would do now
     setup: str = "fly"  # one of SETUPS: how reset gets the drone to its set-up point
+    base: str | None = None  # one of BASES: the actions step an offset to its command, else the command
 
 
 def telemetry_of(sim: Sitl) -> Telemetry:
@@ -100,6 +107,8 @@ class TrackingEnv(gym.Env):
         self.render_mode = render_mode
         if config.expert is not None and config.expert not in EXPERTS:
             raise ValueError(f"unknown expert {config.expert!r}; known: {', '.join(EXPERTS)}")
+        if config.base is not None and config.base not in BASES:
+            raise ValueError(f"unknown base {config.base!r}; known: {', '.join(BASES)}")
         if config.setup not in SETUPS:
             raise ValueError(f"unknown setup {config.setup!r}; known: {', '.join(SETUPS)}")
         names = (config.scenario,) if isinstance(config.scenario, str) else tuple(config.scenario)
@@ -181,6 +190,12 @@ class TrackingEnv(gym.Env):
         self._stream()
         self.sim.world_paused = False
         self._obs.reset()
+        self.offset = VelocityCommand()  # a residual policy's own part (EnvConfig.base)
+        if self.config.base == "pid":
+            from skytrack.agent.policies import PidVisualServo
+
+            self._base = PidVisualServo(self.width, self.height, self.config.altitude_m)  # fresh each episode
+        self._base_act()
         if self.config.expert == "pid":
             from skytrack.agent.policies import PidVisualServo
 
@@ -193,7 +208,18 @@ class TrackingEnv(gym.Env):
         self.frame = frame
         info = self._info(truth)
         self._label(info)
-        return self._obs(self.box, self.confidence, telemetry_of(self.sim), self.command), info
+        return self._obs(self.box, self.confidence, telemetry_of(self.sim), self._steered()), info
+
+    def _base_act(self) -> None:
+        """With a base controller: its command for the frame just seen (it keeps its own state, so once a
+        frame, before the action that adds to it)."""
+        if self.config.base is None:
+            return
+        self._base_command = self._base.act(self.box, self.confidence, telemetry_of(self.sim))
+
+    def _steered(self) -> VelocityCommand:
+        """What the agent's actions step: the residual offset with a base controller, else the command."""
+        return self.command if self.config.base is None else self.offset
 
     def _label(self, info: dict) -> None:
         """The demonstrator's action for the observation about to be returned."""
@@ -203,7 +229,10 @@ class TrackingEnv(gym.Env):
             wanted = self.follow_command()
         else:
             return
-        info["expert_action"] = expert_action(self.command, wanted)
+        if self.config.base is None:
+            info["expert_action"] = expert_action(self.command, wanted)
+        else:  # the offset that would turn the base's command into the demonstrator's
+            info["expert_action"] = expert_action(self.offset, minus(wanted, self._base_command))
 
     def follow_command(self) -> VelocityCommand:
         """The privileged teacher's body-frame velocity: the true target's velocity plus FOLLOW_KP times the
@@ -317,7 +346,12 @@ class TrackingEnv(gym.Env):
         return frame, self._truth(frame)
 
     def step(self, action: int):
-        frame, truth = self.advance(self.command.apply(int(action)))
+        if self.config.base is None:
+            command = self.command.apply(int(action))
+        else:
+            self.offset = residual_offset(self.offset, int(action))
+            command = with_offset(self._base_command, self.offset)
+        frame, truth = self.advance(command)
         return self.outcome(truth)
 
     def outcome(self, truth):
@@ -336,7 +370,8 @@ class TrackingEnv(gym.Env):
         lost = self.lost_since is not None and now - self.lost_since > cfg.lost_timeout_s
         terminated = crashed or fenced or lost
         truncated = now - self.t0 >= cfg.episode_s
-        obs = self._obs(self.box, self.confidence, telemetry_of(sim), self.command)
+        self._base_act()
+        obs = self._obs(self.box, self.confidence, telemetry_of(sim), self._steered())
         info = self._info(truth)
         in_frame = truth is not None and truth.in_frame_fraction >= cfg.min_visible
         info.update(crashed=crashed, geofence_breach=fenced, lost=lost, in_view=visible, in_frame=in_frame)
