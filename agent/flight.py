@@ -93,8 +93,12 @@ RESIDUAL_MAX = (3.0, 3.0, 0.5, math.radians(30.0))  # forward, right, down (m/s)
 RESIDUAL_LEAK = 0.97  # per frame: an offset left alone halves in about 0.8 s at 30 frames/s
 
 
-def residual_offset(offset: VelocityCommand, action: int) -> VelocityCommand:
-    """The offset after one action: stepped as a command is, bounded by RESIDUAL_MAX, then leaked."""
+def residual_offset(offset: VelocityCommand, action: int, tracking: bool = True) -> VelocityCommand:
+    """The offset after one action: stepped as a command is, bounded by RESIDUAL_MAX, then leaked. While the
+    tracker reports the target lost (`tracking` false) it is zero whatever the action: the base controller's
+    own coasting flies an occlusion (offsets kept from before it flew past cars hidden under trees)."""
+    if not tracking:
+        return VelocityCommand()
     stepped = offset.apply(action)
     values = (stepped.forward, stepped.right, stepped.down, stepped.yaw_rate)
     return VelocityCommand(

@@ -177,7 +177,7 @@ class DqnPolicy:
             command = self.command.apply(action)
         else:
             base = self.base.act(box, confidence, telemetry)
-            self.offset = residual_offset(self.offset, action)
+            self.offset = residual_offset(self.offset, action, tracking=box is not None and confidence > 0)
             command = with_offset(base, self.offset)
         self.command = within_band(command, telemetry.altitude_m, self.band)
         return self.command

@@ -275,6 +275,17 @@ def test_the_shipped_flight_weights_follow_a_car_through_the_project_tracker():
     assert math.dist(trace.drone[0][:2], trace.drone[-1][:2]) > 20.0  # it followed, not hovered
 
 
+def test_the_shipped_residual_weights_centre_a_car_better_than_the_pid_alone():
+    """agent/weights/flight_dqn_residual.pt on the PID, through the default tracker as evaluated: the car
+    stays in view and nearer the frame centre than under the PID alone on the same run."""
+    from skytrack.training.closed_loop import run_episode
+
+    residual = run_episode("dqn-residual", "car-straight", 0, duration_s=12.0).metrics()
+    pid = run_episode("pid", "car-straight", 0, duration_s=12.0).metrics()
+    assert residual["in_view_fraction"] == 1.0 and not residual["crashes"], residual
+    assert residual["mean_center_error"] < pid["mean_center_error"], (residual, pid)
+
+
 def test_dqn_policy_flies_its_weights_in_closed_loop(tmp_path):
     import torch
 
@@ -403,9 +414,16 @@ def _always(tmp_path, action):
 
 def test_a_residual_policy_that_holds_flies_the_pid_and_its_offset_is_bounded_and_leaks(tmp_path):
     """With base pid the network's actions step an offset to the PID's command: a network that always holds
-    flies exactly the PID; one that always pushes forward adds at most RESIDUAL_MAX, and the offset leaks
-    back to zero once it holds again."""
-    from skytrack.agent.flight import RESIDUAL_LEAK, RESIDUAL_MAX, FlightAction, Telemetry, residual_offset
+    flies exactly the PID; one that always pushes forward adds at most RESIDUAL_MAX, the offset leaks back
+    to zero once it holds again, and it is zero while the target is lost."""
+    from skytrack.agent.flight import (
+        RESIDUAL_LEAK,
+        RESIDUAL_MAX,
+        FlightAction,
+        Telemetry,
+        VelocityCommand,
+        residual_offset,
+    )
     from skytrack.agent.policies import DqnPolicy, PidVisualServo
 
     tel = Telemetry((1.0, 0.5, 0.0), 24.0, 0.0, 0.0, 0.3, 0.0)
@@ -426,6 +444,8 @@ def test_a_residual_policy_that_holds_flies_the_pid_and_its_offset_is_bounded_an
     for _ in range(30):
         offset = residual_offset(offset, FlightAction.HOLD)
     assert 0.0 < offset.forward < 0.5 * pushing.offset.forward  # a second of holding: below half
+    # the target lost: no offset, the PID's own coasting flies the occlusion
+    assert pushing.act(None, 0.0, tel) == pid.act(None, 0.0, tel) and pushing.offset == VelocityCommand()
 
 
 def test_training_with_a_base_controller_labels_the_offset_towards_the_teacher(tmp_path):

@@ -217,6 +217,7 @@ def test_closed_loop_refuses_unknown_policy():
         ["bench", "train", "--workers", "one,two"],
         ["eval", "closed-loop", "--jobs", "0"],
         ["train", "--setup", "bogus"],
+        ["train", "--base", "bogus"],
         ["train", "--scenario", "bogus"],
         ["bench", "train", "--setup", "bogus"],
     ],

@@ -25,6 +25,7 @@ import numpy as np
 from skytrack.agent.flight import (
     N_FLIGHT_ACTIONS,
     OBS_LIMIT,
+    FlightAction,
     ObservationBuilder,
     RewardConfig,
     Telemetry,
@@ -231,6 +232,8 @@ class TrackingEnv(gym.Env):
             return
         if self.config.base is None:
             info["expert_action"] = expert_action(self.command, wanted)
+        elif self.box is None:  # the target lost: the offset is zero whatever the action (residual_offset)
+            info["expert_action"] = int(FlightAction.HOLD)
         else:  # the offset that would turn the base's command into the demonstrator's
             info["expert_action"] = expert_action(self.offset, minus(wanted, self._base_command))
 
@@ -349,7 +352,7 @@ class TrackingEnv(gym.Env):
         if self.config.base is None:
             command = self.command.apply(int(action))
         else:
-            self.offset = residual_offset(self.offset, int(action))
+            self.offset = residual_offset(self.offset, int(action), tracking=self.box is not None)
             command = with_offset(self._base_command, self.offset)
         frame, truth = self.advance(command)
         return self.outcome(truth)
