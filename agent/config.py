@@ -29,9 +29,9 @@ class AgentConfig:
     """tracking unit, any name of agent.trackers.TRACKERS (none: the policy's own, dqn; for the dqn policy,
     cf-dqn-norefine, which its weights were trained through)"""
     policy: str = "pid"
-    """flight policy, a live one of agent.policies.POLICIES (pid, dqn, dqn-residual)"""
+    """flight policy, a live one of agent.policies.POLICIES (pid, dqn)"""
     altitude_m: float = 25.0
-    """altitude the pid policy holds, m (dqn and dqn-residual were trained at 25 m)"""
+    """altitude the pid policy holds, m (the dqn holds the 25 m it was trained at)"""
     setpoints_before_offboard: int = 5
     """velocity setpoints streamed before asking for OFFBOARD, as PX4 requires"""
     status_file: Path | None = None

@@ -203,8 +203,11 @@ def demo(
         from skytrack.agent.policies import POLICIES, default_tracker
         from skytrack.demo import run as run_demo
 
-        if policy not in POLICIES or not POLICIES[policy].live:
-            _fail(f"unknown policy {policy!r}; known: {', '.join(n for n, e in POLICIES.items() if e.live)}")
+        live = ", ".join(n for n, e in POLICIES.items() if e.live)
+        if policy in POLICIES and not POLICIES[policy].live:
+            _fail(f"policy {policy!r} is for evaluation only (skytrack eval closed-loop); live ones: {live}")
+        if policy not in POLICIES:
+            _fail(f"unknown policy {policy!r}; known: {live}")
         tracker = tracker or default_tracker(policy)
         shown = viewer_port if viewer_port is not None else 8080 + instance
         console.print(

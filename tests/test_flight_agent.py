@@ -279,3 +279,14 @@ def test_the_environment_vectorises_with_gymnasium():
         assert ended.all()
     finally:
         envs.close()
+
+
+@pytest.mark.parametrize("policy", ["dqn-residual", "random"])
+def test_evaluation_only_policies_are_refused_for_a_live_vehicle(policy, tmp_path):
+    from skytrack.agent.config import AgentConfig
+    from skytrack.agent.live import LiveAgent
+
+    with pytest.raises(ValueError, match="evaluation only"):
+        LiveAgent(AgentConfig(policy=policy))
+    r = CliRunner().invoke(app, ["demo", "--policy", policy, "--run-dir", str(tmp_path / "demo")])
+    assert r.exit_code == 2 and "evaluation only" in r.output, r.output
