@@ -310,20 +310,10 @@ def test_dqn_policy_flies_its_weights_in_closed_loop(tmp_path):
 def test_dqn_policy_that_keeps_descending_stops_at_its_altitude_band(tmp_path):
     """A network that always picks DOWN (as the shipped one did for 45 s after losing a car in a gust) sinks
     at 25 m, but below the band's floor its command no longer descends, and further below it climbs."""
-    import torch
-
-    from skytrack.agent.flight import N_FLIGHT_ACTIONS, FlightAction, ObservationBuilder, Telemetry
+    from skytrack.agent.flight import FlightAction, Telemetry
     from skytrack.agent.policies import ALTITUDE_BAND_M, DqnPolicy
-    from skytrack.agent.qnet import RecurrentQNetwork
 
-    net = RecurrentQNetwork(ObservationBuilder.SIZE, N_FLIGHT_ACTIONS)
-    state = net.state_dict()
-    state["head.2.weight"].zero_()
-    state["head.2.bias"].zero_()
-    state["head.2.bias"][FlightAction.DOWN] = 1.0
-    weights = tmp_path / "down.pt"
-    torch.save(state, weights)
-    policy = DqnPolicy(640, 480, weights, altitude_m=25.0)
+    policy = DqnPolicy(640, 480, _always(tmp_path, FlightAction.DOWN), altitude_m=25.0)
 
     def at(altitude: float):
         return policy.act(None, 0.0, Telemetry((0.0, 0.0, 0.0), altitude, 0.0, 0.0, 0.0, 0.0))
