@@ -253,11 +253,6 @@ POLICIES: dict[str, PolicyEntry] = {
         "the trained recurrent DQN adding its offset to the PID visual servo's command (a residual policy)",
         altitude_m=25.0,
         weights=RESIDUAL_WEIGHTS,
-        # evaluation only for now: through the live agent (`skytrack demo --policy dqn-residual`, two runs) it
-        # kept the car in view 48 % of a minute in one run and 100 % in the other with a centre error of 0.45,
-        # against the PID's 100 % and 0.04; the lockstep evaluation it was trained and measured in does not
-        # show what differs live (docs/flight-agent.md)
-        live=False,
     ),
     "random": PolicyEntry(
         lambda w, h, altitude_m, seed=0, weights=None: RandomPolicy(seed),

@@ -20,6 +20,7 @@ import argparse
 import asyncio
 import json
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -67,7 +68,7 @@ class TrackingStatus:
 
 async def run(
     address: str = DEFAULT_ADDRESS,
-    rect: tuple[float, float, float, float] | None = None,
+    rect: tuple[float, float, float, float] | Callable[[], tuple[float, float, float, float]] | None = None,
     point: tuple[float, float] | None = None,
     radius: float = 0.05,
     altitude_m: float = 20.0,
@@ -76,7 +77,9 @@ async def run(
     signing_key: Path | None = None,
 ) -> dict:
     """Fly the tracking flight; returns the figures it measured. Without a rect or a point the agent picks
-    its target itself (`skytrack agent --auto-acquire car`) once the vehicle hovers."""
+    its target itself (`skytrack agent --auto-acquire car`) once the vehicle hovers. `rect` may be a function
+    that draws it: it is called at the moment of selection, on the hovering vehicle's view (a box drawn
+    before the connection and the take-off is seconds stale when the target moves)."""
     if rect is not None and point is not None:
         raise ValueError("give a rect or a point, not both")
     mavsdk, drone = await connect(address, signing_key=signing_key)
@@ -99,8 +102,9 @@ async def run(
                 figures["takeoff_s"] = await take_off(action, w, altitude_m, tolerance_m=0.5)
             await asyncio.sleep(1.0)
             if rect is not None:
-                print("-- Asking the camera to track rectangle (%.3f, %.3f)-(%.3f, %.3f)" % rect)
-                await camera.track_rectangle(CAMERA_COMPONENT, *rect)
+                drawn = rect() if callable(rect) else rect
+                print("-- Asking the camera to track rectangle (%.3f, %.3f)-(%.3f, %.3f)" % drawn)
+                await camera.track_rectangle(CAMERA_COMPONENT, *drawn)
             elif point is not None:
                 print("-- Asking the camera to track point (%.3f, %.3f) radius %.3f" % (*point, radius))
                 await camera.track_point(CAMERA_COMPONENT, point[0], point[1], radius)

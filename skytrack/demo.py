@@ -171,18 +171,24 @@ def run(
             lift = asyncio.run(
                 takeoff_hover(mavsdk, altitude_m=altitude_m, hover_s=1.0, land=False, signing_key=signing_key)
             )
-            rect = truth.wait_box(30)
-            start = time.monotonic()
+            selected: list[float] = []
+
+            def select() -> tuple[float, float, float, float]:
+                """The operator's rectangle, drawn when the script selects, on the view it has then."""
+                selected.append(time.monotonic())
+                return truth.wait_box(30)
+
             flown = asyncio.run(
                 track(
                     mavsdk,
-                    rect=rect,
+                    rect=select,
                     altitude_m=altitude_m,
                     seconds=seconds,
                     land=True,
                     signing_key=signing_key,
                 )
             )
+            start = selected[0]  # measured from the selection: the offboard take-over, then the following
             until = start + flown["offboard_s"] + flown["tracked_s"]
             seen = truth.metrics(start, until)
         finally:

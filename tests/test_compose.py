@@ -176,7 +176,9 @@ def test_compose_stack_tracks_from_the_host_survives_an_agent_crash_and_a_networ
         # 1. the operator selects the car; the agent keeps it in view ...
         # 2. ... until its container dies mid-flight: the autopilot's offboard-loss failsafe holds the vehicle
         async def track_then_kill() -> tuple[dict, float, float]:
-            task = asyncio.create_task(track(ADDRESS, rect=truth.wait_box(40), seconds=120.0, land=False))
+            task = asyncio.create_task(
+                track(ADDRESS, rect=lambda: truth.wait_box(40), seconds=120.0, land=False)
+            )
             while not modes.log or modes.log[-1][1] != OFFBOARD:
                 await asyncio.sleep(0.1)
             start = time.monotonic()
@@ -220,7 +222,9 @@ def test_compose_stack_tracks_from_the_host_survives_an_agent_crash_and_a_networ
 
         # 4. ... until its network goes (docker network disconnect): the failsafe holds the vehicle again
         async def track_then_cut() -> tuple[dict, float]:
-            task = asyncio.create_task(track(ADDRESS, rect=truth.wait_box(20), seconds=120.0, land=False))
+            task = asyncio.create_task(
+                track(ADDRESS, rect=lambda: truth.wait_box(20), seconds=120.0, land=False)
+            )
             while modes.log[-1][1] != OFFBOARD:
                 await asyncio.sleep(0.1)
             await asyncio.sleep(10.0)
@@ -240,7 +244,7 @@ def test_compose_stack_tracks_from_the_host_survives_an_agent_crash_and_a_networ
         wait_until(healthy, 90, "the agent receiving frames again after the network came back")
         assert modes.log[-1][1] == HOLD, "a reconnected agent must not take control before it is asked"
         start = time.monotonic()
-        again = asyncio.run(track(ADDRESS, rect=truth.wait_box(20), seconds=15.0, land=True))
+        again = asyncio.run(track(ADDRESS, rect=lambda: truth.wait_box(20), seconds=15.0, land=True))
         in_view, frames = truth.in_view_since(
             start, until=start + again["offboard_s"] + again["tracked_s"]
         )  # not the landing
@@ -379,7 +383,9 @@ def test_compose_signing_override_signs_every_link_and_refuses_the_unsigned(tmp_
         truth = TruthWatch(f"tcp/127.0.0.1:{ports['SKYTRACK_HOST_ZENOH_PORT']}")
         lift = asyncio.run(takeoff_hover(address, altitude_m=20.0, hover_s=1.0, land=False, signing_key=key))
         assert lift["altitude_m"] > 19.0
-        flown = asyncio.run(track(address, rect=truth.wait_box(40), seconds=15.0, land=True, signing_key=key))
+        flown = asyncio.run(
+            track(address, rect=lambda: truth.wait_box(40), seconds=15.0, land=True, signing_key=key)
+        )
         assert flown["tracked_fraction"] > 0.8  # the agent's signed setpoints flew it
         # an unsigned ground station on the published TCP port: its arm command gets no answer
         gcs = mavutil.mavlink_connection(

@@ -281,7 +281,7 @@ def test_the_environment_vectorises_with_gymnasium():
         envs.close()
 
 
-@pytest.mark.parametrize("policy", ["dqn-residual", "random"])
+@pytest.mark.parametrize("policy", ["random"])
 def test_evaluation_only_policies_are_refused_for_a_live_vehicle(policy, tmp_path):
     from skytrack.agent.config import AgentConfig
     from skytrack.agent.live import LiveAgent
