@@ -60,15 +60,22 @@ def _require_tracker(name: str) -> None:
 
 
 def _require_training_env(
-    scenarios: list[str], setup: str, expert: str | None = None, base: str | None = None
+    scenarios: list[str],
+    setup: str,
+    expert: str | None = None,
+    base: str | None = None,
+    approach: str = "behind",
 ) -> None:
-    """Refuse unknown scenarios (or ones without a primary target), set-ups, experts and base controllers
-    before any actor starts."""
+    """Refuse unknown scenarios (or ones without a primary target), set-ups, experts, base controllers and
+    approaches before any actor starts."""
     from skytrack.sim.scenario import ScenarioError
     from skytrack.training.env import EnvConfig, TrackingEnv
 
     try:
-        TrackingEnv(EnvConfig(scenario=tuple(scenarios), setup=setup, expert=expert, base=base)).close()
+        config = EnvConfig(
+            scenario=tuple(scenarios), setup=setup, expert=expert, base=base, approach=approach
+        )
+        TrackingEnv(config).close()
     except (ScenarioError, ValueError) as exc:
         _fail(str(exc))
 
@@ -548,6 +555,11 @@ def eval_closed_loop(
         None,
         help=f"Tracking unit the policy sees through (any `eval tracker` name; {DEFAULT_TRACKERS}).",
     ),
+    approach: str = typer.Option(
+        "behind",
+        help="Where the target is selected from: behind (the standoff behind it, facing its way) or anywhere "
+        "(drawn per seed around it, facing it, as a user hovering near it would).",
+    ),
     json_out: Path | None = typer.Option(None, "--json", help="Write the metrics here as JSON."),
     plots: Path | None = typer.Option(None, help="Top-down trajectory and error plots into this folder."),
     jobs: int = typer.Option(
@@ -580,6 +592,10 @@ def eval_closed_loop(
             require_weights(weights)
         except ValueError as exc:
             _fail(str(exc))
+    from skytrack.training.env import APPROACHES
+
+    if approach not in APPROACHES:
+        _fail(f"unknown approach {approach!r}; known: {', '.join(APPROACHES)}")
     names = builtin_names() if scenario == ["all"] else scenario
     try:
         for name in names:
@@ -587,7 +603,7 @@ def eval_closed_loop(
                 _fail(f"scenario {name!r} names no primary_target")
     except ScenarioError as exc:
         _fail(str(exc))
-    runs = [(policy, name, s, duration, tracker, weights) for name in names for s in seed]
+    runs = [(policy, name, s, duration, tracker, weights, approach) for name in names for s in seed]
     with Progress(console=console) as progress:
         task = progress.add_task(f"closed loop: {policy}", total=len(runs))
         if jobs == 1 and not address:
@@ -611,7 +627,13 @@ def eval_closed_loop(
             finally:
                 ray_actors.disconnect()
             traces = [done[run] for run in runs]  # in the runs' order, whatever order they finished in
-    report = {"policy": policy, "tracker": tracker, "duration_s": duration, **summarise(traces)}
+    report = {
+        "policy": policy,
+        "tracker": tracker,
+        "duration_s": duration,
+        "approach": approach,
+        **summarise(traces),
+    }
     o = report["overall"]
     print(
         f"{policy}: in view {o['in_view_fraction']:.1%} "
@@ -869,6 +891,7 @@ TRAIN_FIELDS = [  # the training Args offered as flags; their type, default and 
     "episode_s",
     "image_scale",
     "setup",
+    "approach",
     "seed",
     "learning_rate",
     "buffer_size",
@@ -902,7 +925,7 @@ def train(*, args: TrainArgs) -> None:
 
     if args.resume is not None and not args.resume.is_file():
         _fail(f"checkpoint {args.resume} does not exist")
-    _require_training_env(list(args.scenarios), args.setup, args.expert, args.base)
+    _require_training_env(list(args.scenarios), args.setup, args.expert, args.base, args.approach)
     _require_tracker(args.tracker)
     if args.init is not None and not args.init.is_file():
         _fail(f"weights {args.init} do not exist")

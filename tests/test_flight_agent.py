@@ -218,6 +218,8 @@ def test_closed_loop_refuses_unknown_policy():
         ["eval", "closed-loop", "--jobs", "0"],
         ["train", "--setup", "bogus"],
         ["train", "--base", "bogus"],
+        ["train", "--approach", "bogus"],
+        ["eval", "closed-loop", "--approach", "bogus"],
         ["train", "--scenario", "bogus"],
         ["bench", "train", "--setup", "bogus"],
     ],
@@ -253,6 +255,51 @@ def test_a_hot_reset_starts_where_the_flown_set_up_ends():
     assert t_hot < t_fly / 3  # the flown set-up's climb is skipped
     with pytest.raises(ValueError, match="unknown setup"):
         TrackingEnv(EnvConfig(scenario="car-turns", setup="teleport"))
+
+
+def test_an_anywhere_approach_selects_the_target_from_a_drawn_point_facing_it():
+    """approach="anywhere" (a user hovering near the target): the set-up point is drawn per seed around the
+    target, within the bounds, facing it, with the target in view; the same seed draws the same point."""
+    from skytrack.sim.geometry import wrap_pi
+    from skytrack.training.env import (
+        ANYWHERE_BEARING_DEG,
+        ANYWHERE_RANGE,
+        ANYWHERE_VISIBLE,
+        EnvConfig,
+        TrackingEnv,
+        standoff_m,
+    )
+
+    def start(seed: int) -> tuple[tuple, float, float]:
+        env = TrackingEnv(
+            EnvConfig(
+                scenario="car-straight",
+                tracker="kcf",
+                episode_s=1.0,
+                image_scale=0.5,
+                setup="hot",
+                approach="anywhere",
+            )  # fmt: skip
+        )
+        try:
+            _, info = env.reset(seed=seed)
+            assert info["visible_fraction"] >= ANYWHERE_VISIBLE
+            t, s = env.primary(), env.sim.vehicle.state()
+            to_target = math.atan2(t.east - s.position[1], t.north - s.position[0])
+            assert abs(wrap_pi(s.euler[2] - to_target)) < math.radians(5)  # it faces the target
+            distance = math.hypot(t.north - s.position[0], t.east - s.position[1]) / standoff_m(25.0)
+            assert ANYWHERE_RANGE[0] - 0.1 < distance < ANYWHERE_RANGE[1] + 0.1
+            side = abs(math.degrees(wrap_pi(to_target - t.yaw)))
+            assert side <= ANYWHERE_BEARING_DEG + 5
+            return tuple(round(v, 1) for v in info["drone"]), side, distance
+        finally:
+            env.close()
+
+    first, again, other = start(3), start(3), start(8)
+    assert first == again
+    assert other[0] != first[0]
+    with pytest.raises(ValueError, match="unknown approach"):
+        TrackingEnv(EnvConfig(scenario="car-turns", approach="above"))
 
 
 def test_the_environment_vectorises_with_gymnasium():

@@ -29,6 +29,7 @@ def env_config(args: Args):
         expert=args.expert,
         setup=args.setup,
         base=args.base,
+        approach=args.approach,
     )
 
 

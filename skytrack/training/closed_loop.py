@@ -82,10 +82,11 @@ def run_episode(
     duration_s: float = 60.0,
     tracker: str = FLIGHT_DEFAULT_TRACKER,
     weights: Path | None = None,  # a learned policy's weights; none: its shipped ones
+    approach: str = "behind",  # where the target is selected from (env.APPROACHES)
 ) -> RunTrace:
     if policy not in POLICIES:
         raise ValueError(f"unknown policy {policy!r}; known: {', '.join(POLICIES)}")
-    env = TrackingEnv(EnvConfig(scenario=scenario, tracker=tracker, episode_s=duration_s))
+    env = TrackingEnv(EnvConfig(scenario=scenario, tracker=tracker, episode_s=duration_s, approach=approach))
     trace = RunTrace(scenario, seed, policy)
     try:
         with repeatable():

@@ -28,6 +28,9 @@ class Args:
     setup: str = "hot"
     """how each reset reaches its set-up point: "hot" starts there in the air, "fly" takes off and flies there
     (env.SETUPS)"""
+    approach: str = "behind"
+    """where each reset's set-up point is: "behind" the target at the standoff, facing its way, or "anywhere"
+    around it, facing it, drawn per episode (env.APPROACHES)"""
     seed: int = 1
     """seeds Python, NumPy, torch and the worlds"""
     total_timesteps: int = 200_000

@@ -64,6 +64,16 @@ SETUPS = {
     "the state "
     "the flown set-up ends in, at a sixth of its cost)",
 }
+APPROACHES = {
+    "behind": "the set-up point is the standoff behind the target, facing its way (the policy's ideal start)",
+    "anywhere": "the set-up point is drawn per episode around the target, facing it: 0.8-1.4 standoffs from "
+    "it, within 120 deg of behind it (where a user hovering near a target selects it: the box starts off "
+    "centre, of another size and aspect)",
+}
+ANYWHERE_RANGE = (0.8, 1.4)  # standoffs from the target
+ANYWHERE_BEARING_DEG = 120.0  # at most this far round from behind the target
+ANYWHERE_ATTEMPTS = 8  # points drawn before a set-up gives up
+ANYWHERE_VISIBLE = 0.5  # the target's visible fraction a drawn point must give (the demo's operator's too)
 # 1/s from standoff position error to velocity; higher gains turn too hard for one 0.25 m/s action a frame
 FOLLOW_KP = 0.4
 FOLLOW_K_YAW = 1.5  # 1/s from bearing error to yaw rate
@@ -90,6 +100,7 @@ class EnvConfig:
     expert: str | None = None  # info["expert_action"] (DQfD labels): what EXPERTS' demonstrator would do now
     setup: str = "fly"  # one of SETUPS: how reset gets the drone to its set-up point
     base: str | None = None  # one of BASES: the actions step an offset to its command, else the command
+    approach: str = "behind"  # one of APPROACHES: where the set-up point is, relative to the target
 
 
 def telemetry_of(sim: Sitl) -> Telemetry:
@@ -112,6 +123,8 @@ class TrackingEnv(gym.Env):
             raise ValueError(f"unknown base {config.base!r}; known: {', '.join(BASES)}")
         if config.setup not in SETUPS:
             raise ValueError(f"unknown setup {config.setup!r}; known: {', '.join(SETUPS)}")
+        if config.approach not in APPROACHES:
+            raise ValueError(f"unknown approach {config.approach!r}; known: {', '.join(APPROACHES)}")
         names = (config.scenario,) if isinstance(config.scenario, str) else tuple(config.scenario)
         self.scenarios: list[Scenario] = []
         for name in names:
@@ -154,35 +167,21 @@ class TrackingEnv(gym.Env):
         if len(self.scenarios) > 1:  # one environment cycles through several scenarios, drawn per episode
             self.base_scenario = self.scenarios[int(self.np_random.integers(len(self.scenarios)))]
         scenario = self.base_scenario
-        if self.sim is not None:
-            self.sim.close()
-        # start below the set-up position (behind the target, facing its way), on the ground so that the
-        # set-up flight is the climb only, or there in the air ("hot"); the SITL builds the same world from
-        # the same seed
+        # start below the set-up position (EnvConfig.approach), on the ground so that the set-up flight is the
+        # climb only, or there in the air ("hot"); the SITL builds the same world from the same seed
         target = next(
             t
             for t in World(scenario, episode_seed=episode_seed).target_states()
             if t.id == scenario.primary_target
         )
-        ahead = standoff_m(self.config.altitude_m)
-        vehicle = VehicleConfig(
-            start_north_m=target.north - ahead * math.cos(target.yaw),
-            start_east_m=target.east - ahead * math.sin(target.yaw),
-            home_heading_deg=math.degrees(target.yaw),
-            start_altitude_m=self.config.altitude_m if self.config.setup == "hot" else 0.0,
-        )
-        self.sim = Sitl(
-            SitlConfig(params_file=None, seed=episode_seed, vehicle=vehicle),
-            with_mavlink=False,
-            with_zenoh=False,
-            scenario=scenario,
-        )
-        self.sim.camera_paused = True  # nothing looks at the set-up flight
-        self._fly_to_start()
-        self.sim.camera_paused = False
-        frame = self.sim.capture()
-        truth = self._truth(frame)
-        if truth is None or truth.box is None:
+        # "anywhere" draws again where a building or a tree hides the target from the drawn point (a user
+        # would move until they saw it); "behind" has one point
+        behind = self.config.approach == "behind"
+        for _ in range(1 if behind else ANYWHERE_ATTEMPTS):
+            frame, truth = self._set_up(scenario, episode_seed, target)
+            if truth is not None and (behind or truth.visible_fraction >= ANYWHERE_VISIBLE):
+                break
+        else:
             raise RuntimeError(f"{scenario.name} seed {episode_seed}: the target is not in view after set-up")
         self.tracker = make_tracker(self.config.tracker)
         self.tracker.init(frame.image, truth.box)
@@ -273,6 +272,51 @@ class TrackingEnv(gym.Env):
         bearing = math.atan2(t.east - s.position[1], t.north - s.position[0])
         return t.north - ahead * math.cos(bearing), t.east - ahead * math.sin(bearing), bearing
 
+    def _set_up(self, scenario: Scenario, episode_seed: int, target: TargetState):
+        """A fresh SITL flown to a set-up point (drawn by `_set_up_point`): the first frame and the target's
+        truth in it (None where it is out of view)."""
+        if self.sim is not None:
+            self.sim.close()
+        north, east, heading = self._set_up_point(target)
+        self._start = (north, east, heading)
+        vehicle = VehicleConfig(
+            start_north_m=north,
+            start_east_m=east,
+            home_heading_deg=math.degrees(heading),
+            start_altitude_m=self.config.altitude_m if self.config.setup == "hot" else 0.0,
+        )
+        self.sim = Sitl(
+            SitlConfig(params_file=None, seed=episode_seed, vehicle=vehicle),
+            with_mavlink=False,
+            with_zenoh=False,
+            scenario=scenario,
+        )
+        self.sim.camera_paused = True  # nothing looks at the set-up flight
+        self._fly_to_start()
+        self.sim.camera_paused = False
+        frame = self.sim.capture()
+        truth = self._truth(frame)
+        return frame, truth if truth is not None and truth.box is not None else None
+
+    def _set_up_point(self, target: TargetState) -> tuple[float, float, float]:
+        """North, east and heading of the point the set-up flies to and selects the target from
+        (EnvConfig.approach); "anywhere" draws it from the episode's generator."""
+        ahead = standoff_m(self.config.altitude_m)
+        if self.config.approach == "behind":
+            return (
+                target.north - ahead * math.cos(target.yaw),
+                target.east - ahead * math.sin(target.yaw),
+                target.yaw,
+            )
+        distance = ahead * float(self.np_random.uniform(*ANYWHERE_RANGE))
+        side = math.radians(float(self.np_random.uniform(-ANYWHERE_BEARING_DEG, ANYWHERE_BEARING_DEG)))
+        bearing = target.yaw + side  # from the drone to the target
+        return (
+            target.north - distance * math.cos(bearing),
+            target.east - distance * math.sin(bearing),
+            bearing,
+        )
+
     def _fly_to_start(self) -> None:
         sim = self.sim
         ap = sim.autopilot
@@ -293,14 +337,9 @@ class TrackingEnv(gym.Env):
             ap.params.set("MPC_TKO_SPEED", climb)
         # a hot start sinks ~0.2 m as its motors spin up and is level and still again after ~2 s
         settle_steps = int((1.0 if self.config.setup == "fly" else 2.0) * sim.clock.rate_hz)
-        target = self.primary()
-        ahead = standoff_m(self.config.altitude_m)
-        goal = (
-            target.north - ahead * math.cos(target.yaw),
-            target.east - ahead * math.sin(target.yaw),
-            -self.config.altitude_m,
-        )
-        sp = OffboardSetpoint(OffboardFrame.LOCAL_NED, position=goal, yaw=target.yaw)
+        north, east, heading = self._start
+        goal = (north, east, -self.config.altitude_m)
+        sp = OffboardSetpoint(OffboardFrame.LOCAL_NED, position=goal, yaw=heading)
         ap.set_offboard_setpoint(sp)
         ap.set_mode(FlightMode.OFFBOARD)
         for i in range(int(60 * sim.clock.rate_hz)):
