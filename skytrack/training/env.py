@@ -278,7 +278,6 @@ class TrackingEnv(gym.Env):
         if self.sim is not None:
             self.sim.close()
         north, east, heading = self._set_up_point(target)
-        self._start = (north, east, heading)
         vehicle = VehicleConfig(
             start_north_m=north,
             start_east_m=east,
@@ -292,7 +291,7 @@ class TrackingEnv(gym.Env):
             scenario=scenario,
         )
         self.sim.camera_paused = True  # nothing looks at the set-up flight
-        self._fly_to_start()
+        self._fly_to_start(north, east, heading)
         self.sim.camera_paused = False
         frame = self.sim.capture()
         truth = self._truth(frame)
@@ -317,7 +316,8 @@ class TrackingEnv(gym.Env):
             bearing,
         )
 
-    def _fly_to_start(self) -> None:
+    def _fly_to_start(self, north: float, east: float, heading: float) -> None:
+        """Take off if the set-up flies, then hold the set-up point at the altitude, facing `heading`."""
         sim = self.sim
         ap = sim.autopilot
         sim.world_paused = True
@@ -337,7 +337,6 @@ class TrackingEnv(gym.Env):
             ap.params.set("MPC_TKO_SPEED", climb)
         # a hot start sinks ~0.2 m as its motors spin up and is level and still again after ~2 s
         settle_steps = int((1.0 if self.config.setup == "fly" else 2.0) * sim.clock.rate_hz)
-        north, east, heading = self._start
         goal = (north, east, -self.config.altitude_m)
         sp = OffboardSetpoint(OffboardFrame.LOCAL_NED, position=goal, yaw=heading)
         ap.set_offboard_setpoint(sp)
