@@ -279,7 +279,7 @@ def test_an_anywhere_approach_selects_the_target_from_a_drawn_point_facing_it():
                 image_scale=0.5,
                 setup="hot",
                 approach="anywhere",
-            )  # fmt: skip
+            )
         )
         try:
             _, info = env.reset(seed=seed)
