@@ -138,6 +138,34 @@ def test_the_usual_size_resists_a_shrinking_box_only_while_re_detection_looks():
     assert usual[0] > 20.0
 
 
+def test_a_recent_look_becomes_re_detections_second_template_only_after_confident_frames():
+    """Every RECENT_EVERY frames the tracker takes the target's look; it becomes the recent template once
+    RECENT_EVERY more frames have all been confident. A look followed by one unconfident frame (the target
+    sliding under a crown) is dropped. The recent template is the target's features in the normal view."""
+    from skytrack.agent.siamdqn.tracker import RECENT_EVERY
+
+    frames, boxes = _scene()
+    tracker = siamdqn.SiamDqnTracker(mode="peak")
+    tracker.init(frames[0], tuple(boxes[0]))
+
+    def frames_of(n: int, confident: bool) -> None:
+        for _ in range(n):
+            tracker.frames += 1
+            tracker._remember(frames[3], boxes[3], confident)
+
+    frames_of(RECENT_EVERY, True)  # a look taken at frame RECENT_EVERY
+    assert tracker.recent is None and tracker.pending is not None
+    frames_of(RECENT_EVERY, True)  # confirmed: it is the recent template; a new look waits
+    first = tracker.recent
+    assert first is not None and first.shape == tracker.model.templates[1.0].shape
+    np.testing.assert_allclose(first, tracker.model.template(frames[3], boxes[3]))
+    frames_of(RECENT_EVERY - 1, True)
+    frames_of(1, False)  # the waiting look is dropped; no look is taken on an unconfident frame
+    assert tracker.recent is first and tracker.pending is None
+    frames_of(RECENT_EVERY, True)  # a look taken again, not yet confirmed
+    assert tracker.recent is first and tracker.pending is not None
+
+
 @pytest.mark.parametrize("seed", [105, 116])
 def test_the_pid_through_dqn_finds_the_car_again_after_a_tree_crown(seed):
     """Closed loop, under-trees, validation seeds. 3.5 s in, the car passes under a crown. Seed 105: the box
@@ -149,6 +177,19 @@ def test_the_pid_through_dqn_finds_the_car_again_after_a_tree_crown(seed):
     trace = run_episode("pid", "under-trees", seed, 12.0, "dqn")
     after = np.array(trace.in_view)[int(6 * 30) :]  # from 6 s: the crown is behind the car
     assert after.mean() > 0.9, after.mean()
+
+
+def test_the_residual_through_dqn_finds_a_gusted_car_again_with_its_recent_look():
+    """Closed loop, car-gusts, a validation seed. 9 s in the car turns at a corner and drives on under a row
+    of crowns, seen in glimpses and no longer as the first frame showed it. With the first template alone
+    re-detection caught it only now and then and lost it for good 16 s in; with the recent look (taken as
+    it turned) it finds the car again, and the camera keeps it from 15 s on."""
+    from skytrack.training.closed_loop import run_episode
+
+    trace = run_episode("dqn-residual", "car-gusts", 104, 24.0, "dqn")
+    times, in_view = np.array(trace.times), np.array(trace.in_view)
+    assert in_view[(times > 9.3) & (times < 10.0)].mean() < 0.5  # the loss the test is about
+    assert in_view[times > 15.0].mean() > 0.9, in_view[times > 15.0].mean()
 
 
 def test_state_is_finite_and_of_the_documented_size():

@@ -165,17 +165,32 @@ class SiameseModel:
             z: net.features(view(frame, centre, context_side(size) * z, EXEMPLAR, self.fill)) for z in zooms
         }
 
+    def template(self, frame: np.ndarray, box: np.ndarray) -> np.ndarray:
+        """A template of the target as it looks in `frame` at `box` (the normal view's scale)."""
+        centre, size = box[:2] + box[2:] / 2, box[2:]
+        return self.net.features(view(frame, centre, context_side(size), EXEMPLAR, self.fill))
+
     def search(
         self, frame: np.ndarray, box: np.ndarray, zoom: float = 1.0, instance: int = INSTANCE
     ) -> SiameseCues:
         """The cues in a view of `instance` pixels around the box. `zoom` > 1: a view that many times wider
         per side seen at a smaller scale, against the template made at that scale; `instance` > INSTANCE: a
         wider view at the same scale (a larger map)."""
+        return self.search_with(frame, box, [self.templates[zoom]], zoom, instance)[0]
+
+    def search_with(
+        self, frame: np.ndarray, box: np.ndarray, templates: list, zoom: float = 1.0, instance: int = INSTANCE
+    ) -> list[SiameseCues]:
+        """`search` with each of `templates` (made at `zoom`'s scale): one backbone run, a head run each."""
         centre, size = box[:2] + box[2:] / 2, box[2:]
         scale = EXEMPLAR / (context_side(size) * zoom)
         side = instance / scale
         feats = self.net.features(view(frame, centre, side, instance, self.fill))
-        cls, loc = self.net.correlate(self.templates[zoom], feats)
+        return [self._cues(self.net.correlate(t, feats), scale, centre, instance) for t in templates]
+
+    @staticmethod
+    def _cues(head: tuple, scale: float, centre: np.ndarray, instance: int) -> SiameseCues:
+        cls, loc = head
         logits = cls[1] - cls[0]
         score = 1.0 / (1.0 + np.exp(-logits))  # the two-way softmax's second channel
         n = score.shape[0]

@@ -59,6 +59,14 @@ SIZE_CONFIDENT = 0.8  # (confident: at least this)
 # re-detection searching at a scale far too small.
 SIZE_MEMORY_SHRINKING = 0.005
 SIZE_STRANGE = 1.5
+# Re-detection also searches with a recent template: the target as it looked a moment ago. A car that turned
+# at a crossing and then drove under a tree's crown comes out looking like its turned self, not like the first
+# frame's car (car-dusk-trees, closed-loop seeds 2 and 9: the first template's log-odds on the car out of the
+# crown fell short of the jump's margin). Every RECENT_EVERY frames a confident frame's look is taken; it
+# becomes the recent template only after RECENT_EVERY more frames all followed confidently, so that a look
+# taken as the target slid under a crown (or the box onto the background) is dropped.
+RECENT_EVERY = 15
+RECENT_CONFIDENT = 0.8
 
 
 def learn_usual_size(usual: np.ndarray, size: np.ndarray, unsure: bool) -> np.ndarray:
@@ -110,6 +118,9 @@ class SiamDqnTracker(Tracker):
         self.looking_since = 0  # the frame re-detection began to look at
         self.frames = 0
         self.redetections = 0
+        self.recent: np.ndarray | None = None  # the recent template (re-detection's second)
+        self.pending: np.ndarray | None = None  # a look taken, waiting to be confirmed by confident frames
+        self.pending_good = False
         if self.mode == "dqn":
             self.q = NumpyQNet(self.weights)
             self.q_state = self.q.initial_state()
@@ -168,6 +179,7 @@ class SiamDqnTracker(Tracker):
                 best_score = float(np.float32(1.0 / (1.0 + math.exp(-best_logit))))  # as the map holds it
                 action = d.FOLLOW
                 self.redetections += 1
+        self._remember(frame, box, action != d.KEEP and confidence >= RECENT_CONFIDENT)
         if action == d.KEEP:
             self.lost_frames += 1
             return tuple(float(v) for v in self.box), 0.0
@@ -184,13 +196,38 @@ class SiamDqnTracker(Tracker):
             self.usual_size = learn_usual_size(self.usual_size, box[2:], unsure=self.unsure > 0)
         return tuple(float(v) for v in box), clamp(confidence, 0.0, 1.0)
 
+    def _remember(self, frame: np.ndarray, box: np.ndarray, confident: bool) -> None:
+        """Take the target's look every RECENT_EVERY frames; the look before becomes the recent template if
+        every frame since it was confident."""
+        self.pending_good &= confident
+        if self.frames % RECENT_EVERY:
+            return
+        if self.pending is not None and self.pending_good:
+            self.recent = self.pending
+        self.pending = self.model.template(frame, box) if confident else None
+        self.pending_good = confident
+
     def _redetect(self, frame: np.ndarray, box: np.ndarray) -> tuple[np.ndarray, float, float] | None:
-        """(box, confidence, log-odds) of the target found away from `box` in the wide view, or None."""
+        """(box, confidence, log-odds) of the target found away from `box` in the wide view (against the first
+        template and the recent one: the more likely find), or None."""
         if not self.mean_logit:
             return None
         size = self.usual_size
         centre = box[:2] + box[2:] / 2
-        wide = self.model.search(frame, np.r_[centre - size / 2, size], instance=REDETECT_VIEW)
+        templates = [self.model.templates[1.0]]
+        if self.recent is not None and (box[2:] <= SIZE_STRANGE * size).all():
+            templates.append(self.recent)  # (not for a box grown strange: the target fills more of the view)
+        at = np.r_[centre - size / 2, size]
+        views = self.model.search_with(frame, at, templates, instance=REDETECT_VIEW)
+        # the recent template's find must also look at least as much like the first frame's target as the box
+        found = [self._jump(views[0], centre, size)]
+        found += [self._jump(wide, centre, size, check=views[0]) for wide in views[1:]]
+        found = [f for f in found if f is not None]
+        return max(found, key=lambda f: f[2]) if found else None
+
+    def _jump(self, wide: SiameseCues, centre, size, check: SiameseCues | None = None):
+        """Where re-detection's wide view `wide` says the target is, if it says so clearly enough (and
+        `check`, the same view against another template, likes it at least as much as the box); or None."""
         pscore, penalty = penalised(wide, size, PENALTY_K, 0.0)
         best = np.unravel_index(int(np.argmax(pscore)), pscore.shape)
         n = pscore.shape[0]
@@ -202,6 +239,9 @@ class SiamDqnTracker(Tracker):
         held, logit = _most_likely_around(wide.logits, c), _most_likely_around(wide.logits, best)
         if logit < held + JUMP_MARGIN or logit < REDETECT_MIN * self.mean_logit:
             return None
+        if check is not None:
+            if _most_likely_around(check.logits, best) < _most_likely_around(check.logits, c):
+                return None
         pred = wide.boxes[best]
         found = pred[:2] + pred[2:] / 2
         reach = np.hypot(*(found - centre)) / math.sqrt(size[0] * size[1])
