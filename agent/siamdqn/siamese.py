@@ -160,15 +160,13 @@ class SiameseModel:
         so that the target has the same size in the template as in the search view."""
         self.net = net
         self.fill = tuple(float(v) for v in cv2.mean(frame)[:3])
-        centre, size = box[:2] + box[2:] / 2, box[2:]
-        self.templates = {
-            z: net.features(view(frame, centre, context_side(size) * z, EXEMPLAR, self.fill)) for z in zooms
-        }
+        self.templates = {z: self.template(frame, box, z) for z in zooms}
 
-    def template(self, frame: np.ndarray, box: np.ndarray) -> np.ndarray:
-        """A template of the target as it looks in `frame` at `box` (the normal view's scale)."""
+    def template(self, frame: np.ndarray, box: np.ndarray, zoom: float = 1.0) -> np.ndarray:
+        """A template of the target as it looks in `frame` at `box`, for the search view `zoom` times the
+        normal one's width."""
         centre, size = box[:2] + box[2:] / 2, box[2:]
-        return self.net.features(view(frame, centre, context_side(size), EXEMPLAR, self.fill))
+        return self.net.features(view(frame, centre, context_side(size) * zoom, EXEMPLAR, self.fill))
 
     def search(
         self, frame: np.ndarray, box: np.ndarray, zoom: float = 1.0, instance: int = INSTANCE
