@@ -120,7 +120,6 @@ class SiamDqnTracker(Tracker):
         self.redetections = 0
         self.recent: np.ndarray | None = None  # the recent template (re-detection's second)
         self.pending: np.ndarray | None = None  # a look taken, waiting to be confirmed by confident frames
-        self.pending_good = False
         if self.mode == "dqn":
             self.q = NumpyQNet(self.weights)
             self.q_state = self.q.initial_state()
@@ -199,13 +198,13 @@ class SiamDqnTracker(Tracker):
     def _remember(self, frame: np.ndarray, box: np.ndarray, confident: bool) -> None:
         """Take the target's look every RECENT_EVERY frames; the look before becomes the recent template if
         every frame since it was confident."""
-        self.pending_good &= confident
+        if not confident:
+            self.pending = None  # (an unconfident frame drops the waiting look)
         if self.frames % RECENT_EVERY:
             return
-        if self.pending is not None and self.pending_good:
+        if self.pending is not None:
             self.recent = self.pending
         self.pending = self.model.template(frame, box) if confident else None
-        self.pending_good = confident
 
     def _redetect(self, frame: np.ndarray, box: np.ndarray) -> tuple[np.ndarray, float, float] | None:
         """(box, confidence, log-odds) of the target found away from `box` in the wide view (against the first
