@@ -574,7 +574,7 @@ def eval_closed_loop(
 
     from skytrack.sim.scenario import ScenarioError, builtin_names, load_scenario
     from skytrack.training.closed_loop import POLICIES as FLOWN
-    from skytrack.training.closed_loop import plot_traces, run_episode, summarise
+    from skytrack.training.closed_loop import TRACKER_STATES, plot_traces, run_episode, summarise
 
     if policy not in FLOWN:
         _fail(f"unknown policy {policy!r}; known: {', '.join(FLOWN)}")
@@ -641,6 +641,10 @@ def eval_closed_loop(
         f"centre error {o['mean_center_error']}, "
         f"box-size error {o['box_size_error']}, first loss {o['time_to_first_loss_s']} s, "
         f"crashes {o['crashes']}, geofence breaches {o['geofence_breaches']} ({len(traces)} runs)"
+    )
+    print(
+        "where the time went: "
+        + ", ".join(f"{state.replace('_', ' ')} {o['time_' + state]:.1%}" for state in TRACKER_STATES)
     )
     if json_out:
         json_out.parent.mkdir(parents=True, exist_ok=True)

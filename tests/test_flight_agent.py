@@ -20,8 +20,23 @@ from skytrack.agent.flight import (
     reward,
 )
 from skytrack.cli import app
+from skytrack.training.closed_loop import TRACKER_STATES, tracker_state
 
 W, H = 640, 480
+
+
+def test_where_the_time_went_tells_the_trackers_drift_from_its_misses():
+    car = (100.0, 100.0, 40.0, 20.0)
+    assert tracker_state((110.0, 105.0, 40.0, 20.0), 0.9, car, True, True) == "tracked"
+    # confident, but on something else: beside the car, or with the car hidden or out of the frame
+    assert tracker_state((300.0, 300.0, 40.0, 20.0), 0.9, car, True, True) == "on_other"
+    assert tracker_state((110.0, 105.0, 40.0, 20.0), 0.9, None, False, True) == "on_other"
+    assert tracker_state((110.0, 105.0, 40.0, 20.0), 0.9, None, False, False) == "on_other"
+    # the tracker reports the target gone (confidence 0)
+    assert tracker_state((110.0, 105.0, 40.0, 20.0), 0.0, car, True, True) == "missed"
+    assert tracker_state(None, 0.0, None, False, True) == "hidden"
+    assert tracker_state(None, 0.0, None, False, False) == "out_of_frame"
+    assert set(TRACKER_STATES) == {"tracked", "on_other", "missed", "hidden", "out_of_frame"}
 
 
 def test_reward_on_hand_made_cases():
@@ -164,6 +179,8 @@ def test_closed_loop_command_writes_json_and_plots(tmp_path):
         assert key in o
     assert o["in_view_fraction"] > 0.9 and o["crashes"] == 0
     assert o["in_frame_fraction"] >= o["in_view_fraction"]  # what is seen is in the frame
+    where = [o[f"time_{state}"] for state in TRACKER_STATES]
+    assert sum(where) == pytest.approx(1.0) and o["time_tracked"] > 0.9  # the oracle's camera sees the car
     assert "car-straight/seed1" in report["runs"]
     assert list((tmp_path / "plots").glob("*.png"))
 

@@ -3,7 +3,9 @@ in view.
 
 Per scenario and seed: fraction of time the target is in view, mean normalised
 centre error, mean box-size error against the desired box, time to first
-loss, crashes and geofence breaches. Baselines: the PID visual servo, an
+loss, crashes and geofence breaches; and where the time went, per frame, by
+what the tracker said against the truth (TRACKER_STATES): which of the
+tracker or the flight lost a target, and whether the tracker knew. Baselines: the PID visual servo, an
 oracle that follows the target's true position (as PX4's Follow-Me does) and
 random actions.
 """
@@ -18,11 +20,20 @@ import numpy as np
 
 from skytrack.agent import policies
 from skytrack.agent.evaluation import repeatable
+from skytrack.agent.metrics import rect_iou
 from skytrack.agent.policies import FLIGHT_DEFAULT_TRACKER
 from skytrack.service.autopilot import OffboardFrame, OffboardSetpoint
 from skytrack.training.env import EnvConfig, TrackingEnv, telemetry_of
 
 ORACLE = "oracle"  # simulation only: it reads the target's true position
+# Where a frame's time went, by the tracker's report (its box, or gone: confidence 0) against the truth:
+TRACKER_STATES = (
+    "tracked",  # the tracker's box on the target (it overlaps the target's visible part)
+    "on_other",  # the tracker reports a box that is not on the target (in view or not): it drifted
+    "missed",  # the target in view, the tracker reports it gone
+    "hidden",  # the target in the frame but hidden (a tree's crown, a bridge), the tracker reports it gone
+    "out_of_frame",  # the target outside the frame, the tracker reports it gone
+)
 POLICIES = (*policies.POLICIES, ORACLE)  # the agent's registry, and the oracle
 
 
@@ -38,6 +49,7 @@ class RunTrace:
     size_error: list[float] = field(default_factory=list)
     in_view: list[bool] = field(default_factory=list)
     in_frame: list[bool] = field(default_factory=list)  # in the frame, hidden or not: the camera points there
+    tracker_state: list[str] = field(default_factory=list)  # one of TRACKER_STATES per frame
     crashed: bool = False
     geofence_breach: bool = False
 
@@ -55,7 +67,24 @@ class RunTrace:
             "crashes": int(self.crashed),
             "geofence_breaches": int(self.geofence_breach),
             "duration_s": self.times[-1] if self.times else 0.0,
+            **{
+                f"time_{state}": (
+                    float(np.mean([s == state for s in self.tracker_state])) if self.tracker_state else 0.0
+                )
+                for state in TRACKER_STATES
+            },
         }
+
+
+def tracker_state(box, confidence: float, truth_box, in_view: bool, in_frame: bool) -> str:
+    """Which of TRACKER_STATES a frame is in: the tracker's `box` and `confidence` against the target's true
+    box (its visible part; None when none of it is) and whether the target is in view and in the frame."""
+    if confidence > 0 and box is not None:
+        on = truth_box is not None and rect_iou(np.array([box]), np.array([truth_box]))[0] > 0
+        return "tracked" if on else "on_other"
+    if in_view:
+        return "missed"
+    return "hidden" if in_frame else "out_of_frame"
 
 
 def _errors(box, env: TrackingEnv) -> tuple[float, float]:
@@ -115,6 +144,11 @@ def _fly(env: TrackingEnv, policy: str, seed: int, weights: Path | None, trace: 
         trace.target.append(info["target"])
         trace.in_view.append(bool(info["in_view"]))
         trace.in_frame.append(bool(info["in_frame"]))
+        trace.tracker_state.append(
+            tracker_state(
+                env.box, env.confidence, truth and truth.box, bool(info["in_view"]), bool(info["in_frame"])
+            )
+        )
         if info["in_view"]:
             ce, se = _errors(truth.box, env)
         else:
@@ -136,6 +170,7 @@ def summarise(traces: list[RunTrace]) -> dict:
         "mean_center_error",
         "box_size_error",
         "time_to_first_loss_s",
+        *(f"time_{state}" for state in TRACKER_STATES),
     )
     overall = {}
     for k in keys:
