@@ -5,9 +5,9 @@ Per scenario and seed: fraction of time the target is in view, mean normalised
 centre error, mean box-size error against the desired box, time to first
 loss, crashes and geofence breaches; and where the time went, per frame, by
 what the tracker said against the truth (TRACKER_STATES): which of the
-tracker or the flight lost a target, and whether the tracker knew. Baselines: the PID visual servo, an
-oracle that follows the target's true position (as PX4's Follow-Me does) and
-random actions.
+tracker or the flight lost a target, and whether the tracker knew.
+Baselines: the PID visual servo, an oracle that follows the target's true
+position (as PX4's Follow-Me does) and random actions.
 """
 
 from __future__ import annotations
