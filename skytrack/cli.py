@@ -646,6 +646,10 @@ def eval_closed_loop(
         "where the time went: "
         + ", ".join(f"{state.replace('_', ' ')} {o['time_' + state]:.1%}" for state in TRACKER_STATES)
     )
+    print(
+        f"drifts onto something else {o['drifts']} ({o['drifts_at_redetection']} began at a re-detection "
+        f"jump); re-detection jumps {o['redetections']}, {o['redetections_onto_target']} onto the target"
+    )
     if json_out:
         json_out.parent.mkdir(parents=True, exist_ok=True)
         json_out.write_text(json.dumps(report, indent=1))

@@ -20,7 +20,7 @@ from skytrack.agent.flight import (
     reward,
 )
 from skytrack.cli import app
-from skytrack.training.closed_loop import TRACKER_STATES, tracker_state
+from skytrack.training.closed_loop import TRACKER_STATES, drift_counts, tracker_state
 
 W, H = 640, 480
 
@@ -37,6 +37,25 @@ def test_where_the_time_went_tells_the_trackers_drift_from_its_misses():
     assert tracker_state(None, 0.0, None, False, True) == "hidden"
     assert tracker_state(None, 0.0, None, False, False) == "out_of_frame"
     assert set(TRACKER_STATES) == {"tracked", "on_other", "missed", "hidden", "out_of_frame"}
+
+
+def test_drifts_are_counted_with_the_re_detection_jumps_that_began_them():
+    """A drift is a frame on something else right after one on the target; it began at a re-detection when
+    the tracker jumped at that frame. A jump is onto the target when its frame is tracked."""
+    states = ["tracked", "on_other", "on_other", "tracked", "missed", "on_other", "tracked", "on_other"]
+    jumped = [False, True, False, True, False, False, False]  # (a trace one frame short: not jumped)
+    assert drift_counts(states, jumped) == {
+        "drifts": 2,  # frames 1 and 7 (frame 5 follows a miss: the tracker had already lost the target)
+        "drifts_at_redetection": 1,  # frame 1's
+        "redetections": 2,
+        "redetections_onto_target": 1,  # frame 3's
+    }
+    assert drift_counts(["on_other"], []) == {
+        "drifts": 0,
+        "drifts_at_redetection": 0,
+        "redetections": 0,
+        "redetections_onto_target": 0,
+    }
 
 
 def test_reward_on_hand_made_cases():
@@ -181,6 +200,8 @@ def test_closed_loop_command_writes_json_and_plots(tmp_path):
     assert o["in_frame_fraction"] >= o["in_view_fraction"]  # what is seen is in the frame
     where = [o[f"time_{state}"] for state in TRACKER_STATES]
     assert sum(where) == pytest.approx(1.0) and o["time_tracked"] > 0.9  # the oracle's camera sees the car
+    assert 0 <= o["drifts_at_redetection"] <= o["drifts"]
+    assert 0 <= o["redetections_onto_target"] <= o["redetections"]
     assert "car-straight/seed1" in report["runs"]
     assert list((tmp_path / "plots").glob("*.png"))
 

@@ -5,7 +5,10 @@ Per scenario and seed: fraction of time the target is in view, mean normalised
 centre error, mean box-size error against the desired box, time to first
 loss, crashes and geofence breaches; and where the time went, per frame, by
 what the tracker said against the truth (TRACKER_STATES): which of the
-tracker or the flight lost a target, and whether the tracker knew.
+tracker or the flight lost a target, and whether the tracker knew. Drifts
+(a run of frames on something else) are counted with how many began at one
+of the tracker's re-detection jumps, and its jumps with how many landed on
+the target (drift_counts).
 Baselines: the PID visual servo, an oracle that follows the target's true
 position (as PX4's Follow-Me does) and random actions.
 """
@@ -50,6 +53,7 @@ class RunTrace:
     in_view: list[bool] = field(default_factory=list)
     in_frame: list[bool] = field(default_factory=list)  # in the frame, hidden or not: the camera points there
     tracker_state: list[str] = field(default_factory=list)  # one of TRACKER_STATES per frame
+    jumped: list[bool] = field(default_factory=list)  # the tracker re-detected (jumped) at this frame
     crashed: bool = False
     geofence_breach: bool = False
 
@@ -73,7 +77,26 @@ class RunTrace:
                 )
                 for state in TRACKER_STATES
             },
+            **drift_counts(self.tracker_state, self.jumped),
         }
+
+
+COUNTS = ("drifts", "drifts_at_redetection", "redetections", "redetections_onto_target")
+
+
+def drift_counts(states: list[str], jumped: list[bool]) -> dict:
+    """How often the tracker drifted (a frame on something else, a look-alike or the background, right after
+    one on the target), how many of those drifts began at a re-detection jump, how often it jumped and how
+    many jumps landed on the target (COUNTS)."""
+    jumped = list(jumped) + [False] * (len(states) - len(jumped))
+    onsets = [i for i in range(1, len(states)) if states[i] == "on_other" and states[i - 1] == "tracked"]
+    jumps = [i for i, j in enumerate(jumped) if j]
+    return {
+        "drifts": len(onsets),
+        "drifts_at_redetection": sum(jumped[i] for i in onsets),
+        "redetections": len(jumps),
+        "redetections_onto_target": sum(states[i] == "tracked" for i in jumps),
+    }
 
 
 def tracker_state(box, confidence: float, truth_box, in_view: bool, in_frame: bool) -> str:
@@ -132,6 +155,7 @@ def _fly(env: TrackingEnv, policy: str, seed: int, weights: Path | None, trace: 
         flyer = policies.POLICIES[policy].build(
             env.width, env.height, env.config.altitude_m, seed=seed, weights=weights
         )
+    redetections = getattr(env.tracker, "redetections", 0)  # (trackers that re-detect count their jumps)
     while True:
         if flyer is None:
             command = oracle_setpoint(env)
@@ -144,6 +168,9 @@ def _fly(env: TrackingEnv, policy: str, seed: int, weights: Path | None, trace: 
         trace.target.append(info["target"])
         trace.in_view.append(bool(info["in_view"]))
         trace.in_frame.append(bool(info["in_frame"]))
+        now = getattr(env.tracker, "redetections", 0)
+        trace.jumped.append(now > redetections)
+        redetections = now
         trace.tracker_state.append(
             tracker_state(
                 env.box, env.confidence, truth and truth.box, bool(info["in_view"]), bool(info["in_frame"])
@@ -176,6 +203,8 @@ def summarise(traces: list[RunTrace]) -> dict:
     for k in keys:
         vals = [r[k] for r in runs.values() if r[k] is not None]
         overall[k] = float(np.mean(vals)) if vals else None
+    for k in COUNTS:
+        overall[k] = sum(r[k] for r in runs.values())
     overall["crashes"] = sum(r["crashes"] for r in runs.values())
     overall["geofence_breaches"] = sum(r["geofence_breaches"] for r in runs.values())
     per_scenario = {}
@@ -189,6 +218,7 @@ def summarise(traces: list[RunTrace]) -> dict:
             )
             for k in keys
         }
+        per_scenario[sc].update({k: sum(r[k] for r in sub) for k in COUNTS})
     return {"overall": overall, "per_scenario": per_scenario, "runs": runs}
 
 
