@@ -6,9 +6,9 @@ centre error, mean box-size error against the desired box, time to first
 loss, crashes and geofence breaches; and where the time went, per frame, by
 what the tracker said against the truth (TRACKER_STATES): which of the
 tracker or the flight lost a target, and whether the tracker knew. Drifts
-(a run of frames on something else) are counted with how many began at one
-of the tracker's re-detection jumps, and its jumps with how many landed on
-the target (drift_counts).
+(the box on something else right after a frame on the target) are counted
+with how many began at one of the tracker's re-detection jumps, and its
+jumps with how many landed on the target (drift_counts).
 Baselines: the PID visual servo, an oracle that follows the target's true
 position (as PX4's Follow-Me does) and random actions.
 """
