@@ -203,18 +203,25 @@ def demo(
 ) -> None:
     """The whole stack natively: the SITL, the agent and the viewer; take off, follow a car, land; print
     the metrics."""
-    run_dir.mkdir(parents=True, exist_ok=True)
-    if flight == "square":
-        figures = _demo_square(run_dir)
-    elif flight == "track":
-        from skytrack.agent.policies import POLICIES, default_tracker
-        from skytrack.demo import run as run_demo
+    if flight not in ("track", "square"):
+        _fail(f"unknown flight {flight!r}: track or square")
+    if flight == "track":  # refused before anything is made: a refused demo leaves no run folder behind
+        from skytrack.agent.policies import POLICIES
 
         live = ", ".join(n for n, e in POLICIES.items() if e.live)
         if policy in POLICIES and not POLICIES[policy].live:
             _fail(f"policy {policy!r} is for evaluation only (skytrack eval closed-loop); live ones: {live}")
         if policy not in POLICIES:
             _fail(f"unknown policy {policy!r}; known: {live}")
+        if tracker is not None and tracker not in TRACKERS:
+            _fail(f"unknown tracker {tracker!r}; known: {TRACKER_NAMES}")
+    run_dir.mkdir(parents=True, exist_ok=True)
+    if flight == "square":
+        figures = _demo_square(run_dir)
+    else:
+        from skytrack.agent.policies import default_tracker
+        from skytrack.demo import run as run_demo
+
         tracker = tracker or default_tracker(policy)
         shown = viewer_port if viewer_port is not None else 8080 + instance
         console.print(
@@ -234,8 +241,6 @@ def demo(
             )
         except (RuntimeError, TimeoutError) as exc:
             _fail(f"demo failed: {exc} (logs in {run_dir})")
-    else:
-        _fail(f"unknown flight {flight!r}: track or square")
     console.print("[bold green]demo finished[/]")
     for key, value in figures.items():
         print(f"{key:>24}: {value:.3f}" if isinstance(value, float) else f"{key:>24}: {value}")

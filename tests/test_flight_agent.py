@@ -375,3 +375,15 @@ def test_evaluation_only_policies_are_refused_for_a_live_vehicle(policy, tmp_pat
         LiveAgent(AgentConfig(policy=policy))
     r = CliRunner().invoke(app, ["demo", "--policy", policy, "--run-dir", str(tmp_path / "demo")])
     assert r.exit_code == 2 and "evaluation only" in r.output, r.output
+    assert not (tmp_path / "demo").exists()  # refused before its run folder was made
+
+
+def test_demo_refuses_bad_arguments_before_it_starts(tmp_path):
+    for args, said in (
+        (["--flight", "loop"], "unknown flight"),
+        (["--policy", "bogus"], "unknown policy"),
+        (["--tracker", "bogus"], "unknown tracker"),
+    ):
+        r = CliRunner().invoke(app, ["demo", *args, "--run-dir", str(tmp_path / "demo")])
+        assert r.exit_code == 2 and said in r.output, r.output
+        assert not (tmp_path / "demo").exists()
