@@ -181,7 +181,8 @@ class NumpyRefiner:
         x = crop.astype(np.float32) * np.float32(1 / 255) - np.float32(0.5)
         for w, b in self.convs:
             h, wd = x.shape[0] // 2, x.shape[1] // 2
-            p = np.pad(x, ((1, 1), (1, 1), (0, 0)))
+            p = np.zeros((x.shape[0] + 2, x.shape[1] + 2, x.shape[2]), np.float32)  # (np.pad: 4 times slower)
+            p[1:-1, 1:-1] = x
             cols = np.concatenate(
                 [p[ky : ky + 2 * h : 2, kx : kx + 2 * wd : 2] for ky in range(3) for kx in range(3)], axis=2
             )
