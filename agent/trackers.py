@@ -124,15 +124,19 @@ def _peer(
     return lambda nanotrack_dir: OpenCVTracker(name, factory(nanotrack_dir))
 
 
-def _siam(name: str, mode: str = "dqn", weights: str = "final") -> Callable[[Path | None], Tracker]:
+def _siam(
+    name: str, mode: str = "dqn", weights: str = "final", refine: bool = False
+) -> Callable[[Path | None], Tracker]:
     def build(_: Path | None) -> Tracker:
         from skytrack.agent import siamdqn
 
         try:
             if mode == "peak":
-                return siamdqn.SiamDqnTracker(mode="peak", name=name)
-            path = siamdqn.PRETRAINED if weights == "pretrained" else siamdqn.WEIGHTS
-            return siamdqn.SiamDqnTracker(siamdqn.load_weights(path), name=name)
+                return siamdqn.SiamDqnTracker(mode="peak", name=name, refine=refine)
+            path = {"pretrained": siamdqn.PRETRAINED, "refine": siamdqn.REFINE_WEIGHTS}.get(
+                weights, siamdqn.WEIGHTS
+            )
+            return siamdqn.SiamDqnTracker(siamdqn.load_weights(path), name=name, refine=refine)
         except (FileNotFoundError, siamdqn.SiameseError) as e:
             raise TrackerError(str(e)) from None
 
@@ -151,6 +155,14 @@ TRACKERS: dict[str, TrackerEntry] = {
     ),
     "dqn-peak": TrackerEntry(
         _siam("dqn-peak", mode="peak"), "dqn without the Q-network: always follow the Siamese cue's best cell"
+    ),
+    "dqn-refine": TrackerEntry(
+        _siam("dqn-refine", weights="refine", refine=True),
+        "dqn with a seventh decision: report the box refiner's reading of the target's edges (own weights)",
+    ),
+    "dqn-peak-refine": TrackerEntry(
+        _siam("dqn-peak-refine", mode="peak", refine=True),
+        "dqn-peak reporting the refiner's reading where it read the first frame's target well (cf-dqn's)",
     ),
     "cf-dqn": TrackerEntry(
         _own("cf-dqn"), "the correlation-filter box-action tracker (agent.boxdqn) with its box refiner"

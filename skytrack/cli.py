@@ -784,7 +784,8 @@ TRACKER_TRAIN_FIELDS = [
 
 
 SIAM_TRAIN_FIELDS = [
-    "data", "sim_sequences", "frames", "strides", "expert_mixes", "epochs", "rl_passes", "seed", "out",
+    "data", "sim_sequences", "frames", "strides", "expert_mixes", "epochs", "rl_passes", "seed", "refine",
+    "out",
 ]  # fmt: skip
 
 

@@ -49,7 +49,7 @@ def test_the_siamese_cue_scores_the_target_where_it_is():
     assert 0 < penalty.min() <= penalty.max() <= 1.0
 
 
-@pytest.mark.parametrize("name", ["dqn", "dqn-peak"])
+@pytest.mark.parametrize("name", ["dqn", "dqn-peak", "dqn-refine", "dqn-peak-refine"])
 def test_tracker_follows_a_moving_target(name):
     frames, boxes = _scene()
     tracker = make_tracker(name)
@@ -207,6 +207,36 @@ def test_state_is_finite_and_of_the_documented_size():
     assert np.allclose(seen[0][1][d.HOLD_SIZE][2:], boxes[0][2:])
 
 
+def test_refine_reports_the_refiners_reading_and_the_tracker_goes_on_from_follows_box():
+    """dqn-refine's seventh decision changes only the box reported: the tracker's own box is follow's."""
+    frames, boxes = _scene()
+    seen = []
+    follow = siamdqn.SiamDqnTracker(mode="policy", policy=lambda obs, outcomes: d.FOLLOW, refine=True)
+    refine = siamdqn.SiamDqnTracker(mode="policy", policy=lambda obs, outcomes: d.REFINE, refine=True)
+    for t in (follow, refine):
+        t.init(frames[0], tuple(boxes[0]))
+    moved = 0
+    for f in frames[1:8]:
+        followed, _ = follow.update(f)
+        reported, confidence = refine.update(
+            f, on_decision=lambda obs, outcomes, action: seen.append((obs, outcomes()))
+        )
+        assert np.allclose(refine.box, follow.box) and np.allclose(refine.box, followed)
+        assert np.allclose(reported, refine.reading) and np.isfinite(reported).all() and confidence > 0
+        moved += not np.allclose(reported, followed)
+    assert moved > 0  # (the refiner does read other edges than follow's)
+    n_actions, state_size = d.sizes(True)
+    for obs, outcomes in seen:
+        assert obs.shape == (state_size,) and np.isfinite(obs).all()
+        assert outcomes.shape == (n_actions, 4) and np.isfinite(outcomes).all()
+
+
+def test_weights_for_another_state_are_refused_by_name():
+    weights = siamdqn.load_weights(siamdqn.WEIGHTS)  # without the refiner's decision
+    with pytest.raises(ValueError, match="dqn-refine: these weights read 28 numbers a frame"):
+        siamdqn.SiamDqnTracker(weights, refine=True)
+
+
 def test_keep_reports_the_target_gone_and_leaves_the_box():
     frames, boxes = _scene()
     tracker = siamdqn.SiamDqnTracker(mode="policy", policy=lambda obs, outcomes: d.KEEP)
@@ -294,6 +324,25 @@ def test_training_reads_real_clips_and_is_deterministic(tmp_path):
     report = json.loads((tmp_path / "a" / "siam_dqn.json").read_text())
     assert report["args"]["data"] == str(tmp_path / "clips")
     tracker = siamdqn.SiamDqnTracker(siamdqn.load_weights(tmp_path / "a" / "siam_dqn.npz"))
+    tracker.init(frames[0], tuple(boxes[0]))
+    assert np.isfinite(tracker.update(frames[1])[0]).all()
+
+
+def test_training_with_the_refiners_decision_gives_weights_dqn_refine_runs(tmp_path):
+    from skytrack.training.config import SiamTrackerArgs
+    from skytrack.training.siam_tracker import train
+
+    frames, boxes = _scene(12)
+    _write_clip(tmp_path / "clips" / "patch", frames, boxes)
+    args = SiamTrackerArgs(
+        data=tmp_path / "clips", sim_sequences=1, frames=8, epochs=1, rl_passes=1, val_sequences=1, threads=1,
+        refine=True, out=tmp_path / "siam_dqn_refine.npz",
+    )  # fmt: skip
+    report = train(args, progress=lambda _: None)
+    assert set(report["validation"]) == {"peak", "peak-refine", "pretrained", "dqn"}
+    weights = siamdqn.load_weights(tmp_path / "siam_dqn_refine.npz")
+    assert weights["head.2.weight"].shape[0] == len(d.REFINE_ACTIONS)
+    tracker = siamdqn.SiamDqnTracker(weights, refine=True)
     tracker.init(frames[0], tuple(boxes[0]))
     assert np.isfinite(tracker.update(frames[1])[0]).all()
 

@@ -12,11 +12,13 @@ from skytrack.agent.siamdqn.tracker import SiamDqnTracker
 
 WEIGHTS = WEIGHTS_DIR / "siam_dqn.npz"
 PRETRAINED = WEIGHTS_DIR / "siam_dqn_pretrained.npz"
+REFINE_WEIGHTS = WEIGHTS_DIR / "siam_dqn_refine.npz"  # dqn-refine: with the box refiner's decision
 
 __all__ = [
     "ACTIONS",
     "N_ACTIONS",
     "PRETRAINED",
+    "REFINE_WEIGHTS",
     "STATE_SIZE",
     "WEIGHTS",
     "load_weights",

@@ -10,6 +10,11 @@ The Siamese cue proposes; the network chooses how far to believe it:
   background, look again from here)
 - widen: search again in a view WIDE (1.6) times wider per side and follow its best cell (the target jumped
   outside the view: a fast target, a camera turn, a re-appearance)
+
+With the box refiner (`dqn-refine`), a seventh: which cue to trust for the box's edges.
+
+- refine: follow, and report the refiner's reading of the target's edges around follow's box (the tracker
+  goes on from follow's box: fed back, the refiner shrinks the box onto a car's visible part under a crown)
 """
 
 from __future__ import annotations
@@ -22,6 +27,21 @@ N_ACTIONS = len(ACTIONS)
 HISTORY = 2  # the last decisions the state carries, one-hot
 N_FEATURES = 16
 STATE_SIZE = N_FEATURES + HISTORY * N_ACTIONS
+# with the refiner: its decision, and what it would do (its reading's centre shift and log size change in
+# units of follow's box, and how well it read the first frame's target, against the bar cf-dqn uses)
+REFINE_ACTIONS = (*ACTIONS, "refine")
+REFINE = len(ACTIONS)
+N_REFINER_FEATURES = 5
+
+
+def sizes(refine: bool) -> tuple[int, int]:
+    """(decisions, state size) of the Q-network without or with the refiner's decision."""
+    if not refine:
+        return N_ACTIONS, STATE_SIZE
+    n = len(REFINE_ACTIONS)
+    return n, N_FEATURES + N_REFINER_FEATURES + HISTORY * n
+
+
 EXPERT_MARGIN = 0.02  # another decision is the expert's only if it beats follow's overlap by this much
 
 

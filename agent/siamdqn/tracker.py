@@ -1,7 +1,10 @@
 """SiamDqnTracker: the Siamese cue proposes, the recurrent Q-network decides how far to believe it, per frame.
 
 mode "dqn": the Q-network's greedy decision; "peak": always follow (the Siamese cue alone, SiamBAN's rule:
-the `dqn-peak` ablation); "policy": decisions from a callable (training).
+the `dqn-peak` ablation); "policy": decisions from a callable (training). `refine`: the box refiner
+(agent/boxdqn/refiner.py) reads the target's edges around follow's box every frame, and the Q-network may
+report that reading instead (decisions.REFINE; in mode "peak": reported whenever the refiner read the first
+frame's target well, cf-dqn's rule: the `dqn-peak-refine` ablation).
 """
 
 from __future__ import annotations
@@ -10,6 +13,7 @@ import math
 
 import numpy as np
 
+from skytrack.agent.boxdqn import refiner as box_refiner
 from skytrack.agent.boxdqn.numeric import clamp
 from skytrack.agent.boxdqn.qnet import NumpyQNet
 from skytrack.agent.interfaces import Box, Tracker
@@ -67,6 +71,10 @@ SIZE_STRANGE = 1.5
 # taken as the target slid under a crown (or the box onto the background) is dropped.
 RECENT_EVERY = 15
 RECENT_CONFIDENT = 0.8
+# The refiner's reading may move follow's box's centre by at most this much of its width or height, and scale
+# its width and height by at most exp(REFINE_SIZE): the refiner's training range (cf-dqn's bounds)
+REFINE_SHIFT = 0.1
+REFINE_SIZE = 0.5
 
 
 def learn_usual_size(usual: np.ndarray, size: np.ndarray, unsure: bool) -> np.ndarray:
@@ -90,13 +98,21 @@ class SiamDqnTracker(Tracker):
         policy=None,
         name: str | None = None,
         net: SiameseNet | None = None,
+        refine: bool = False,
     ) -> None:
         if mode == "dqn" and weights is None:
             raise ValueError("mode dqn needs the Q-network's weights")
         self.weights, self.mode, self.policy = weights, mode, policy
-        self.name = name or ("dqn" if mode == "dqn" else f"dqn-{mode}")
+        self.name = name or ("dqn" if mode == "dqn" else f"dqn-{mode}") + ("-refine" if refine else "")
         self.net = net or SiameseNet.shared()
-        self.decided = np.zeros(d.N_ACTIONS, int)  # how often each decision was taken (all sequences)
+        self.n_actions, self.state_size = d.sizes(refine)
+        self.refiner = box_refiner.load() if refine else None
+        if mode == "dqn" and weights["lstm.weight_ih_l0"].shape[1] != self.state_size:
+            raise ValueError(
+                f"{self.name}: these weights read {weights['lstm.weight_ih_l0'].shape[1]} numbers a frame; "
+                f"with{'' if refine else 'out'} the refiner the state has {self.state_size}"
+            )
+        self.decided = np.zeros(self.n_actions, int)  # how often each decision was taken (all sequences)
 
     def init(self, frame: np.ndarray, box: Box) -> None:
         self.box = np.array(box, float)
@@ -109,6 +125,8 @@ class SiamDqnTracker(Tracker):
         self.box[2:] = np.maximum(self.box[2:], MIN_SIDE)
         self.model = SiameseModel(self.net, frame, self.box, zooms=(1.0, WIDE))
         self.frame_shape = frame.shape[:2]
+        if self.refiner is not None:  # how well it reads this target, and its answer on the true box
+            self.refiner_check, self.code0 = box_refiner.check(self.refiner, frame, self.box)
         self.history = [d.FOLLOW] * d.HISTORY
         self.mean_score: float | None = None
         self.mean_logit: float | None = None  # the best cell's log-odds while the target is followed
@@ -138,7 +156,9 @@ class SiamDqnTracker(Tracker):
         pscore, penalty = penalised(cues, self.box[2:], PENALTY_K, WINDOW)
         first = np.unravel_index(int(np.argmax(pscore)), pscore.shape)
         second = d.second_best(pscore, first)
-        obs = self.state(cues, pscore, first, second)
+        followed = self._moved(cues, penalty, first, 1.0)
+        self.reading = self._read(frame, followed) if self.refiner is not None else None
+        obs = self.state(cues, pscore, first, second, followed)
         cache: list[np.ndarray] = []
 
         def outcomes() -> np.ndarray:
@@ -147,7 +167,7 @@ class SiamDqnTracker(Tracker):
             return cache[0]
 
         if self.mode == "peak":
-            action = d.FOLLOW
+            action = d.REFINE if self.refiner is not None and self._reads_well() else d.FOLLOW
         elif self.mode == "dqn":
             q, self.q_state = self.q.step(obs, self.q_state)
             q[d.FOLLOW] += DECISION_MARGIN  # (chosen on the training clips and validation sequences)
@@ -159,6 +179,9 @@ class SiamDqnTracker(Tracker):
         if on_decision is not None:
             on_decision(obs, outcomes, action)
         box, confidence = self.outcome(action, frame, cues, pscore, penalty, first, second)
+        reported = box
+        if action == d.REFINE:
+            box = followed  # (the tracker goes on from follow's box)
         self.decided[action] += 1
         self.history = self.history[1:] + [action]
         self.frames += 1
@@ -175,6 +198,7 @@ class SiamDqnTracker(Tracker):
             found = self._redetect(frame, box)
             if found is not None:
                 box, confidence, best_logit = found
+                reported = box
                 best_score = float(np.float32(1.0 / (1.0 + math.exp(-best_logit))))  # as the map holds it
                 action = d.FOLLOW
                 self.redetections += 1
@@ -193,7 +217,19 @@ class SiamDqnTracker(Tracker):
         self.box = box
         if confidence >= SIZE_CONFIDENT:
             self.usual_size = learn_usual_size(self.usual_size, box[2:], unsure=self.unsure > 0)
-        return tuple(float(v) for v in box), clamp(confidence, 0.0, 1.0)
+        return tuple(float(v) for v in reported), clamp(confidence, 0.0, 1.0)
+
+    def _read(self, frame: np.ndarray, box: np.ndarray) -> np.ndarray:
+        """The refiner's reading of the target's edges around `box`, within the refiner's bounds."""
+        out = box_refiner.refine(self.refiner, frame, box, self.code0, REFINE_SHIFT, REFINE_SIZE)
+        height, width = self.frame_shape
+        cx, cy = clamp(out[0] + out[2] / 2, 0.0, width), clamp(out[1] + out[3] / 2, 0.0, height)
+        w, h = clamp(out[2], MIN_SIDE, width), clamp(out[3], MIN_SIDE, height)
+        return np.array([cx - w / 2, cy - h / 2, w, h])
+
+    def _reads_well(self) -> bool:
+        """cf-dqn's rule for its refiner: it reads this target well (its check on the first frame)."""
+        return self.refiner_check >= self.refiner.check_iou
 
     def _remember(self, frame: np.ndarray, box: np.ndarray, confident: bool) -> None:
         """Take the target's look every RECENT_EVERY frames; the look before becomes the recent template if
@@ -254,6 +290,8 @@ class SiamDqnTracker(Tracker):
     def outcome(self, action, frame, cues, pscore, penalty, first, second) -> tuple[np.ndarray, float]:
         if action == d.KEEP:
             return self.box.copy(), 0.0
+        if action == d.REFINE:
+            return self.reading.copy(), self._confidence(cues, first)
         if action == d.WIDEN:
             wide = self.model.search(frame, self.box, WIDE)
             wscore, wpenalty = penalised(wide, self.box[2:], PENALTY_K, WIDE_WINDOW)
@@ -270,9 +308,9 @@ class SiamDqnTracker(Tracker):
         return logit / self.mean_logit if self.mean_logit else 1.0
 
     def outcomes(self, frame, cues, pscore, penalty, first, second) -> np.ndarray:
-        """(N_ACTIONS, 4): the box each decision would give this frame."""
+        """(decisions, 4): the box each decision would give this frame."""
         return np.array(
-            [self.outcome(a, frame, cues, pscore, penalty, first, second)[0] for a in range(d.N_ACTIONS)]
+            [self.outcome(a, frame, cues, pscore, penalty, first, second)[0] for a in range(self.n_actions)]
         )
 
     def _moved(self, cues: SiameseCues, penalty: np.ndarray, cell, rate: float) -> np.ndarray:
@@ -290,9 +328,10 @@ class SiamDqnTracker(Tracker):
 
     # -- what the Q-network sees -----------------------------------------------------------------------------
 
-    def state(self, cues: SiameseCues, pscore: np.ndarray, first, second) -> np.ndarray:
-        """STATE_SIZE numbers: the two best cells' scores and where they lead, the score map's shape, how
-        long the target has been taken as gone, where the box is in the frame, the last decisions."""
+    def state(self, cues: SiameseCues, pscore: np.ndarray, first, second, followed: np.ndarray) -> np.ndarray:
+        """`state_size` numbers: the two best cells' scores and where they lead, the score map's shape, how
+        long the target has been taken as gone, where the box is in the frame, (with the refiner: what its
+        reading would change of `followed`, follow's box), the last decisions."""
         score, n = cues.score, cues.score.shape[0]
         s1, s2 = float(score[first]), float(score[second])
         side = math.sqrt(self.box[2] * self.box[3])
@@ -322,7 +361,17 @@ class SiamDqnTracker(Tracker):
             ],
             np.float32,
         )
-        hist = np.zeros(d.HISTORY * d.N_ACTIONS, np.float32)
+        parts = [f]
+        if self.refiner is not None:  # what refine would do to follow's box, and how well it read the target
+            dx, dy, lw, lh = box_refiner.encode(followed, self.reading)
+            read = clamp(10.0 * (self.refiner_check - self.refiner.check_iou), -1.0, 1.0)
+            parts.append(
+                np.array(
+                    [dx / REFINE_SHIFT, dy / REFINE_SHIFT, lw / REFINE_SIZE, lh / REFINE_SIZE, read],
+                    np.float32,
+                )
+            )
+        hist = np.zeros(d.HISTORY * self.n_actions, np.float32)
         for k, a in enumerate(self.history):
-            hist[k * d.N_ACTIONS + a] = 1.0
-        return np.concatenate([f, hist])
+            hist[k * self.n_actions + a] = 1.0
+        return np.concatenate([*parts, hist])

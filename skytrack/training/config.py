@@ -214,5 +214,9 @@ class SiamTrackerArgs:
     """seed of the rendered sequences, the exploration and the network's initialisation"""
     threads: int = 2
     """torch threads"""
+    refine: bool = False
+    """with the box refiner's decision too (dqn-refine): follow, and report the refiner's reading of the
+    target's edges"""
     out: Path = WEIGHTS_DIR / "siam_dqn.npz"
-    """the weights (siam_dqn_pretrained.npz and a .json report beside)"""
+    """the weights (siam_dqn_pretrained.npz and a .json report beside; with --refine and this default:
+    siam_dqn_refine.npz)"""

@@ -15,6 +15,7 @@ faster target), and rendered sequences of the simulator (a car or pedestrian in 
    DQfD's large-margin loss on the expert's decision beside the TD loss.
 
     skytrack train-tracker --data ../shared/data/train
+    skytrack train-tracker --data ../shared/data/train --refine   # dqn-refine: the refiner's decision too
 """
 
 from __future__ import annotations
@@ -67,16 +68,16 @@ def _ious(outcomes: np.ndarray, gt: np.ndarray) -> np.ndarray:
     return rect_iou(outcomes, np.repeat(gt[None], len(outcomes), 0))
 
 
-def run(seq, choose, on_step=None) -> np.ndarray:
-    """Run the tracker through `seq` with `choose(obs, ious, visible) -> decision`; `on_step(obs, ious,
-    visible, action)` per frame. Returns the boxes."""
-    tracker = siamdqn.SiamDqnTracker(mode="policy", policy=None)
+def run(seq, choose, on_step=None, refine: bool = False) -> np.ndarray:
+    """Run the tracker (`refine`: with the refiner's decision) through `seq` with `choose(obs, ious, visible)
+    -> decision`; `on_step(obs, ious, visible, action)` per frame. Returns the boxes."""
+    tracker = siamdqn.SiamDqnTracker(mode="policy", policy=None, refine=refine)
     now = {}
 
     def policy(obs, outcomes):
         gt = now["gt"]
         visible = not np.isnan(gt).any()
-        ious = _ious(outcomes(), gt) if visible else np.zeros(d.N_ACTIONS)
+        ious = _ious(outcomes(), gt) if visible else np.zeros(tracker.n_actions)
         action = choose(obs, ious, visible)
         if on_step:
             on_step(obs, ious, visible, action)
@@ -92,11 +93,12 @@ def run(seq, choose, on_step=None) -> np.ndarray:
     return np.array(boxes)
 
 
-def collect(sequences, mixes, rng: np.random.Generator, progress) -> list:
+def collect(sequences, mixes, rng: np.random.Generator, progress, refine: bool = False) -> list:
     """One stream per sequence and mix: (obs (T, S), expert labels (T,), mask (T,), rewards (T, N_ACTIONS)),
     the rewards every decision would have earned at that frame. Behaviour: the expert with probability
     `mix`; otherwise follow, or (a fifth of those frames) a random decision, so that the states are those
     a tracker that mostly follows meets, with its mistakes."""
+    n_actions = d.sizes(refine)[0]
     streams = []
     for k, seq in enumerate(sequences):
         for mix in mixes:
@@ -106,12 +108,12 @@ def collect(sequences, mixes, rng: np.random.Generator, progress) -> list:
                 label = d.expert(ious, visible)
                 obs.append(o)
                 labels.append(label)
-                rewards.append([d.reward(ious, a, visible) for a in range(d.N_ACTIONS)])
+                rewards.append([d.reward(ious, a, visible) for a in range(n_actions)])
                 if rng.random() < mix:
                     return label
-                return d.FOLLOW if rng.random() < 0.8 else int(rng.integers(d.N_ACTIONS))
+                return d.FOLLOW if rng.random() < 0.8 else int(rng.integers(n_actions))
 
-            run(seq, choose)
+            run(seq, choose, refine=refine)
             streams.append(
                 (
                     np.array(obs, np.float32),
@@ -160,9 +162,10 @@ def pretrain(net, streams, args: SiamTrackerArgs, rng: np.random.Generator, prog
         q, _ = net(obs)
         m = mask.reshape(-1)
         mse = ((q - rew) ** 2).mean(-1).reshape(-1)
-        ce = F.cross_entropy(q.reshape(-1, d.N_ACTIONS), lab.reshape(-1), reduction="none")
+        n_actions = q.shape[-1]
+        ce = F.cross_entropy(q.reshape(-1, n_actions), lab.reshape(-1), reduction="none")
         loss = ((mse + args.ce_weight * ce) * m).sum() / m.sum().clamp(min=1)
-        earned = rew.reshape(-1, d.N_ACTIONS).gather(1, q.argmax(-1).reshape(-1, 1))[:, 0]
+        earned = rew.reshape(-1, n_actions).gather(1, q.argmax(-1).reshape(-1, 1))[:, 0]
         return loss, float((earned * m).sum()), float(m.sum())
 
     history = {"loss": [], "earned": [], "val_earned": []}
@@ -207,7 +210,8 @@ def reinforce(net, sequences, args: SiamTrackerArgs, rng: np.random.Generator, p
 
     target = copy.deepcopy(net)
     opt = torch.optim.Adam(net.parameters(), lr=args.rl_lr)
-    memory = SequenceReplayMemory(args.buffer, d.STATE_SIZE, 16, 1, seed=args.seed)
+    n_actions, state_size = d.sizes(args.refine)
+    memory = SequenceReplayMemory(args.buffer, state_size, 16, 1, seed=args.seed)
     steps = updates = 0
     losses, rewards = [], []
     order = [i for _ in range(args.rl_passes) for i in rng.permutation(len(sequences))]
@@ -218,7 +222,7 @@ def reinforce(net, sequences, args: SiamTrackerArgs, rng: np.random.Generator, p
         def choose(obs, ious, visible):
             with torch.no_grad():
                 q, ctx["hc"] = net(torch.from_numpy(obs)[None, None], ctx["hc"])
-            return int(rng.integers(d.N_ACTIONS)) if rng.random() < epsilon else int(q[0, 0].argmax())
+            return int(rng.integers(n_actions)) if rng.random() < epsilon else int(q[0, 0].argmax())
 
         def on_step(obs, ious, visible, action):
             nonlocal steps, updates
@@ -237,7 +241,7 @@ def reinforce(net, sequences, args: SiamTrackerArgs, rng: np.random.Generator, p
             rewards.append(r)
             ctx["pending"] = (obs, action, r, d.expert(ious, visible))
 
-        run(sequences[i], choose, on_step)
+        run(sequences[i], choose, on_step, refine=args.refine)
         if ctx["pending"] is not None:
             p_obs, p_action, p_reward, p_label = ctx["pending"]
             memory.add(0, p_obs, p_action, p_reward, p_obs, True, True, p_label)
@@ -254,14 +258,15 @@ def reinforce(net, sequences, args: SiamTrackerArgs, rng: np.random.Generator, p
     }
 
 
-def auc(weights, sequences) -> float:
-    """Success AUC over the sequences with these weights ("peak": always follow)."""
+def auc(weights, sequences, refine: bool = False) -> float:
+    """Success AUC over the sequences with these weights ("peak": always follow; with `refine`, the refiner's
+    reading reported by cf-dqn's rule)."""
     from skytrack.agent.evaluation import aggregate, run_sequence
 
     if isinstance(weights, str):
-        tracker = siamdqn.SiamDqnTracker(mode="peak")
+        tracker = siamdqn.SiamDqnTracker(mode="peak", refine=refine)
     else:
-        tracker = siamdqn.SiamDqnTracker(weights)
+        tracker = siamdqn.SiamDqnTracker(weights, refine=refine)
     return aggregate([run_sequence(tracker, s) for s in sequences])["auc"]
 
 
@@ -278,14 +283,17 @@ def train(args: SiamTrackerArgs, progress=print) -> dict:
     rng = np.random.default_rng(args.seed)
     sequences = _sequences(args, progress)
     progress(f"{len(sequences)} training sequences ({time.monotonic() - t0:.0f} s)")
-    streams = collect(sequences, args.expert_mixes, rng, progress)
+    streams = collect(sequences, args.expert_mixes, rng, progress, refine=args.refine)
     order = rng.permutation(len(streams))  # the held-out tenth mixes real and rendered streams
     streams = [streams[i] for i in order]
     progress(f"collected {sum(len(s[0]) for s in streams)} labelled states ({time.monotonic() - t0:.0f} s)")
-    net = RecurrentQNetwork(d.STATE_SIZE, d.N_ACTIONS)
+    n_actions, state_size = d.sizes(args.refine)
+    net = RecurrentQNetwork(state_size, n_actions)
     report = {"args": {k: str(v) if isinstance(v, Path) else v for k, v in asdict(args).items()}}
     report["pretrain"] = pretrain(net, streams, args, rng, progress)
     out = Path(args.out)
+    if args.refine and out == siamdqn.WEIGHTS:
+        out = siamdqn.REFINE_WEIGHTS  # (the default out, taken with the refiner's decision)
     out.parent.mkdir(parents=True, exist_ok=True)
     np.savez(out.with_name(out.stem + "_pretrained.npz"), **numpy_weights(net))
     progress(
@@ -299,9 +307,11 @@ def train(args: SiamTrackerArgs, progress=print) -> dict:
     maker = SequenceMaker(args.seed + 5_000, loose=1.4)
     val = [maker.sequence(args.frames) for _ in range(args.val_sequences)]
     report["validation"] = {
-        name: auc(w, val)
+        name: auc(w, val, refine=args.refine and name != "peak")
         for name, w in (("peak", "peak"), ("pretrained", pretrained), ("dqn", numpy_weights(net)))
     }
+    if args.refine:
+        report["validation"]["peak-refine"] = auc("peak", val, refine=True)
     progress(f"validation AUC: {report['validation']}")
     final = (
         numpy_weights(net)
