@@ -18,7 +18,7 @@ on 95 % of the simulator's first frames (the weights carry that figure, from
 training); on footage unlike the simulator's it often cannot, and the tracker
 then does without it. The tracker reports the refiner's reading and goes on
 from its own box; the reading may move the box's centre by a tenth of its size
-and scale its sides within the training range (REFINE_SHIFT, REFINE_SIZE).
+and scale its sides within the training range (READ_SHIFT, READ_SIZE).
 
 Inference is NumPy only (the weights are an .npz, batch norm folded in).
 """
@@ -41,6 +41,10 @@ SHIFT = 0.12  # the boxes it learns from and is checked on: centre offset, stand
 ASPECT = 0.2  # log width and log height apart, standard deviation
 SIZE = 0.15  # log size, both axes, standard deviation
 CHECK_STARTS = 12
+# A tracker reporting its reading bounds it so: the centre moved by at most READ_SHIFT of the box's width or
+# height, the width and height scaled by at most exp(READ_SIZE) (the training range: 3 sigma)
+READ_SHIFT = 0.1
+READ_SIZE = 0.5
 CHECK_IOU = 0.84  # used by weights without their own calibration (see check)
 CHANNELS = (16, 32, 64, 64)  # 3x3 convolutions, stride 2 each: 48 -> 24 -> 12 -> 6 -> 3
 HIDDEN = 64

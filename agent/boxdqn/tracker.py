@@ -19,8 +19,6 @@ from skytrack.agent.interfaces import Box, Tracker
 
 MAX_ASPECT_CHANGE = 3.0  # the box's aspect ratio stays within this factor of the first frame's
 FILTER_RATE = 0.02
-REFINE_SHIFT = 0.1  # the refiner may move the reported box's centre by this much of its width or height
-REFINE_SIZE = 0.5  # ... and its width and height by this factor's log at most (its training range: 3 sigma)
 
 
 class DqnTracker(Tracker):
@@ -125,7 +123,7 @@ class DqnTracker(Tracker):
             # a
             # tree crown, and re-detection then searched for a car that small)
             out = self._bounded(
-                refiner.refine(self.refiner, frame, box, self.code0, REFINE_SHIFT, REFINE_SIZE)
+                refiner.refine(self.refiner, frame, box, self.code0, refiner.READ_SHIFT, refiner.READ_SIZE)
             )
         peak = cues.norm / self.mean_peak if self.mean_peak else 1.0
         self.lost = cues.psr < LOST_PSR or peak < LOST_PEAK

@@ -71,10 +71,6 @@ SIZE_STRANGE = 1.5
 # taken as the target slid under a crown (or the box onto the background) is dropped.
 RECENT_EVERY = 15
 RECENT_CONFIDENT = 0.8
-# The refiner's reading may move follow's box's centre by at most this much of its width or height, and scale
-# its width and height by at most exp(REFINE_SIZE): the refiner's training range (cf-dqn's bounds)
-REFINE_SHIFT = 0.1
-REFINE_SIZE = 0.5
 
 
 def learn_usual_size(usual: np.ndarray, size: np.ndarray, unsure: bool) -> np.ndarray:
@@ -156,8 +152,12 @@ class SiamDqnTracker(Tracker):
         pscore, penalty = penalised(cues, self.box[2:], PENALTY_K, WINDOW)
         first = np.unravel_index(int(np.argmax(pscore)), pscore.shape)
         second = d.second_best(pscore, first)
-        followed = self._moved(cues, penalty, first, 1.0)
-        self.reading = self._read(frame, followed) if self.refiner is not None else None
+        followed = self.reading = (
+            None  # (follow's box and the refiner's reading of it: with the refiner only)
+        )
+        if self.refiner is not None:
+            followed = self._moved(cues, penalty, first, 1.0)
+            self.reading = self._read(frame, followed)
         obs = self.state(cues, pscore, first, second, followed)
         cache: list[np.ndarray] = []
 
@@ -221,7 +221,9 @@ class SiamDqnTracker(Tracker):
 
     def _read(self, frame: np.ndarray, box: np.ndarray) -> np.ndarray:
         """The refiner's reading of the target's edges around `box`, within the refiner's bounds."""
-        out = box_refiner.refine(self.refiner, frame, box, self.code0, REFINE_SHIFT, REFINE_SIZE)
+        out = box_refiner.refine(
+            self.refiner, frame, box, self.code0, box_refiner.READ_SHIFT, box_refiner.READ_SIZE
+        )
         height, width = self.frame_shape
         cx, cy = clamp(out[0] + out[2] / 2, 0.0, width), clamp(out[1] + out[3] / 2, 0.0, height)
         w, h = clamp(out[2], MIN_SIDE, width), clamp(out[3], MIN_SIDE, height)
@@ -328,7 +330,7 @@ class SiamDqnTracker(Tracker):
 
     # -- what the Q-network sees -----------------------------------------------------------------------------
 
-    def state(self, cues: SiameseCues, pscore: np.ndarray, first, second, followed: np.ndarray) -> np.ndarray:
+    def state(self, cues: SiameseCues, pscore: np.ndarray, first, second, followed=None) -> np.ndarray:
         """`state_size` numbers: the two best cells' scores and where they lead, the score map's shape, how
         long the target has been taken as gone, where the box is in the frame, (with the refiner: what its
         reading would change of `followed`, follow's box), the last decisions."""
@@ -364,10 +366,11 @@ class SiamDqnTracker(Tracker):
         parts = [f]
         if self.refiner is not None:  # what refine would do to follow's box, and how well it read the target
             dx, dy, lw, lh = box_refiner.encode(followed, self.reading)
+            shift, size = box_refiner.READ_SHIFT, box_refiner.READ_SIZE
             read = clamp(10.0 * (self.refiner_check - self.refiner.check_iou), -1.0, 1.0)
             parts.append(
                 np.array(
-                    [dx / REFINE_SHIFT, dy / REFINE_SHIFT, lw / REFINE_SIZE, lh / REFINE_SIZE, read],
+                    [dx / shift, dy / shift, lw / size, lh / size, read],
                     np.float32,
                 )
             )
