@@ -152,9 +152,8 @@ class SiamDqnTracker(Tracker):
         pscore, penalty = penalised(cues, self.box[2:], PENALTY_K, WINDOW)
         first = np.unravel_index(int(np.argmax(pscore)), pscore.shape)
         second = d.second_best(pscore, first)
-        followed = self.reading = (
-            None  # (follow's box and the refiner's reading of it: with the refiner only)
-        )
+        # follow's box and the refiner's reading of it: with the refiner only
+        followed = self.reading = None
         if self.refiner is not None:
             followed = self._moved(cues, penalty, first, 1.0)
             self.reading = self._read(frame, followed)
@@ -224,10 +223,7 @@ class SiamDqnTracker(Tracker):
         out = box_refiner.refine(
             self.refiner, frame, box, self.code0, box_refiner.READ_SHIFT, box_refiner.READ_SIZE
         )
-        height, width = self.frame_shape
-        cx, cy = clamp(out[0] + out[2] / 2, 0.0, width), clamp(out[1] + out[3] / 2, 0.0, height)
-        w, h = clamp(out[2], MIN_SIDE, width), clamp(out[3], MIN_SIDE, height)
-        return np.array([cx - w / 2, cy - h / 2, w, h])
+        return self._bounded(out[0] + out[2] / 2, out[1] + out[3] / 2, out[2], out[3])
 
     def _reads_well(self) -> bool:
         """cf-dqn's rule for its refiner: it reads this target well (its check on the first frame)."""
@@ -320,9 +316,12 @@ class SiamDqnTracker(Tracker):
         `rate` (0: the size stays, inf: the cell's size whole)."""
         pred = cues.boxes[cell]
         lr = 1.0 if math.isinf(rate) else min(1.0, rate * float(penalty[cell] * cues.score[cell]) * SIZE_RATE)
-        cx, cy = pred[0] + pred[2] / 2, pred[1] + pred[3] / 2
         w = lr * pred[2] + (1 - lr) * self.box[2]
         h = lr * pred[3] + (1 - lr) * self.box[3]
+        return self._bounded(pred[0] + pred[2] / 2, pred[1] + pred[3] / 2, w, h)
+
+    def _bounded(self, cx: float, cy: float, w: float, h: float) -> np.ndarray:
+        """The box of this centre and size: centre in the frame, sides from MIN_SIDE to the frame's."""
         height, width = self.frame_shape
         cx, cy = clamp(cx, 0.0, width), clamp(cy, 0.0, height)
         w, h = clamp(w, MIN_SIDE, width), clamp(h, MIN_SIDE, height)
