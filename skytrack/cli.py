@@ -512,6 +512,9 @@ def eval_detector(
         200, help="Held-out simulator scenes (those `train-detector --seed` holds out)."
     ),
     seed: int = typer.Option(0, help="The training seed whose held-out scenes to use."),
+    scenario_light: bool = typer.Option(
+        False, help="Light the scenes as their scenarios do, not morning to dusk (hazy or not) as training."
+    ),
     json_out: Path | None = typer.Option(None, "--json", help="Write the figures here."),
 ) -> None:
     """AP50, recall and precision per class of a detector on held-out simulator scenes."""
@@ -524,7 +527,7 @@ def eval_detector(
         det = OnnxDetector(onnx, threshold=0.05) if onnx else SimDetector(weights, threshold=0.05)
     except DetectorError as exc:
         _fail(str(exc))
-    views = held_out_scenes(scenes, seed)
+    views = held_out_scenes(scenes, seed, varied_light=not scenario_light)
     t0 = _time.perf_counter()
     report = evaluate(det.detect, views)
     ms = (_time.perf_counter() - t0) / len(views) * 1000

@@ -19,7 +19,7 @@ from skytrack.agent.detector import (
     export_onnx,
     nearest,
 )
-from skytrack.training.detector import SceneMaker, evaluate, targets_for, train
+from skytrack.training.detector import SceneMaker, evaluate, random_lighting, targets_for, train
 
 
 def test_decode_reads_peaks_sizes_and_offsets():
@@ -55,13 +55,22 @@ def test_training_targets_mark_each_object_once():
     assert (offset >= 0).all() and (offset <= 1).all()
 
 
+def test_varied_light_changes_the_light_not_the_scene():
+    plain, varied = SceneMaker(7).scene(), SceneMaker(7, varied_light=True).scene()
+    assert plain.boxes == varied.boxes and plain.kinds == varied.kinds
+    assert not np.array_equal(plain.image, varied.image)
+    lights = [random_lighting(np.random.default_rng(s)) for s in range(40)]
+    assert min(li.time_of_day_h for li in lights) < 9 and max(li.time_of_day_h for li in lights) > 17
+    assert 0 < sum(li.haze_visibility_m > 0 for li in lights) < 40
+
+
 def test_shipped_weights_find_cars_and_pedestrians_in_unseen_scenes():
     det = SimDetector(WEIGHTS, threshold=0.05)
-    maker = SceneMaker(987_654)  # seeds the training never saw
+    maker = SceneMaker(987_654, varied_light=True)  # seeds the training never saw, lit as training lights
     report = evaluate(det.detect, [maker.scene() for _ in range(60)])
     print(report)
     assert report["car"]["objects"] > 40
-    # shipped: AP50 0.51 for cars, 0.32 for pedestrians on the 200 held-out scenes of `skytrack eval detector`
+    # shipped: AP50 0.50 for cars, 0.33 for pedestrians on the 200 held-out scenes of `skytrack eval detector`
     assert report["car"]["ap50"] > 0.4 and report["car"]["recall"] > 0.45
     assert report["pedestrian"]["ap50"] > 0.15
 

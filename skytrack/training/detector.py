@@ -1,13 +1,13 @@
 """Train the acquisition detector on simulator frames, labelled by the renderer's ground truth.
 
-Scenes: the built-in scenarios' cities and lighting, crowded with extra cars
+Scenes: the built-in scenarios' cities, lit from morning to dusk (hazy half the time), crowded with extra cars
 (driving the roads, in a palette of colours) and pedestrians (on the
 sidewalks), the parked cars turned into labelled static targets, seen from
 random poses (8-45 m up, the camera 25-90 degrees down, any heading) aimed at a
 target or at random. A target is labelled when at least 30 % of it is visible.
 The held-out scenes use other episode seeds than the training scenes.
 
-    skytrack train-detector      # 2000 scenes, 14 epochs: about 10 minutes on 2 cores
+    skytrack train-detector      # 2000 scenes, 14 epochs: about 16 minutes on 2 cores
 """
 
 from __future__ import annotations
@@ -33,7 +33,7 @@ from skytrack.agent.detector import (
 )
 from skytrack.agent.metrics import rect_iou
 from skytrack.sim.camera import CameraPose, Renderer, camera_rotation
-from skytrack.sim.scenario import Behaviour, TargetKind, TargetSpec, load_scenario
+from skytrack.sim.scenario import Behaviour, LightingSpec, TargetKind, TargetSpec, load_scenario
 from skytrack.sim.world import World, city_for
 
 PALETTE = [
@@ -62,14 +62,28 @@ class Scene:
 SCENE_SCENARIOS = ("car-follow", "car-straight", "car-turns", "look-alikes", "pedestrian-walk", "under-trees")
 
 
-class SceneMaker:
-    """Random labelled frames; the same seed gives the same frames."""
+def random_lighting(rng: np.random.Generator) -> LightingSpec:
+    """Daylight from morning to dusk, hazy half the time (the built-in scenarios span 12:00 clear to 17:30
+    in 600 m haze)."""
+    haze = float(rng.uniform(300, 2000)) if rng.random() < 0.5 else 0.0
+    return LightingSpec(time_of_day_h=float(rng.uniform(7.0, 18.5)), haze_visibility_m=haze)
 
-    def __init__(self, seed: int) -> None:
+
+class SceneMaker:
+    """Random labelled frames; the same seed gives the same frames.
+
+    `varied_light`: each crowd is lit by `random_lighting` instead of its scenario's lighting (the detector
+    trains so; the tracker's sequences keep their scenarios' light). It draws from its own generator, so the
+    poses and crowds of a seed are the same either way.
+    """
+
+    def __init__(self, seed: int, varied_light: bool = False) -> None:
         self.rng = np.random.default_rng(seed)
+        self.light_rng = np.random.default_rng([seed, 43]) if varied_light else None
         self.names = list(SCENE_SCENARIOS)
         self._renderers: dict[str, Renderer] = {}
         self._world: World | None = None
+        self._renderer: Renderer | None = None
         self._scenario_name = ""
         self._left = 0
 
@@ -122,15 +136,21 @@ class SceneMaker:
             scenario = self.crowded_scenario(name)
             self._world = World(scenario, episode_seed=int(rng.integers(1 << 30)))
             self._scenario_name, self._left = name, 24
-            if name not in self._renderers:
-                self._renderers[name] = Renderer(
-                    self._world.city, scenario.lighting, scenario.camera, scenario.seed
+            if self.light_rng is not None:
+                self._renderer = Renderer(
+                    self._world.city, random_lighting(self.light_rng), scenario.camera, scenario.seed
                 )
+            else:
+                if name not in self._renderers:
+                    self._renderers[name] = Renderer(
+                        self._world.city, scenario.lighting, scenario.camera, scenario.seed
+                    )
+                self._renderer = self._renderers[name]
         world = self._world
         self._left -= 1
         for _ in range(int(rng.integers(5, 50))):
             world.step(0.1)
-        renderer = self._renderers[self._scenario_name]
+        renderer = self._renderer
         states = world.target_states()
         altitude = float(rng.uniform(8, 45))
         pitch = -math.radians(float(rng.uniform(25, 90)))
@@ -235,9 +255,10 @@ def evaluate(detect, scenes: list[Scene], operating: float = 0.35) -> dict:
     return report
 
 
-def held_out_scenes(n: int = 200, seed: int = 0) -> list[Scene]:
-    """The evaluation scenes `train` holds out for a given training seed."""
-    maker = SceneMaker(seed + 10_000)
+def held_out_scenes(n: int = 200, seed: int = 0, varied_light: bool = True) -> list[Scene]:
+    """The evaluation scenes `train` holds out for a given training seed (lit as `train` lights them, or
+    by their scenarios)."""
+    maker = SceneMaker(seed + 10_000, varied_light)
     return [maker.scene() for _ in range(n)]
 
 
@@ -250,6 +271,7 @@ def train(
     batch: int = 16,
     lr: float = 2e-3,
     threads: int = 2,
+    varied_light: bool = True,
     progress=print,
 ) -> dict:
     import torch
@@ -257,9 +279,9 @@ def train(
     torch.manual_seed(seed)
     torch.set_num_threads(threads)
     t0 = time.monotonic()
-    maker = SceneMaker(seed)
+    maker = SceneMaker(seed, varied_light)
     scenes = [maker.scene() for _ in range(images)]
-    held_out = held_out_scenes(eval_images, seed)
+    held_out = held_out_scenes(eval_images, seed, varied_light)
     progress(
         f"rendered {images} training and {eval_images} held-out scenes in {time.monotonic() - t0:.0f} s "
         f"({sum(len(s.boxes) for s in scenes)} labelled objects)"
