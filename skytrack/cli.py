@@ -748,8 +748,8 @@ def health_agent(
 
 @app.command("train-detector")
 def train_detector(
-    images: int = typer.Option(2000, help="Training scenes to render."),
-    epochs: int = typer.Option(14, help="Passes over them."),
+    images: int = typer.Option(4000, help="Training scenes to render."),
+    epochs: int = typer.Option(20, help="Passes over them."),
     eval_images: int = typer.Option(200, help="Held-out scenes (other seeds) for the AP figures."),
     seed: int = typer.Option(0, help="Seed of the scenes and of the network's initialisation."),
     out: Path = typer.Option(

@@ -70,7 +70,7 @@ def test_shipped_weights_find_cars_and_pedestrians_in_unseen_scenes():
     report = evaluate(det.detect, [maker.scene() for _ in range(60)])
     print(report)
     assert report["car"]["objects"] > 40
-    # shipped: AP50 0.50 for cars, 0.33 for pedestrians on the 200 held-out scenes of `skytrack eval detector`
+    # shipped: AP50 0.58 for cars, 0.48 for pedestrians on the 200 held-out scenes of `skytrack eval detector`
     assert report["car"]["ap50"] > 0.4 and report["car"]["recall"] > 0.45
     assert report["pedestrian"]["ap50"] > 0.15
 

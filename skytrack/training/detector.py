@@ -7,7 +7,7 @@ random poses (8-45 m up, the camera 25-90 degrees down, any heading) aimed at a
 target or at random. A target is labelled when at least 30 % of it is visible.
 The held-out scenes use other episode seeds than the training scenes.
 
-    skytrack train-detector      # 2000 scenes, 14 epochs: about 16 minutes on 2 cores
+    skytrack train-detector      # 4000 scenes, 20 epochs: about 42 minutes on 2 cores
 """
 
 from __future__ import annotations
@@ -263,8 +263,8 @@ def held_out_scenes(n: int = 200, seed: int = 0, varied_light: bool = True) -> l
 
 
 def train(
-    images: int = 2000,
-    epochs: int = 14,
+    images: int = 4000,
+    epochs: int = 20,
     eval_images: int = 200,
     seed: int = 0,
     out: Path = WEIGHTS,
