@@ -84,7 +84,6 @@ class SceneMaker:
         self._renderers: dict[str, Renderer] = {}
         self._world: World | None = None
         self._renderer: Renderer | None = None
-        self._scenario_name = ""
         self._left = 0
 
     def crowded_scenario(self, name: str):
@@ -135,7 +134,7 @@ class SceneMaker:
             name = self.names[rng.integers(len(self.names))]
             scenario = self.crowded_scenario(name)
             self._world = World(scenario, episode_seed=int(rng.integers(1 << 30)))
-            self._scenario_name, self._left = name, 24
+            self._left = 24
             if self.light_rng is not None:
                 self._renderer = Renderer(
                     self._world.city, random_lighting(self.light_rng), scenario.camera, scenario.seed
