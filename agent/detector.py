@@ -220,9 +220,14 @@ class OnnxDetector:
 
 
 def make_detector(
-    onnx: Path | None = None, classes: dict[int, str] | None = None, input_size: tuple[int, int] = (640, 640)
+    onnx: Path | None = None,
+    classes: dict[int, str] | None = None,
+    input_size: tuple[int, int] = (640, 640),
+    threshold: float = 0.35,
 ) -> Detector:
-    return OnnxDetector(onnx, classes, input_size) if onnx is not None else SimDetector()
+    if onnx is not None:
+        return OnnxDetector(onnx, classes, input_size, threshold=threshold)
+    return SimDetector(threshold=threshold)
 
 
 def export_onnx(weights: Path, path: Path) -> Path:

@@ -32,6 +32,7 @@ from pymavlink import mavutil  # noqa: E402
 from pymavlink.dialects.v20 import common as M  # noqa: E402
 
 from skytrack.agent.config import AgentConfig  # noqa: E402, F401  (the live agent's configuration)
+from skytrack.agent.detector_check import DetectorChecked  # noqa: E402
 from skytrack.agent.flight import Telemetry, VelocityCommand  # noqa: E402
 from skytrack.agent.interfaces import Policy  # noqa: E402
 from skytrack.agent.policies import policy_entry, require_weights  # noqa: E402
@@ -100,7 +101,7 @@ class LiveAgent:
         self._track_pub = self.session.declare_publisher(wire.track_key(config.vehicle))
         self.conn = self._connect()
         self._reconnect_tried = self._reconnect_said = -1e9
-        self.detector = None
+        self.detector = self._checker = None
         if config.detector != "none":
             from skytrack.agent.detector import make_detector
 
@@ -434,6 +435,8 @@ class LiveAgent:
                 if found is not None:
                     box = found.box
             self.tracker = make_tracker(self.config.tracker)
+            if isinstance(self.tracker, DetectorChecked):  # checked by the agent's detector, or not at all
+                self.tracker.detector = self._check_detector()
             self.tracker.init(image, box)
             self.policy = policy_entry(self.config.policy).build(w, h, self.config.altitude_m)
             self.box, self.confidence, self.state = box, 1.0, "tracking"
@@ -470,6 +473,19 @@ class LiveAgent:
             self._send_setpoint(cmd)
             self.latencies_ms.append((time.time_ns() - header.publish_ns) / 1e6)
             self.setpoints_sent += 1
+
+    def _check_detector(self):
+        """The detector check's: the agent's detector at the check's low threshold (a dim target still
+        scores), made once; None with --detector none."""
+        if self.detector is None:
+            return None
+        if self._checker is None:
+            from skytrack.agent import detector_check
+            from skytrack.agent.detector import make_detector
+
+            path = None if self.config.detector == "sim" else Path(self.config.detector)
+            self._checker = make_detector(path, threshold=detector_check.DETECT_THRESHOLD)
+        return self._checker
 
     def _maybe_auto_acquire(self, image) -> None:
         """Hovering (armed, Hold, airborne) and asked to acquire by itself: the nearest target of the

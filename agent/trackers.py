@@ -143,11 +143,30 @@ def _siam(
     return build
 
 
+def _checked(name: str, inner: Callable[[Path | None], Tracker]) -> Callable[[Path | None], Tracker]:
+    def build(nanotrack_dir: Path | None) -> Tracker:
+        from skytrack.agent import detector_check
+        from skytrack.agent.detector import DetectorError, SimDetector
+
+        try:
+            found = SimDetector(threshold=detector_check.DETECT_THRESHOLD)
+        except DetectorError as e:
+            raise TrackerError(str(e)) from None
+        return detector_check.DetectorChecked(inner(nanotrack_dir), found, name=name)
+
+    return build
+
+
 TRACKERS: dict[str, TrackerEntry] = {
     "dqn": TrackerEntry(
         _siam("dqn"),
         "the project's tracker (agent.siamdqn): NanoTrack's Siamese cue, a Q-network deciding how far to "
         "believe it",
+    ),
+    "dqn-checked": TrackerEntry(
+        _checked("dqn-checked", _siam("dqn")),
+        "dqn checked by the acquisition detector (agent.detector_check): a box left on the background is "
+        "moved to the target the detector finds near it",
     ),
     "dqn-pretrained": TrackerEntry(
         _siam("dqn-pretrained", weights="pretrained"),

@@ -34,6 +34,7 @@ TIERS = {
     "test_camera": "unit",
     "test_control_quality": "unit",
     "test_detector": "unit",
+    "test_detector_check": "unit",
     "test_determinism": "unit",
     "test_flight_agent": "unit",
     "test_layers": "unit",

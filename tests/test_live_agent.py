@@ -9,6 +9,7 @@ import sys
 import threading
 import time
 
+import pytest
 from pymavlink import mavutil
 
 from tests.conftest import REPO, TruthWatch, wait_until
@@ -378,3 +379,38 @@ def test_the_agent_stops_commanding_when_the_autopilot_never_enters_offboard(mon
     finally:
         live.close()
         autopilot.close()
+
+
+@pytest.mark.parametrize("detector", ["sim", "none"])
+def test_a_checked_tracker_is_checked_by_the_agents_own_detector_or_not_at_all(detector):
+    """`--tracker dqn-checked`: the check runs the agent's detector (a second instance at the check's low
+    threshold; the agent's own keeps its threshold for acquisition); with `--detector none` nothing checks."""
+    from types import SimpleNamespace
+
+    from skytrack.agent import detector_check
+    from skytrack.agent.live import AgentConfig, LiveAgent
+    from skytrack.ground.zenoh_io import ZenohConfig
+    from tests.conftest import free_udp_port
+    from tests.test_siamdqn import _scene
+
+    frames, boxes = _scene(n=2)
+    config = AgentConfig(
+        mavlink=f"udpin:127.0.0.1:{free_udp_port()}",
+        zenoh=ZenohConfig(),
+        detector=detector,
+        tracker="dqn-checked",
+    )
+    agent = LiveAgent(config)
+    try:
+        agent._start((0.2, 0.4, 0.3, 0.5))
+        agent._on_new_frame(SimpleNamespace(width=320, height=240), frames[0], command=False)
+        checked = agent.tracker
+        assert isinstance(checked, detector_check.DetectorChecked) and agent.state == "tracking"
+        if detector == "none":
+            assert checked.detector is None and not checked.checking
+        else:
+            assert checked.detector is not agent.detector and checked.detector is agent._check_detector()
+            assert checked.detector.threshold == detector_check.DETECT_THRESHOLD
+            assert agent.detector.threshold == 0.35
+    finally:
+        agent.close()

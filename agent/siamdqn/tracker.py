@@ -218,6 +218,16 @@ class SiamDqnTracker(Tracker):
             self.usual_size = learn_usual_size(self.usual_size, box[2:], unsure=self.unsure > 0)
         return tuple(float(v) for v in reported), clamp(confidence, 0.0, 1.0)
 
+    def move_to(self, box: Box) -> np.ndarray:
+        """Go on from `box`, where something else (the detector check) found the target: its centre, the size
+        halfway between its and the usual one, as a re-detection's jump. The look taken from the box that
+        was left is dropped. The moved box."""
+        x, y, w, h = (float(v) for v in box)
+        size = (np.array([w, h]) + self.usual_size) / 2
+        self.box = self._bounded(x + w / 2, y + h / 2, *size)
+        self.pending = None
+        return self.box.copy()
+
     def _read(self, frame: np.ndarray, box: np.ndarray) -> np.ndarray:
         """The refiner's reading of the target's edges around `box`, within the refiner's bounds."""
         out = box_refiner.refine(

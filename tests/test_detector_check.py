@@ -1,0 +1,117 @@
+"""The detector check (agent.detector_check): a box left on the background goes to the target the detector
+finds near it; a box on the target stays."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from skytrack.agent import detector_check as dc
+from skytrack.agent.detector import Detection
+from skytrack.agent.metrics import rect_iou
+from skytrack.agent.trackers import make_tracker
+from tests.test_siamdqn import _scene
+
+
+def test_objectness_reads_the_best_detection_of_the_class_centred_in_the_box():
+    found = [
+        Detection((10, 10, 20, 10), "car", 0.4),
+        Detection((12, 10, 20, 10), "car", 0.7),
+        Detection((10, 10, 20, 10), "pedestrian", 0.9),
+        Detection((100, 100, 20, 10), "car", 0.95),  # (not in the box)
+    ]
+    assert dc.objectness(found, (5, 5, 40, 20), ("car",)) == (0.7, "car")
+    assert dc.objectness(found, (5, 5, 40, 20), ("car", "pedestrian")) == (0.9, "pedestrian")
+    assert dc.objectness(found, (200, 200, 10, 10), ("car",)) == (0.0, None)
+
+
+def test_a_candidate_is_the_best_of_its_class_outside_the_box_near_it_and_of_its_size():
+    box = (100, 100, 20, 20)  # size 20: within REACH 4, 80 pixels of its centre (110, 110)
+    near = Detection((140, 100, 20, 20), "car", 0.3)
+    better = Detection((60, 110, 24, 18), "car", 0.5)
+    found = [
+        near,
+        better,
+        Detection((100, 100, 20, 20), "car", 0.9),  # under the box: not elsewhere
+        Detection((300, 100, 20, 20), "car", 0.9),  # too far
+        Detection((130, 130, 80, 80), "car", 0.9),  # four times the size
+        Detection((130, 130, 20, 20), "pedestrian", 0.9),  # another class
+        Detection((80, 80, 20, 20), "car", 0.1),  # too weak
+    ]
+    assert dc.candidate(found, box, ("car",), 0.2) is better
+    assert dc.candidate(found, box, ("car",), 0.4) is better
+    assert dc.candidate([near], box, ("car",), 0.4) is None
+    assert dc.candidate([], box, ("car",), 0.0) is None
+
+
+class ScriptedDetector:
+    """The detector's interface, answering what each call's frame holds: the true box of a synthetic scene."""
+
+    def __init__(self, boxes, score=0.6):
+        self.boxes, self.score, self.calls = boxes, score, 0
+
+    def detect(self, frame):
+        box = self.boxes[self.calls]
+        self.calls += 1
+        return [] if np.isnan(box).any() else [Detection(tuple(float(v) for v in box), "car", self.score)]
+
+
+def _checked(boxes):
+    """dqn, the frames' detector scripted to find the true box of the frame at each check."""
+    at = [0] + [i for i in range(1, len(boxes)) if i % dc.CHECK_EVERY == 0]
+    return dc.DetectorChecked(make_tracker("dqn"), ScriptedDetector(boxes[at]))
+
+
+def test_a_box_on_the_target_is_left_alone():
+    frames, boxes = _scene(n=55)
+    checked = _checked(boxes)
+    checked.init(frames[0], tuple(boxes[0]))
+    for frame in frames[1:]:
+        checked.update(frame)
+    assert checked.checking and checked.kind == ("car",)
+    assert checked.doubts == 0 and checked.moves == 0 and checked.usual == pytest.approx(0.6)
+
+
+def test_a_box_the_detector_finds_nothing_under_goes_to_the_target_it_finds_near():
+    """The detector sees the car 50 pixels below where the tracker's box follows the patch. Two checks in a
+    row find nothing under the box; the second also finds the car within reach: the box goes there (its
+    centre; the size halfway to the usual one), and the counters say so."""
+    frames, boxes = _scene(n=30)
+    elsewhere = boxes + [0, 50, 0, 0]
+    elsewhere[0] = boxes[0]  # (the first frame's box is the target's, as the detector sees it)
+    checked = _checked(elsewhere)
+    checked.init(frames[0], tuple(boxes[0]))
+    out = [checked.update(frame)[0] for frame in frames[1:]]
+    first, second = dc.CHECK_EVERY, 2 * dc.CHECK_EVERY
+    # the tracker follows the patch until then
+    assert rect_iou(np.array([out[first - 1]]), boxes[[first]])[0] > 0.5
+    assert checked.doubts == 1 and checked.moves == 1
+    moved, target = np.array(out[second - 1]), elsewhere[second]
+    assert np.allclose(moved[:2] + moved[2:] / 2, target[:2] + target[2:] / 2)
+    assert checked.redetections == checked.inner.redetections + 1
+
+
+def test_a_target_the_detector_cannot_see_at_the_start_is_not_checked():
+    frames, boxes = _scene(n=30)
+    checked = dc.DetectorChecked(make_tracker("dqn"), ScriptedDetector(np.full((10, 4), np.nan)))
+    checked.init(frames[0], tuple(boxes[0]))
+    for frame in frames[1:]:
+        checked.update(frame)
+    assert not checked.checking and checked.detector.calls == 1
+
+
+def test_a_tracker_that_cannot_be_moved_is_refused_by_name():
+    with pytest.raises(ValueError, match="csrt"):
+        dc.DetectorChecked(make_tracker("csrt"), ScriptedDetector([]))
+
+
+def test_the_pid_through_dqn_checked_gets_the_dusk_car_back_from_the_background():
+    """Closed loop, car-dusk-trees, a validation seed. About 27 s in the white car drives under a crown and
+    the Siamese box slides onto the road beside it, confident; through `dqn` alone it stayed there and the
+    run kept the car in view 55 % of its minute. The detector finds nothing under the box and the car near
+    it when it comes out: the box goes back to the car and the camera keeps it to the end."""
+    from skytrack.training.closed_loop import run_episode
+
+    trace = run_episode("pid", "car-dusk-trees", 106, 40.0, "dqn-checked")
+    times, in_view = np.array(trace.times), np.array(trace.in_view)
+    assert in_view[times > 33.0].mean() > 0.9, in_view[times > 33.0].mean()
