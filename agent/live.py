@@ -436,7 +436,9 @@ class LiveAgent:
                     box = found.box
             self.tracker = make_tracker(self.config.tracker)
             if isinstance(self.tracker, DetectorChecked):  # checked by the agent's detector, or not at all
-                self.tracker.detector = self._check_detector()
+                self.tracker.detector = self._check_detector(
+                    simulated=all(map(math.isfinite, header.position))
+                )
             self.tracker.init(image, box)
             self.policy = policy_entry(self.config.policy).build(w, h, self.config.altitude_m)
             self.box, self.confidence, self.state = box, 1.0, "tracking"
@@ -474,10 +476,17 @@ class LiveAgent:
             self.latencies_ms.append((time.time_ns() - header.publish_ns) / 1e6)
             self.setpoints_sent += 1
 
-    def _check_detector(self):
+    def _check_detector(self, simulated: bool = True):
         """The detector check's: the agent's detector at the check's low threshold (a dim target still
-        scores), made once; None with --detector none."""
+        scores), made once; None with --detector none, and for the simulator's detector on a real camera's
+        frames (their pose is NaN): trained on the simulator's, it checked real footage wrongly (training
+        clips: AUC 0.640 against 0.713 unchecked, docs/tracking.md)."""
         if self.detector is None:
+            return None
+        if self.config.detector == "sim" and not simulated:
+            log.info(
+                "a real camera: the simulator's detector does not check the track (--detector ONNX does)"
+            )
             return None
         if self._checker is None:
             from skytrack.agent import detector_check

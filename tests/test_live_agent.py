@@ -381,10 +381,11 @@ def test_the_agent_stops_commanding_when_the_autopilot_never_enters_offboard(mon
         autopilot.close()
 
 
-@pytest.mark.parametrize("detector", ["sim", "none"])
-def test_a_checked_tracker_is_checked_by_the_agents_own_detector_or_not_at_all(detector):
+@pytest.mark.parametrize("detector,camera", [("sim", "simulator"), ("none", "simulator"), ("sim", "real")])
+def test_a_checked_tracker_is_checked_by_the_agents_own_detector_or_not_at_all(detector, camera):
     """`--tracker dqn-checked`: the check runs the agent's detector (a second instance at the check's low
-    threshold; the agent's own keeps its threshold for acquisition); with `--detector none` nothing checks."""
+    threshold; the agent's own keeps its threshold for acquisition). With `--detector none` nothing checks,
+    nor does the simulator's detector check a real camera's frames (their pose is NaN)."""
     from types import SimpleNamespace
 
     from skytrack.agent import detector_check
@@ -400,13 +401,16 @@ def test_a_checked_tracker_is_checked_by_the_agents_own_detector_or_not_at_all(d
         detector=detector,
         tracker="dqn-checked",
     )
+    header = SimpleNamespace(
+        width=320, height=240, position=(0.0, 0.0, -25.0) if camera == "simulator" else (float("nan"),) * 3
+    )
     agent = LiveAgent(config)
     try:
         agent._start((0.2, 0.4, 0.3, 0.5))
-        agent._on_new_frame(SimpleNamespace(width=320, height=240), frames[0], command=False)
+        agent._on_new_frame(header, frames[0], command=False)
         checked = agent.tracker
         assert isinstance(checked, detector_check.DetectorChecked) and agent.state == "tracking"
-        if detector == "none":
+        if detector == "none" or camera == "real":
             assert checked.detector is None and not checked.checking
         else:
             assert checked.detector is not agent.detector and checked.detector is agent._check_detector()
