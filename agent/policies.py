@@ -111,7 +111,10 @@ FLIGHT_TRACKER = "cf-dqn-norefine"
 # 100-104, 60 s: 93.3 % in view against 81.2 % through cf-dqn) and confirmed on the protocol (all ten
 # built-ins x seeds 0-19, 60 s: 93.4 % against 89.1 %, 21 runs below 90 % against 41). It still loses more
 # cars under trees than cf-dqn, whose re-detection searches by colour (72.4 % against 95.9 % there).
-FLIGHT_DEFAULT_TRACKER = "dqn"
+# Checked by the acquisition detector since 2026-12-24 (`dqn-checked`, agent/detector_check.py), chosen on
+# seeds 100-109 (car-dusk-trees, car-turns, look-alikes, under-trees: 95.3 -> 96.6 %, car-dusk-trees 90.7 ->
+# 96.0 %, no run worse by 0.1 point) and confirmed on seeds 110-125 it never saw (40 runs: 90.0 -> 91.2 %).
+FLIGHT_DEFAULT_TRACKER = "dqn-checked"
 
 
 def require_weights(path: Path) -> Path:
