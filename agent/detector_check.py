@@ -39,13 +39,17 @@ REACH = 4.0  # box sizes (the geometric mean of its sides)
 SIZE_RANGE = 2.0  # a candidate's size within this factor of the box's, either way
 
 
+def _centred_in(d: Detection, box) -> bool:
+    x, y, w, h = box
+    cx, cy = d.centre
+    return x <= cx <= x + w and y <= cy <= y + h
+
+
 def objectness(detections: list[Detection], box, kinds: tuple[str, ...]) -> tuple[float, str | None]:
     """(score, class) of the best detection of one of `kinds` whose centre lies in `box`; (0, None)."""
-    x, y, w, h = box
     best, kind = 0.0, None
     for d in detections:
-        cx, cy = d.centre
-        if d.kind in kinds and x <= cx <= x + w and y <= cy <= y + h and d.score > best:
+        if d.kind in kinds and _centred_in(d, box) and d.score > best:
             best, kind = d.score, d.kind
     return best, kind
 
@@ -58,8 +62,7 @@ def candidate(detections: list[Detection], box, kinds: tuple[str, ...], least: f
     centre = (x + w / 2, y + h / 2)
     best = None
     for d in detections:
-        cx, cy = d.centre
-        if d.kind not in kinds or d.score < least or (x <= cx <= x + w and y <= cy <= y + h):
+        if d.kind not in kinds or d.score < least or _centred_in(d, box):
             continue
         ratio = math.sqrt(d.box[2] * d.box[3]) / size
         if not 1 / SIZE_RANGE <= ratio <= SIZE_RANGE or math.dist(d.centre, centre) > REACH * size:
