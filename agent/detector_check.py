@@ -18,6 +18,15 @@ to it (tried: docs/tracking.md) ends those spells. The detector trained in varie
 on probed closed-loop validation frames (seeds 100-108, every 15th frame), the box's objectness on the
 dusk car had its 10th percentile at 0.22-0.27 and off it its 90th at 0.03-0.17; when the car came out of
 the crown it was detected at 0.15-0.43, 0.8-3.3 box sizes from the drifted box.
+
+With `follow`, the check also follows the target's own detection from check to check, as tracking by
+detection does: where it is and how fast it moves across the frame, learnt only at clear checks (no other
+detection of the class within CLEAR sizes) and extrapolated through crossings. When the box ends up more
+than SWITCH_FAR sizes from where the target was heading and a detection lies within SWITCH_NEAR of that,
+the box has gone with another car: it is moved to that detection (`move_to(..., settle=True)`, so that the
+Siamese re-detection does not take it straight back). Why: the Siamese cue cannot tell two cars of one model
+apart, and where such a car crosses the target (car-turns' oncoming red car, look-alikes) the box goes with
+it about half the time; the check above passes, for a car is under the box.
 """
 
 from __future__ import annotations
@@ -37,6 +46,12 @@ USUAL_RATE = 0.2
 DETECT_THRESHOLD = 0.02
 REACH = 4.0  # box sizes (the geometric mean of its sides)
 SIZE_RANGE = 2.0  # a candidate's size within this factor of the box's, either way
+# The target's own detection, followed from check to check (`follow`):
+CLEAR = 1.5  # sizes: no other detection of the class this near the box's own, or the check is a crossing
+SWITCH_FAR = 1.0  # sizes: the box this far from where the target's detection was heading...
+SWITCH_NEAR = 0.5  # ...and a detection this near it: the box is on another one
+TRACK_HOLD = 6  # checks without a clear look (two seconds) before the followed detection is dropped
+VELOCITY_RATE = 0.5
 
 
 def _centred_in(d: Detection, box) -> bool:
@@ -45,13 +60,22 @@ def _centred_in(d: Detection, box) -> bool:
     return x <= cx <= x + w and y <= cy <= y + h
 
 
+def _size(box) -> float:
+    return math.sqrt(box[2] * box[3])
+
+
+def _under(detections: list[Detection], box, kinds: tuple[str, ...]) -> Detection | None:
+    best = None
+    for d in detections:
+        if d.kind in kinds and _centred_in(d, box) and (best is None or d.score > best.score):
+            best = d
+    return best
+
+
 def objectness(detections: list[Detection], box, kinds: tuple[str, ...]) -> tuple[float, str | None]:
     """(score, class) of the best detection of one of `kinds` whose centre lies in `box`; (0, None)."""
-    best, kind = 0.0, None
-    for d in detections:
-        if d.kind in kinds and _centred_in(d, box) and d.score > best:
-            best, kind = d.score, d.kind
-    return best, kind
+    d = _under(detections, box, kinds)
+    return (d.score, d.kind) if d is not None else (0.0, None)
 
 
 def candidate(detections: list[Detection], box, kinds: tuple[str, ...], least: float) -> Detection | None:
@@ -72,6 +96,61 @@ def candidate(detections: list[Detection], box, kinds: tuple[str, ...], least: f
     return best
 
 
+class Followed:
+    """Where the target's own detection was and where it was heading, in frame pixels a frame: updated only
+    at clear checks (no other detection of the class near it), and extrapolated through crossings."""
+
+    def __init__(self, d: Detection, frame: int):
+        self.centre, self.size, self.frame = np.array(d.centre), _size(d.box), frame
+        self.velocity: np.ndarray | None = None  # (not seen moving yet)
+        self.held = 0
+
+    def heading(self, frame: int) -> np.ndarray:
+        if self.velocity is None:
+            return self.centre.copy()
+        return self.centre + self.velocity * (frame - self.frame)
+
+    def see(self, d: Detection, frame: int) -> None:
+        now = np.array(d.centre)
+        seen = (now - self.centre) / max(frame - self.frame, 1)
+        if self.velocity is None:
+            self.velocity = seen
+        else:
+            self.velocity = self.velocity + VELOCITY_RATE * (seen - self.velocity)
+        self.centre, self.size, self.frame, self.held = now, _size(d.box), frame, 0
+
+
+def switched(
+    detections: list[Detection], box, followed: Followed, frame: int, kinds: tuple[str, ...], least: float
+) -> Detection | None:
+    """The detection of `kinds` the followed target is heading for, when the box has left it for another: the
+    box more than SWITCH_FAR sizes from the heading and a detection (scoring at least `least`, of about the
+    target's size) within SWITCH_NEAR of it; or None."""
+    heading, size = followed.heading(frame), followed.size
+    x, y, w, h = box
+    if math.dist((x + w / 2, y + h / 2), heading) <= SWITCH_FAR * size:
+        return None
+    best, best_d = None, SWITCH_NEAR * size
+    for d in detections:
+        if d.kind not in kinds or d.score < least or _centred_in(d, box):
+            continue
+        if not 1 / SIZE_RANGE <= _size(d.box) / size <= SIZE_RANGE:
+            continue
+        dist = math.dist(d.centre, heading)
+        if dist < best_d:
+            best, best_d = d, dist
+    return best
+
+
+def clear(detections: list[Detection], mine: Detection, kinds: tuple[str, ...], least: float) -> bool:
+    """No other detection of `kinds` scoring at least `least` within CLEAR sizes of `mine`."""
+    reach = CLEAR * _size(mine.box)
+    return not any(
+        d is not mine and d.kind in kinds and d.score >= least and math.dist(d.centre, mine.centre) < reach
+        for d in detections
+    )
+
+
 class DetectorChecked(Tracker):
     """`inner`, with the detector's check; `inner` must have `move_to(box)` (the Siamese tracker has)."""
 
@@ -81,10 +160,11 @@ class DetectorChecked(Tracker):
         detector: Detector | None,
         kinds: tuple[str, ...] = ("car", "pedestrian"),
         name: str | None = None,
+        follow: bool = False,
     ):
         if not hasattr(inner, "move_to"):
             raise ValueError(f"{inner.name}: the detector check needs a tracker whose box can be moved")
-        self.inner, self.detector, self.kinds = inner, detector, kinds
+        self.inner, self.detector, self.kinds, self.follow = inner, detector, kinds, follow
         self.name = name or f"{inner.name}-checked"
 
     def __getattr__(self, name):  # (the inner tracker's counters: redetections, decided, ...)
@@ -95,15 +175,19 @@ class DetectorChecked(Tracker):
     @property
     def redetections(self) -> int:
         """The box's jumps: the inner tracker's re-detections and the check's moves (closed-loop counts)."""
-        return self.inner.redetections + self.moves
+        return self.inner.redetections + self.moves + self.switches
 
     def init(self, image: np.ndarray, box: Box) -> None:
         self.inner.init(image, box)
         found = self.detector.detect(image) if self.detector is not None else []
-        self.usual, kind = objectness(found, box, self.kinds)
-        self.kind = (kind,) if kind else self.kinds
+        mine = _under(found, box, self.kinds)
+        self.usual = mine.score if mine is not None else 0.0
+        self.kind = (mine.kind,) if mine is not None else self.kinds
         self.checking = self.usual >= MIN_USUAL
-        self.frames = self.strikes = self.doubts = self.moves = 0
+        self.frames = self.strikes = self.doubts = self.moves = self.switches = 0
+        self.followed: Followed | None = None
+        if self.follow and self.checking and clear(found, mine, self.kind, CHECK_RATIO * self.usual):
+            self.followed = Followed(mine, 0)
 
     def update(self, image: np.ndarray) -> tuple[Box, float]:
         box, confidence = self.inner.update(image)
@@ -111,8 +195,16 @@ class DetectorChecked(Tracker):
         if not self.checking or self.frames % CHECK_EVERY or confidence <= 0.0:
             return box, confidence
         found = self.detector.detect(image)
-        score, _ = objectness(found, box, self.kind)
-        if score >= CHECK_RATIO * self.usual:
+        least = CHECK_RATIO * self.usual
+        mine = _under(found, box, self.kind)
+        if self.follow:
+            there = self._follow(found, box, mine, least)
+            if there is not None:
+                self.switches += 1
+                self.strikes = 0
+                return tuple(float(v) for v in self.inner.move_to(there.box, settle=True)), confidence
+        score = mine.score if mine is not None else 0.0
+        if score >= least:
             self.strikes = 0
             self.usual += USUAL_RATE * (score - self.usual)
             return box, confidence
@@ -121,10 +213,31 @@ class DetectorChecked(Tracker):
             return box, confidence
         if self.strikes == STRIKES:
             self.doubts += 1
-        there = candidate(found, box, self.kind, CHECK_RATIO * self.usual)
+        there = candidate(found, box, self.kind, least)
         if there is None:
             return box, confidence
         self.moves += 1
         self.strikes = 0
+        if self.follow:
+            self.followed = Followed(there, self.frames)
         moved = self.inner.move_to(there.box)
         return tuple(float(v) for v in moved), confidence
+
+    def _follow(self, found: list[Detection], box, mine: Detection | None, least: float) -> Detection | None:
+        """Follow the target's own detection; the one it is heading for if the box has left it, else None."""
+        seen = mine is not None and mine.score >= least and clear(found, mine, self.kind, least)
+        if self.followed is None:
+            if seen:
+                self.followed = Followed(mine, self.frames)
+            return None
+        there = switched(found, box, self.followed, self.frames, self.kind, least)
+        if there is not None:
+            self.followed.see(there, self.frames)
+            return there
+        if seen:
+            self.followed.see(mine, self.frames)
+        else:
+            self.followed.held += 1
+            if self.followed.held > TRACK_HOLD:
+                self.followed = None
+        return None

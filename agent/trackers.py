@@ -143,7 +143,9 @@ def _siam(
     return build
 
 
-def _checked(name: str, inner: Callable[[Path | None], Tracker]) -> Callable[[Path | None], Tracker]:
+def _checked(
+    name: str, inner: Callable[[Path | None], Tracker], follow: bool = False
+) -> Callable[[Path | None], Tracker]:
     def build(nanotrack_dir: Path | None) -> Tracker:
         from skytrack.agent import detector_check
         from skytrack.agent.detector import DetectorError, SimDetector
@@ -152,7 +154,7 @@ def _checked(name: str, inner: Callable[[Path | None], Tracker]) -> Callable[[Pa
             found = SimDetector(threshold=detector_check.DETECT_THRESHOLD)
         except DetectorError as e:
             raise TrackerError(str(e)) from None
-        return detector_check.DetectorChecked(inner(nanotrack_dir), found, name=name)
+        return detector_check.DetectorChecked(inner(nanotrack_dir), found, name=name, follow=follow)
 
     return build
 
@@ -167,6 +169,11 @@ TRACKERS: dict[str, TrackerEntry] = {
         _checked("dqn-checked", _siam("dqn")),
         "dqn checked by the acquisition detector (agent.detector_check): a box left on the background is "
         "moved to the target the detector finds near it",
+    ),
+    "dqn-followed": TrackerEntry(
+        _checked("dqn-followed", _siam("dqn"), follow=True),
+        "dqn-checked that also follows the target's own detection through crossings: a box that leaves it "
+        "for another car is moved back",
     ),
     "dqn-pretrained": TrackerEntry(
         _siam("dqn-pretrained", weights="pretrained"),

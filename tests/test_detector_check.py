@@ -44,6 +44,38 @@ def test_a_candidate_is_the_best_of_its_class_outside_the_box_near_it_and_of_its
     assert dc.candidate([], box, ("car",), 0.0) is None
 
 
+def test_the_followed_detection_heads_on_at_the_speed_it_was_seen_moving():
+    followed = dc.Followed(Detection((100, 100, 20, 20), "car", 0.5), frame=0)
+    assert np.allclose(followed.heading(10), (110, 110))  # (not seen moving yet)
+    followed.see(Detection((140, 100, 20, 20), "car", 0.5), frame=10)  # 4 pixels a frame to the right
+    assert np.allclose(followed.velocity, (4, 0)) and np.allclose(followed.heading(20), (190, 110))
+    followed.see(Detection((160, 100, 20, 20), "car", 0.5), frame=20)  # then 2: the mean of the two
+    expected = 4 + dc.VELOCITY_RATE * (2 - 4)
+    assert np.allclose(followed.velocity, (expected, 0))
+
+
+def test_a_box_far_from_where_the_target_was_heading_has_switched_to_another_car():
+    followed = dc.Followed(Detection((100, 100, 20, 20), "car", 0.5), frame=0)
+    followed.velocity = np.array([4.0, 0.0])  # heading for (150, 110) at frame 10
+    target = Detection((138, 102, 20, 18), "car", 0.5)
+    other = Detection((100, 100, 20, 20), "car", 0.8)  # under the box, which stayed
+    found = [target, other, Detection((145, 100, 20, 20), "pedestrian", 0.9)]
+    assert dc.switched(found, (100, 100, 20, 20), followed, 10, ("car",), 0.3) is target
+    # the box where the target was heading: no switch; nothing near the heading, or too weak: none either
+    assert dc.switched(found, (135, 100, 20, 20), followed, 10, ("car",), 0.3) is None
+    assert dc.switched([other], (100, 100, 20, 20), followed, 10, ("car",), 0.3) is None
+    assert dc.switched(found, (100, 100, 20, 20), followed, 10, ("car",), 0.6) is None
+
+
+def test_a_check_is_clear_when_no_other_detection_of_the_class_is_near():
+    mine = Detection((100, 100, 20, 20), "car", 0.6)
+    beside = Detection((125, 100, 20, 20), "car", 0.5)  # 25 pixels: within CLEAR sizes
+    assert not dc.clear([mine, beside], mine, ("car",), 0.3)
+    assert dc.clear([mine, beside], mine, ("car",), 0.55)  # (too weak to count)
+    assert dc.clear([mine, beside], mine, ("pedestrian",), 0.3)
+    assert dc.clear([mine, Detection((200, 100, 20, 20), "car", 0.9)], mine, ("car",), 0.3)
+
+
 class ScriptedDetector:
     """The detector's interface, answering what each call's frame holds: the true box of a synthetic scene."""
 
@@ -51,9 +83,10 @@ class ScriptedDetector:
         self.boxes, self.score, self.calls = boxes, score, 0
 
     def detect(self, frame):
-        box = self.boxes[self.calls]
+        boxes = np.array(self.boxes[self.calls], float).reshape(-1, 4)
         self.calls += 1
-        return [] if np.isnan(box).any() else [Detection(tuple(float(v) for v in box), "car", self.score)]
+        seen = [b for b in boxes if not np.isnan(b).any()]
+        return [Detection(tuple(float(v) for v in b), "car", self.score) for b in seen]
 
 
 def _checked(boxes):
@@ -89,6 +122,40 @@ def test_a_box_the_detector_finds_nothing_under_goes_to_the_target_it_finds_near
     moved, target = np.array(out[second - 1]), elsewhere[second]
     assert np.allclose(moved[:2] + moved[2:] / 2, target[:2] + target[2:] / 2)
     assert checked.redetections == checked.inner.redetections + 1
+
+
+def test_a_followed_box_left_on_a_car_that_stopped_goes_to_the_target_driving_on():
+    """The patch the Siamese box holds drives right at 4 pixels a frame, then stops at frame 12. The detector
+    sees the target drive on at the same speed (the patch is a look-alike it had been crossing), as well as
+    the stopped patch under the box. At the check of frame 20 the box is two sizes behind where the target
+    was heading and a detection is there: the box goes to it, and the counters say so."""
+    frames, boxes = _scene(n=21)
+    held = boxes[12]
+    for i in range(13, 21):  # the patch stops (the frames drawn again with it where it stopped)
+        frames[i] = frames[0].copy()
+        x, y = int(held[0]), int(held[1])
+        frames[i][y : y + 20, x : x + 32] = frames[12][y : y + 20, x : x + 32]
+    on = boxes.copy()
+    on[13:, 0] = boxes[12, 0] + 4 * np.arange(1, 9)  # where the target drives on
+    found = {0: [on[0]], 10: [on[10]], 20: [on[20], held]}
+    detector = ScriptedDetector([found[i] for i in (0, 10, 20)])
+    checked = dc.DetectorChecked(make_tracker("dqn"), detector, follow=True)
+    checked.init(frames[0], tuple(boxes[0]))
+    out = [checked.update(frame)[0] for frame in frames[1:]]
+    assert rect_iou(np.array([out[18]]), held[None])[0] > 0.5  # (the Siamese box stayed with the patch)
+    assert checked.switches == 1 and checked.moves == 0
+    moved = np.array(out[19])
+    assert np.allclose(moved[:2] + moved[2:] / 2, on[20, :2] + on[20, 2:] / 2)
+
+
+def test_a_followed_box_on_the_target_is_left_alone():
+    frames, boxes = _scene(n=55)
+    at = [0] + [i for i in range(1, 55) if i % dc.CHECK_EVERY == 0]
+    checked = dc.DetectorChecked(make_tracker("dqn"), ScriptedDetector(boxes[at]), follow=True)
+    checked.init(frames[0], tuple(boxes[0]))
+    for frame in frames[1:]:
+        checked.update(frame)
+    assert checked.followed is not None and checked.switches == 0 and checked.moves == 0
 
 
 def test_a_target_the_detector_cannot_see_at_the_start_is_not_checked():

@@ -218,14 +218,17 @@ class SiamDqnTracker(Tracker):
             self.usual_size = learn_usual_size(self.usual_size, box[2:], unsure=self.unsure > 0)
         return tuple(float(v) for v in reported), clamp(confidence, 0.0, 1.0)
 
-    def move_to(self, box: Box) -> np.ndarray:
+    def move_to(self, box: Box, settle: bool = False) -> np.ndarray:
         """Go on from `box`, where something else (the detector check) found the target: its centre, the size
         halfway between its and the usual one, as a re-detection's jump. The look taken from the box that
-        was left is dropped. The moved box."""
+        was left is dropped. With `settle`, the tracker also stops looking for the target elsewhere (its
+        re-detection would take it back to the look-alike it was moved off). The moved box."""
         x, y, w, h = (float(v) for v in box)
         size = (np.array([w, h]) + self.usual_size) / 2
         self.box = self._bounded(x + w / 2, y + h / 2, *size)
         self.pending = None
+        if settle:
+            self.unsure = 0
         return self.box.copy()
 
     def _read(self, frame: np.ndarray, box: np.ndarray) -> np.ndarray:
