@@ -50,7 +50,7 @@ SIZE_RANGE = 2.0  # a candidate's size within this factor of the box's, either w
 CLEAR = 1.5  # sizes: no other detection of the class this near the box's own, or the check is a crossing
 SWITCH_FAR = 1.0  # sizes: the box this far from where the target's detection was heading...
 SWITCH_NEAR = 0.5  # ...and a detection this near it: the box is on another one
-TRACK_HOLD = 6  # checks without a clear look (two seconds) before the followed detection is dropped
+TRACK_HOLD = 3  # checks without a clear look (a second) before the followed detection is dropped
 VELOCITY_RATE = 0.5
 
 

@@ -182,3 +182,16 @@ def test_the_pid_through_dqn_checked_gets_the_dusk_car_back_from_the_background(
     trace = run_episode("pid", "car-dusk-trees", 106, 40.0, "dqn-checked")
     times, in_view = np.array(trace.times), np.array(trace.in_view)
     assert in_view[times > 33.0].mean() > 0.9, in_view[times > 33.0].mean()
+
+
+def test_the_pid_through_dqn_followed_keeps_the_red_car_when_a_red_one_drives_past():
+    """Closed loop, car-turns, a validation seed. About 24 s in an oncoming red car of the target's model
+    drives past it; the Siamese box grows over both and leaves with the oncoming one, a car the check finds
+    under the box. Through `dqn-checked` the camera followed it and the target left the frame (45.7 % in
+    view over the minute). Followed, the target's detection was heading on up the frame: the box is moved
+    back to it and stays."""
+    from skytrack.training.closed_loop import run_episode
+
+    trace = run_episode("pid", "car-turns", 104, 34.0, "dqn-followed")
+    times, in_view = np.array(trace.times), np.array(trace.in_view)
+    assert in_view[times > 27.0].mean() > 0.9, in_view[times > 27.0].mean()
