@@ -113,7 +113,9 @@ FLIGHT_TRACKER = "cf-dqn-norefine"
 # cars under trees than cf-dqn, whose re-detection searches by colour (72.4 % against 95.9 % there).
 # Checked by the acquisition detector since 2026-12-24 (`dqn-checked`, agent/detector_check.py), chosen on
 # seeds 100-109 (car-dusk-trees, car-turns, look-alikes, under-trees: 95.3 -> 96.6 %, car-dusk-trees 90.7 ->
-# 96.0 %, no run worse by 0.1 point) and confirmed on seeds 110-125 it never saw (40 runs: 90.0 -> 91.2 %).
+# 96.0 %) and confirmed on seeds 110-125 it never saw (40 runs: 90.0 -> 91.2 %; worst run -1.0 point).
+# `dqn-followed` (it also follows the target's own detection through crossings) gained on validation seeds
+# (60 runs: 97.5 -> 98.8 %) but not on the held-out ones (91.2 -> 91.15 %), so it is not the default.
 FLIGHT_DEFAULT_TRACKER = "dqn-checked"
 
 
