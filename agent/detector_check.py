@@ -64,7 +64,8 @@ def _size(box) -> float:
     return math.sqrt(box[2] * box[3])
 
 
-def _under(detections: list[Detection], box, kinds: tuple[str, ...]) -> Detection | None:
+def under(detections: list[Detection], box, kinds: tuple[str, ...]) -> Detection | None:
+    """The best-scoring detection of one of `kinds` whose centre lies in `box` (its objectness), or None."""
     best = None
     for d in detections:
         if d.kind in kinds and _centred_in(d, box) and (best is None or d.score > best.score):
@@ -72,23 +73,17 @@ def _under(detections: list[Detection], box, kinds: tuple[str, ...]) -> Detectio
     return best
 
 
-def objectness(detections: list[Detection], box, kinds: tuple[str, ...]) -> tuple[float, str | None]:
-    """(score, class) of the best detection of one of `kinds` whose centre lies in `box`; (0, None)."""
-    d = _under(detections, box, kinds)
-    return (d.score, d.kind) if d is not None else (0.0, None)
-
-
 def candidate(detections: list[Detection], box, kinds: tuple[str, ...], least: float) -> Detection | None:
     """The best-scoring detection of `kinds` outside `box`, scoring at least `least`, of about its size and
     within REACH of its size from its centre; or None."""
     x, y, w, h = box
-    size = math.sqrt(w * h)
+    size = _size(box)
     centre = (x + w / 2, y + h / 2)
     best = None
     for d in detections:
         if d.kind not in kinds or d.score < least or _centred_in(d, box):
             continue
-        ratio = math.sqrt(d.box[2] * d.box[3]) / size
+        ratio = _size(d.box) / size
         if not 1 / SIZE_RANGE <= ratio <= SIZE_RANGE or math.dist(d.centre, centre) > REACH * size:
             continue
         if best is None or d.score > best.score:
@@ -180,7 +175,7 @@ class DetectorChecked(Tracker):
     def init(self, image: np.ndarray, box: Box) -> None:
         self.inner.init(image, box)
         found = self.detector.detect(image) if self.detector is not None else []
-        mine = _under(found, box, self.kinds)
+        mine = under(found, box, self.kinds)
         self.usual = mine.score if mine is not None else 0.0
         self.kind = (mine.kind,) if mine is not None else self.kinds
         self.checking = self.usual >= MIN_USUAL
@@ -196,7 +191,7 @@ class DetectorChecked(Tracker):
             return box, confidence
         found = self.detector.detect(image)
         least = CHECK_RATIO * self.usual
-        mine = _under(found, box, self.kind)
+        mine = under(found, box, self.kind)
         if self.follow:
             there = self._follow(found, box, mine, least)
             if there is not None:

@@ -20,9 +20,9 @@ def test_objectness_reads_the_best_detection_of_the_class_centred_in_the_box():
         Detection((10, 10, 20, 10), "pedestrian", 0.9),
         Detection((100, 100, 20, 10), "car", 0.95),  # (not in the box)
     ]
-    assert dc.objectness(found, (5, 5, 40, 20), ("car",)) == (0.7, "car")
-    assert dc.objectness(found, (5, 5, 40, 20), ("car", "pedestrian")) == (0.9, "pedestrian")
-    assert dc.objectness(found, (200, 200, 10, 10), ("car",)) == (0.0, None)
+    assert dc.under(found, (5, 5, 40, 20), ("car",)) is found[1]
+    assert dc.under(found, (5, 5, 40, 20), ("car", "pedestrian")) is found[2]
+    assert dc.under(found, (200, 200, 10, 10), ("car",)) is None
 
 
 def test_a_candidate_is_the_best_of_its_class_outside_the_box_near_it_and_of_its_size():
