@@ -35,7 +35,7 @@ import math
 
 import numpy as np
 
-from skytrack.agent.detector import Detection, Detector
+from skytrack.agent.detector import Detection, Detector, nearest
 from skytrack.agent.interfaces import Box, Tracker
 
 CHECK_EVERY = 10  # frames (a third of a second at the simulator's 30 Hz)
@@ -60,6 +60,11 @@ def _centred_in(d: Detection, box) -> bool:
     return x <= cx <= x + w and y <= cy <= y + h
 
 
+def _centre(box) -> tuple[float, float]:
+    x, y, w, h = box
+    return x + w / 2, y + h / 2
+
+
 def _size(box) -> float:
     return math.sqrt(box[2] * box[3])
 
@@ -73,20 +78,21 @@ def under(detections: list[Detection], box, kinds: tuple[str, ...]) -> Detection
     return best
 
 
+def _others(detections: list[Detection], box, kinds: tuple[str, ...], least: float, size: float):
+    """The detections of `kinds` not centred in `box`, scoring at least `least`, of about `size`."""
+    for d in detections:
+        if d.kind in kinds and d.score >= least and not _centred_in(d, box):
+            if 1 / SIZE_RANGE <= _size(d.box) / size <= SIZE_RANGE:
+                yield d
+
+
 def candidate(detections: list[Detection], box, kinds: tuple[str, ...], least: float) -> Detection | None:
     """The best-scoring detection of `kinds` outside `box`, scoring at least `least`, of about its size and
     within REACH of its size from its centre; or None."""
-    x, y, w, h = box
     size = _size(box)
-    centre = (x + w / 2, y + h / 2)
     best = None
-    for d in detections:
-        if d.kind not in kinds or d.score < least or _centred_in(d, box):
-            continue
-        ratio = _size(d.box) / size
-        if not 1 / SIZE_RANGE <= ratio <= SIZE_RANGE or math.dist(d.centre, centre) > REACH * size:
-            continue
-        if best is None or d.score > best.score:
+    for d in _others(detections, box, kinds, least, size):
+        if math.dist(d.centre, _centre(box)) <= REACH * size and (best is None or d.score > best.score):
             best = d
     return best
 
@@ -122,19 +128,10 @@ def switched(
     box more than SWITCH_FAR sizes from the heading and a detection (scoring at least `least`, of about the
     target's size) within SWITCH_NEAR of it; or None."""
     heading, size = followed.heading(frame), followed.size
-    x, y, w, h = box
-    if math.dist((x + w / 2, y + h / 2), heading) <= SWITCH_FAR * size:
+    if math.dist(_centre(box), heading) <= SWITCH_FAR * size:
         return None
-    best, best_d = None, SWITCH_NEAR * size
-    for d in detections:
-        if d.kind not in kinds or d.score < least or _centred_in(d, box):
-            continue
-        if not 1 / SIZE_RANGE <= _size(d.box) / size <= SIZE_RANGE:
-            continue
-        dist = math.dist(d.centre, heading)
-        if dist < best_d:
-            best, best_d = d, dist
-    return best
+    others = list(_others(detections, box, kinds, least, size))
+    return nearest(others, heading, max_distance=SWITCH_NEAR * size)
 
 
 def clear(detections: list[Detection], mine: Detection, kinds: tuple[str, ...], least: float) -> bool:
