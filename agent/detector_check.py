@@ -79,7 +79,10 @@ def under(detections: list[Detection], box, kinds: tuple[str, ...]) -> Detection
 
 
 def _others(detections: list[Detection], box, kinds: tuple[str, ...], least: float, size: float):
-    """The detections of `kinds` not centred in `box`, scoring at least `least`, of about `size`."""
+    """The detections of `kinds` not centred in `box`, scoring at least `least`, of about `size` (none of a
+    degenerate size: a detector may give a box of no width)."""
+    if not size > 0:
+        return
     for d in detections:
         if d.kind in kinds and d.score >= least and not _centred_in(d, box):
             if 1 / SIZE_RANGE <= _size(d.box) / size <= SIZE_RANGE:

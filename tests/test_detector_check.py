@@ -67,6 +67,12 @@ def test_a_box_far_from_where_the_target_was_heading_has_switched_to_another_car
     assert dc.switched(found, (100, 100, 20, 20), followed, 10, ("car",), 0.6) is None
 
 
+def test_a_followed_detection_of_no_size_finds_no_switch_rather_than_failing():
+    followed = dc.Followed(Detection((100, 100, 0, 20), "car", 0.5), frame=0)  # (a detector's degenerate box)
+    found = [Detection((100, 100, 20, 20), "car", 0.8)]
+    assert dc.switched(found, (300, 300, 20, 20), followed, 10, ("car",), 0.3) is None
+
+
 def test_a_check_is_clear_when_no_other_detection_of_the_class_is_near():
     mine = Detection((100, 100, 20, 20), "car", 0.6)
     beside = Detection((125, 100, 20, 20), "car", 0.5)  # 25 pixels: within CLEAR sizes
