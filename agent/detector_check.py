@@ -27,6 +27,18 @@ the box has gone with another car: it is moved to that detection (`move_to(..., 
 Siamese re-detection does not take it straight back). Why: the Siamese cue cannot tell two cars of one model
 apart, and where such a car crosses the target (car-turns' oncoming red car, look-alikes) the box goes with
 it about half the time; the check above passes, for a car is under the box.
+
+With `colour`, the check also compares the box's colours with the first frame's target's
+(agent.colour_signature): a box whose likeness to them is below COLOUR_OFF does not count as on the target,
+even with a car under it, and the detections it may be moved (or, with `follow`, switched) to must be alike
+at least COLOUR_ON. Those it may be moved to are also sized against the target's usual detection rather
+than the box; where the box is on a car of other colours, they may lie anywhere in the frame, and the move
+settles the Siamese tracker (as a switch does). Why: the detector's word is "a car", and where the target
+drives under crowns as a car of another colour passes, the Siamese box can leave with that car (car-turns:
+a blue car past the red target), and its re-detection takes it back there after a move; on probed frames
+the box on the other car had likeness 0.0, the half-hidden target 0.45-0.95. And a box that slid onto a
+crown can grow over it to three times the car, so that the car, found 1.6 box sizes away, was refused as
+too small (car-dusk-trees).
 """
 
 from __future__ import annotations
@@ -35,6 +47,7 @@ import math
 
 import numpy as np
 
+from skytrack.agent.colour_signature import likeness, signature
 from skytrack.agent.detector import Detection, Detector, nearest
 from skytrack.agent.interfaces import Box, Tracker
 
@@ -52,6 +65,9 @@ SWITCH_FAR = 1.0  # sizes: the box this far from where the target's detection wa
 SWITCH_NEAR = 0.5  # ...and a detection this near it: the box is on another one
 TRACK_HOLD = 3  # checks without a clear look (a second) before the followed detection is dropped
 VELOCITY_RATE = 0.5
+# The target's colours (`colour`):
+COLOUR_OFF = 0.25  # likeness below this: the box is not on the target, whatever is under it
+COLOUR_ON = 0.5  # likeness a detection needs to be taken for the target
 
 
 def _centred_in(d: Detection, box) -> bool:
@@ -89,13 +105,21 @@ def _others(detections: list[Detection], box, kinds: tuple[str, ...], least: flo
                 yield d
 
 
-def candidate(detections: list[Detection], box, kinds: tuple[str, ...], least: float) -> Detection | None:
-    """The best-scoring detection of `kinds` outside `box`, scoring at least `least`, of about its size and
-    within REACH of its size from its centre; or None."""
-    size = _size(box)
+def candidate(
+    detections: list[Detection],
+    box,
+    kinds: tuple[str, ...],
+    least: float,
+    size: float | None = None,
+    reach: float = REACH,
+) -> Detection | None:
+    """The best-scoring detection of `kinds` outside `box`, scoring at least `least`, of about `size` (the
+    box's if None) and within `reach` of the larger of the two sizes from its centre; or None."""
+    size = _size(box) if size is None else size
+    reach = reach * max(size, _size(box))
     best = None
     for d in _others(detections, box, kinds, least, size):
-        if math.dist(d.centre, _centre(box)) <= REACH * size and (best is None or d.score > best.score):
+        if math.dist(d.centre, _centre(box)) <= reach and (best is None or d.score > best.score):
             best = d
     return best
 
@@ -156,10 +180,12 @@ class DetectorChecked(Tracker):
         kinds: tuple[str, ...] = ("car", "pedestrian"),
         name: str | None = None,
         follow: bool = False,
+        colour: bool = False,
     ):
         if not hasattr(inner, "move_to"):
             raise ValueError(f"{inner.name}: the detector check needs a tracker whose box can be moved")
-        self.inner, self.detector, self.kinds, self.follow = inner, detector, kinds, follow
+        self.inner, self.detector, self.kinds = inner, detector, kinds
+        self.follow, self.colour = follow, colour
         self.name = name or f"{inner.name}-checked"
 
     def __getattr__(self, name):  # (the inner tracker's counters: redetections, decided, ...)
@@ -180,9 +206,15 @@ class DetectorChecked(Tracker):
         self.kind = (mine.kind,) if mine is not None else self.kinds
         self.checking = self.usual >= MIN_USUAL
         self.frames = self.strikes = self.doubts = self.moves = self.switches = 0
+        self.colours = signature(image, box) if self.colour else None
+        self.size = _size(mine.box) if mine is not None else _size(box)  # the target's detection's, as usual
         self.followed: Followed | None = None
         if self.follow and self.checking and clear(found, mine, self.kind, CHECK_RATIO * self.usual):
             self.followed = Followed(mine, 0)
+
+    def _alike(self, image: np.ndarray, box, least: float) -> bool:
+        """`box`'s colours are at least `least` like the target's (always, without `colour`)."""
+        return self.colours is None or likeness(signature(image, box), self.colours) >= least
 
     def update(self, image: np.ndarray) -> tuple[Box, float]:
         box, confidence = self.inner.update(image)
@@ -192,40 +224,51 @@ class DetectorChecked(Tracker):
         found = self.detector.detect(image)
         least = CHECK_RATIO * self.usual
         mine = under(found, box, self.kind)
+        on_colour = self._alike(image, box, COLOUR_OFF)
+        targets = [d for d in found if self._alike(image, d.box, COLOUR_ON)] if self.colour else found
         if self.follow:
-            there = self._follow(found, box, mine, least)
+            there = self._follow(found, targets, box, mine if on_colour else None, least)
             if there is not None:
                 self.switches += 1
                 self.strikes = 0
                 return tuple(float(v) for v in self.inner.move_to(there.box, settle=True)), confidence
-        score = mine.score if mine is not None else 0.0
+        # a car clearly under the box, but of other colours than the target's: the box is on another car
+        other_car = mine is not None and mine.score >= least and not on_colour
+        score = mine.score if mine is not None and on_colour else 0.0
         if score >= least:
             self.strikes = 0
             self.usual += USUAL_RATE * (score - self.usual)
+            self.size += USUAL_RATE * (_size(mine.box) - self.size)
             return box, confidence
         self.strikes += 1
         if self.strikes < STRIKES:
             return box, confidence
         if self.strikes == STRIKES:
             self.doubts += 1
-        there = candidate(found, box, self.kind, least)
+        if self.colour:
+            there = candidate(targets, box, self.kind, least, self.size, math.inf if other_car else REACH)
+        else:
+            there = candidate(found, box, self.kind, least)
         if there is None:
             return box, confidence
         self.moves += 1
         self.strikes = 0
         if self.follow:
             self.followed = Followed(there, self.frames)
-        moved = self.inner.move_to(there.box)
+        moved = self.inner.move_to(there.box, settle=other_car)
         return tuple(float(v) for v in moved), confidence
 
-    def _follow(self, found: list[Detection], box, mine: Detection | None, least: float) -> Detection | None:
-        """Follow the target's own detection; the one it is heading for if the box has left it, else None."""
+    def _follow(
+        self, found: list[Detection], targets: list[Detection], box, mine: Detection | None, least: float
+    ) -> Detection | None:
+        """Follow the target's own detection (`mine`, None where the box is not on it); the one of `targets`
+        it is heading for if the box has left it, else None."""
         seen = mine is not None and mine.score >= least and clear(found, mine, self.kind, least)
         if self.followed is None:
             if seen:
                 self.followed = Followed(mine, self.frames)
             return None
-        there = switched(found, box, self.followed, self.frames, self.kind, least)
+        there = switched(targets, box, self.followed, self.frames, self.kind, least)
         if there is not None:
             self.followed.see(there, self.frames)
             return there

@@ -144,7 +144,7 @@ def _siam(
 
 
 def _checked(
-    name: str, inner: Callable[[Path | None], Tracker], follow: bool = False
+    name: str, inner: Callable[[Path | None], Tracker], follow: bool = False, colour: bool = False
 ) -> Callable[[Path | None], Tracker]:
     def build(nanotrack_dir: Path | None) -> Tracker:
         from skytrack.agent import detector_check
@@ -154,7 +154,9 @@ def _checked(
             found = SimDetector(threshold=detector_check.DETECT_THRESHOLD)
         except DetectorError as e:
             raise TrackerError(str(e)) from None
-        return detector_check.DetectorChecked(inner(nanotrack_dir), found, name=name, follow=follow)
+        return detector_check.DetectorChecked(
+            inner(nanotrack_dir), found, name=name, follow=follow, colour=colour
+        )
 
     return build
 
@@ -174,6 +176,11 @@ TRACKERS: dict[str, TrackerEntry] = {
         _checked("dqn-followed", _siam("dqn"), follow=True),
         "dqn-checked that also follows the target's own detection through crossings: a box that leaves it "
         "for another car is moved back",
+    ),
+    "dqn-coloured": TrackerEntry(
+        _checked("dqn-coloured", _siam("dqn"), follow=True, colour=True),
+        "dqn-followed that also checks the box's colours against the target's: a box on a car of another "
+        "colour is moved to the target",
     ),
     "dqn-pretrained": TrackerEntry(
         _siam("dqn-pretrained", weights="pretrained"),

@@ -44,6 +44,16 @@ def test_a_candidate_is_the_best_of_its_class_outside_the_box_near_it_and_of_its
     assert dc.candidate([], box, ("car",), 0.0) is None
 
 
+def test_a_candidate_may_be_sized_against_the_target_rather_than_a_box_grown_over_a_crown():
+    grown = (100, 100, 90, 90)  # three times the target's size 30
+    car = Detection((260, 140, 30, 30), "car", 0.5)  # 130 pixels from the box's centre: 1.4 box sizes
+    assert dc.candidate([car], grown, ("car",), 0.2) is None  # (a third of the box's size)
+    assert dc.candidate([car], grown, ("car",), 0.2, size=30.0) is car
+    far = Detection((600, 400, 30, 30), "car", 0.5)
+    assert dc.candidate([far], grown, ("car",), 0.2, size=30.0) is None
+    assert dc.candidate([far], grown, ("car",), 0.2, size=30.0, reach=np.inf) is far
+
+
 def test_the_followed_detection_heads_on_at_the_speed_it_was_seen_moving():
     followed = dc.Followed(Detection((100, 100, 20, 20), "car", 0.5), frame=0)
     assert np.allclose(followed.heading(10), (110, 110))  # (not seen moving yet)
@@ -201,3 +211,56 @@ def test_the_pid_through_dqn_followed_keeps_the_red_car_when_a_red_one_drives_pa
     trace = run_episode("pid", "car-turns", 104, 34.0, "dqn-followed")
     times, in_view = np.array(trace.times), np.array(trace.in_view)
     assert in_view[times > 27.0].mean() > 0.9, in_view[times > 27.0].mean()
+
+
+class HeldTracker:
+    """A tracker whose box stays where `hold` puts it after the first frame (the Siamese box that left with
+    another car), and goes where the check moves it."""
+
+    name = "held"
+    redetections = 0
+
+    def __init__(self, hold):
+        self.hold = hold
+
+    def init(self, image, box):
+        self.box = tuple(box)
+
+    def update(self, image):
+        if self.hold is not None:
+            self.box, self.hold = self.hold, None
+        return self.box, 1.0
+
+    def move_to(self, box, settle=False):
+        self.box = tuple(box)
+        return np.array(box, float)
+
+
+def _two_cars(colour, follow, checks=3):
+    """The red target at (40, 100) and a car of `colour` at (120, 100) on a grey road; the box starts on the
+    target and is on the other car from the first frame after. The detector finds both cars at each check."""
+    frame = np.full((240, 320, 3), 90, np.uint8)
+    frame[100:120, 40:72] = (30, 30, 200)
+    frame[100:120, 120:152] = colour
+    red, other = (40.0, 100.0, 32.0, 20.0), (120.0, 100.0, 32.0, 20.0)
+    detector = ScriptedDetector([[red, other]] * (checks + 1))
+    checked = dc.DetectorChecked(HeldTracker(other), detector, follow=follow, colour=True)
+    checked.init(frame, red)
+    boxes = [checked.update(frame)[0] for _ in range(checks * dc.CHECK_EVERY)]
+    return checked, boxes, red
+
+
+@pytest.mark.parametrize("follow", [False, True])
+def test_a_box_on_a_car_of_another_colour_goes_back_to_the_target(follow):
+    """Followed, the box is moved at the first check, for the target is where it was heading; checked only,
+    at the second (STRIKES), as for a box on the background."""
+    checked, boxes, red = _two_cars((200, 30, 30), follow)
+    first = dc.CHECK_EVERY if follow else dc.STRIKES * dc.CHECK_EVERY
+    assert boxes[first - 2] == (120.0, 100.0, 32.0, 20.0) and boxes[first - 1] == red
+    assert (checked.switches, checked.moves) == ((1, 0) if follow else (0, 1))
+    assert boxes[-1] == red
+
+
+def test_a_box_on_a_car_of_the_target_s_colours_is_not_moved_by_colour():
+    checked, boxes, _ = _two_cars((30, 30, 200), follow=False)
+    assert checked.moves == 0 and boxes[-1] == (120.0, 100.0, 32.0, 20.0)
