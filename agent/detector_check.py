@@ -32,13 +32,14 @@ With `colour`, the check also compares the box's colours with the first frame's 
 (agent.colour_signature): a box whose likeness to them is below COLOUR_OFF does not count as on the target,
 even with a car under it, and the detections it may be moved (or, with `follow`, switched) to must be alike
 at least COLOUR_ON. Those it may be moved to are also sized against the target's usual detection rather
-than the box; where the box is on a car of other colours, they may lie anywhere in the frame, and the move
+than the box; where the box is on a car of other colours, they may lie anywhere in the frame; and a move
 settles the Siamese tracker (as a switch does). Why: the detector's word is "a car", and where the target
 drives under crowns as a car of another colour passes, the Siamese box can leave with that car (car-turns:
 a blue car past the red target), and its re-detection takes it back there after a move; on probed frames
 the box on the other car had likeness 0.0, the half-hidden target 0.45-0.95. And a box that slid onto a
 crown can grow over it to three times the car, so that the car, found 1.6 box sizes away, was refused as
-too small (car-dusk-trees).
+too small (car-dusk-trees); after a move, the Siamese re-detection took the box straight back onto a crown,
+seven times in 20 s (validation seed 103: 67.3 % in view with moves unsettled, 98.6 % settled).
 """
 
 from __future__ import annotations
@@ -255,7 +256,7 @@ class DetectorChecked(Tracker):
         self.strikes = 0
         if self.follow:
             self.followed = Followed(there, self.frames)
-        moved = self.inner.move_to(there.box, settle=other_car)
+        moved = self.inner.move_to(there.box, settle=self.colour)
         return tuple(float(v) for v in moved), confidence
 
     def _follow(
