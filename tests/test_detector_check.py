@@ -264,3 +264,15 @@ def test_a_box_on_a_car_of_another_colour_goes_back_to_the_target(follow):
 def test_a_box_on_a_car_of_the_target_s_colours_is_not_moved_by_colour():
     checked, boxes, _ = _two_cars((30, 30, 200), follow=False)
     assert checked.moves == 0 and boxes[-1] == (120.0, 100.0, 32.0, 20.0)
+
+
+def test_the_pid_through_dqn_coloured_keeps_the_red_car_when_a_blue_one_passes_under_the_crowns():
+    """Closed loop, car-turns, a development seed. About 18 s in the red target drives under a row of crowns
+    as a blue car passes the other way; the Siamese box goes to the blue car, a car the check finds under the
+    box, and through `dqn-followed` the camera followed it (39.8 % in view over the minute). The box's colours
+    are nothing like the target's: it is moved back to the red car, and the Siamese tracker settled there."""
+    from skytrack.training.closed_loop import run_episode
+
+    trace = run_episode("pid", "car-turns", 149, 30.0, "dqn-coloured")
+    times, in_view = np.array(trace.times), np.array(trace.in_view)
+    assert in_view[times > 22.0].mean() > 0.9, in_view[times > 22.0].mean()
