@@ -226,7 +226,14 @@ class DetectorChecked(Tracker):
         least = CHECK_RATIO * self.usual
         mine = under(found, box, self.kind)
         on_colour = self._alike(image, box, COLOUR_OFF)
-        targets = [d for d in found if self._alike(image, d.box, COLOUR_ON)] if self.colour else found
+        if self.colour:  # (only those a move or switch could take: of the class, scoring at least `least`)
+            targets = [
+                d
+                for d in found
+                if d.kind in self.kind and d.score >= least and self._alike(image, d.box, COLOUR_ON)
+            ]
+        else:
+            targets = found
         if self.follow:
             there = self._follow(found, targets, box, mine if on_colour else None, least)
             if there is not None:
