@@ -59,7 +59,7 @@ MIN_USUAL = 0.08
 USUAL_RATE = 0.2
 DETECT_THRESHOLD = 0.02
 REACH = 4.0  # box sizes (the geometric mean of its sides)
-SIZE_RANGE = 2.0  # a candidate's size within this factor of the box's, either way
+SIZE_RANGE = 2.0  # a candidate's size within this factor of the box's (with `colour`: the target's)
 # The target's own detection, followed from check to check (`follow`):
 CLEAR = 1.5  # sizes: no other detection of the class this near the box's own, or the check is a crossing
 SWITCH_FAR = 1.0  # sizes: the box this far from where the target's detection was heading...
@@ -253,10 +253,8 @@ class DetectorChecked(Tracker):
             return box, confidence
         if self.strikes == STRIKES:
             self.doubts += 1
-        if self.colour:
-            there = candidate(targets, box, self.kind, least, self.size, math.inf if other_car else REACH)
-        else:
-            there = candidate(found, box, self.kind, least)
+        size = self.size if self.colour else None  # (the box's, without `colour`)
+        there = candidate(targets, box, self.kind, least, size, math.inf if other_car else REACH)
         if there is None:
             return box, confidence
         self.moves += 1
