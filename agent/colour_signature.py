@@ -18,6 +18,7 @@ GREY_BINS = 3
 MIN_SATURATION = 60
 MIN_VALUE = 40
 INNER = 0.6
+MIN_COLOURED = 0.5  # of a signature in hue bins, for it to be told apart by colour
 
 
 def signature(image: np.ndarray, box) -> np.ndarray | None:
@@ -46,3 +47,8 @@ def likeness(a: np.ndarray | None, b: np.ndarray | None) -> float:
     if a is None or b is None:
         return 0.0
     return float(np.sum(np.sqrt(a * b)))
+
+
+def coloured(a: np.ndarray | None) -> bool:
+    """At least MIN_COLOURED of signature `a` lies in hue bins (a red car, not a white, grey or black one)."""
+    return a is not None and float(np.sum(a[:HUE_BINS])) >= MIN_COLOURED

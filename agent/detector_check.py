@@ -40,6 +40,9 @@ the box on the other car had likeness 0.0, the half-hidden target 0.45-0.95. And
 crown can grow over it to three times the car, so that the car, found 1.6 box sizes away, was refused as
 too small (car-dusk-trees); after a move, the Siamese re-detection took the box straight back onto a crown,
 seven times in 20 s (validation seed 103: 67.3 % in view with moves unsettled, 98.6 % settled).
+All of this applies only to a coloured target (colour_signature.coloured: at least MIN_COLOURED of its
+signature in hue bins): a white, grey or black car's colours are greys, which the road and pavement share
+at dusk, and for it the check is as without `colour`.
 """
 
 from __future__ import annotations
@@ -48,7 +51,7 @@ import math
 
 import numpy as np
 
-from skytrack.agent.colour_signature import likeness, signature
+from skytrack.agent.colour_signature import coloured, likeness, signature
 from skytrack.agent.detector import Detection, Detector, nearest
 from skytrack.agent.interfaces import Box, Tracker
 
@@ -208,6 +211,8 @@ class DetectorChecked(Tracker):
         self.checking = self.usual >= MIN_USUAL
         self.frames = self.strikes = self.doubts = self.moves = self.switches = 0
         self.colours = signature(image, box) if self.colour else None
+        if not coloured(self.colours):  # (a white, grey or black target: colour does not tell it apart)
+            self.colours = None
         self.size = _size(mine.box) if mine is not None else _size(box)  # the target's detection's, as usual
         self.followed: Followed | None = None
         if self.follow and self.checking and clear(found, mine, self.kind, CHECK_RATIO * self.usual):
@@ -226,7 +231,8 @@ class DetectorChecked(Tracker):
         least = CHECK_RATIO * self.usual
         mine = under(found, box, self.kind)
         on_colour = self._alike(image, box, COLOUR_OFF)
-        if self.colour:  # (only those a move or switch could take: of the class, scoring at least `least`)
+        by_colour = self.colours is not None  # (`colour`, and the target is coloured)
+        if by_colour:  # (only those a move or switch could take: of the class, scoring at least `least`)
             targets = [
                 d
                 for d in found
@@ -253,7 +259,7 @@ class DetectorChecked(Tracker):
             return box, confidence
         if self.strikes == STRIKES:
             self.doubts += 1
-        size = self.size if self.colour else None  # (the box's, without `colour`)
+        size = self.size if by_colour else None  # (the box's, without the colour check)
         there = candidate(targets, box, self.kind, least, size, math.inf if other_car else REACH)
         if there is None:
             return box, confidence
@@ -261,7 +267,7 @@ class DetectorChecked(Tracker):
         self.strikes = 0
         if self.follow:
             self.followed = Followed(there, self.frames)
-        moved = self.inner.move_to(there.box, settle=self.colour)
+        moved = self.inner.move_to(there.box, settle=by_colour)
         return tuple(float(v) for v in moved), confidence
 
     def _follow(

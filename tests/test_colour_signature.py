@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from skytrack.agent.colour_signature import GREY_BINS, HUE_BINS, likeness, signature
+from skytrack.agent.colour_signature import GREY_BINS, HUE_BINS, coloured, likeness, signature
 
 
 def _frame(*cars):
@@ -44,3 +44,11 @@ def test_a_box_off_the_image_or_not_finite_has_no_signature_and_is_like_nothing(
     assert signature(frame, (500, 500, 30, 16)) is None
     assert signature(frame, (np.nan, 20, 30, 16)) is None
     assert likeness(None, signature(frame, (20, 20, 30, 16))) == 0.0
+
+
+def test_a_red_car_is_coloured_and_a_white_or_grey_one_is_not():
+    frame = _frame((20, 20, RED), (80, 20, DIM_RED), (20, 70, WHITE))
+    assert coloured(signature(frame, (20, 20, 30, 16))) and coloured(signature(frame, (80, 20, 30, 16)))
+    assert not coloured(signature(frame, (20, 70, 30, 16)))
+    assert not coloured(signature(frame, (0, 45, 160, 20)))  # the road
+    assert not coloured(None)

@@ -236,11 +236,12 @@ class HeldTracker:
         return np.array(box, float)
 
 
-def _two_cars(colour, follow, checks=3):
-    """The red target at (40, 100) and a car of `colour` at (120, 100) on a grey road; the box starts on the
-    target and is on the other car from the first frame after. The detector finds both cars at each check."""
+def _two_cars(colour, follow, checks=3, target=(30, 30, 200)):
+    """The target (red unless `target`) at (40, 100) and a car of `colour` at (120, 100) on a grey road; the
+    box starts on the target and is on the other car from the first frame after. The detector finds both
+    cars at each check."""
     frame = np.full((240, 320, 3), 90, np.uint8)
-    frame[100:120, 40:72] = (30, 30, 200)
+    frame[100:120, 40:72] = target
     frame[100:120, 120:152] = colour
     red, other = (40.0, 100.0, 32.0, 20.0), (120.0, 100.0, 32.0, 20.0)
     detector = ScriptedDetector([[red, other]] * (checks + 1))
@@ -263,6 +264,14 @@ def test_a_box_on_a_car_of_another_colour_goes_back_to_the_target(follow):
 
 def test_a_box_on_a_car_of_the_target_s_colours_is_not_moved_by_colour():
     checked, boxes, _ = _two_cars((30, 30, 200), follow=False)
+    assert checked.moves == 0 and boxes[-1] == (120.0, 100.0, 32.0, 20.0)
+
+
+def test_a_white_target_is_not_checked_by_colour():
+    """A white car's colours are greys, which a pale road or pavement shares at dusk: the colour check is off
+    for it, and the box on a blue car stays, as without the colour check (a car is under it)."""
+    checked, boxes, _ = _two_cars((200, 30, 30), follow=False, target=(235, 230, 230))
+    assert checked.colours is None
     assert checked.moves == 0 and boxes[-1] == (120.0, 100.0, 32.0, 20.0)
 
 
