@@ -179,8 +179,8 @@ TRACKERS: dict[str, TrackerEntry] = {
     ),
     "dqn-coloured": TrackerEntry(
         _checked("dqn-coloured", _siam("dqn"), follow=True, colour=True),
-        "dqn-followed that also checks the box's colours against the target's: a box on a car of another "
-        "colour is moved to the target (an experiment: it loses dusk runs, docs/tracking.md)",
+        "dqn-followed that also checks a coloured target's colours: a box on a car of another colour is "
+        "moved to the target (an experiment: no gain on validation seeds, docs/tracking.md)",
     ),
     "dqn-pretrained": TrackerEntry(
         _siam("dqn-pretrained", weights="pretrained"),
