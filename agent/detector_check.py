@@ -6,7 +6,7 @@ that a dim target still scores). It is judged against the target's usual objectn
 the checks that found it, starting from the first frame's box. Below CHECK_RATIO of it on STRIKES checks in
 a row, the box is taken to lie on something else, and from then on every check that still finds nothing
 under the box looks for the target among the detections around it: the best-scoring detection of the
-target's class, at least CHECK_RATIO of the usual objectness, of about the target's size (below) and
+target's class, at least CHECK_RATIO of the usual objectness, of about the target's size (SIZE_RANGE) and
 within REACH sizes of the box. The tracker's box is moved there (`move_to`), on the detector's evidence
 alone. A target the detector cannot see at the start (objectness below MIN_USUAL) is not checked, and with
 no detector (None) nothing is.
@@ -18,17 +18,6 @@ to it (tried: docs/tracking.md) ends those spells. The detector trained in varie
 on probed closed-loop validation frames (seeds 100-108, every 15th frame), the box's objectness on the
 dusk car had its 10th percentile at 0.22-0.27 and off it its 90th at 0.03-0.17; when the car came out of
 the crown it was detected at 0.15-0.43, 0.8-3.3 box sizes from the drifted box.
-
-A jump of the tracker's own re-detection is doubted at once: at the first check after it, nothing of the
-target's class under the box counts as STRIKES checks, and the box is moved on that check, settling the
-tracker (`move_to(..., settle=True)`), whose re-detection had just misled it. Candidates are sized against
-the target's usual detection (a running mean of its size at the checks that found it), not against the
-box: a box that slid onto a crown or the road can grow over it to three times the car. They may be up to
-SIZE_RANGE larger than that and SMALLER smaller, for a car half under a crown is seen smaller than it is,
-never much larger. Why: at dusk the white car drives under a crown, the Siamese box loses it and its
-re-detection jumps onto the road or another car, confident; the car, seen again beside a crown for a check
-or two, was detected then (development seed 136: at 0.32, 2.8 box sizes away, half the box's size) and
-hidden again by the second check, when the camera had followed the jump and the car left the frame.
 
 With `follow`, the check also follows the target's own detection from check to check, as tracking by
 detection does: where it is and how fast it moves across the frame, learnt only at clear checks (no other
@@ -42,13 +31,15 @@ it about half the time; the check above passes, for a car is under the box.
 With `colour`, the check also compares the box's colours with the first frame's target's
 (agent.colour_signature): a box whose likeness to them is below COLOUR_OFF does not count as on the target,
 even with a car under it, and the detections it may be moved (or, with `follow`, switched) to must be alike
-at least COLOUR_ON. Where the box is on a car of other colours, they may lie anywhere in the frame; and a
-move settles the Siamese tracker (as a switch does). Why: the detector's word is "a car", and where the
-target drives under crowns as a car of another colour passes, the Siamese box can leave with that car
-(car-turns: a blue car past the red target), and its re-detection takes it back there after a move; on
-probed frames the box on the other car had likeness 0.0, the half-hidden target 0.45-0.95. And after a
-move, the Siamese re-detection took the box straight back onto a crown, seven times in 20 s (validation
-seed 103: 67.3 % in view with moves unsettled, 98.6 % settled).
+at least COLOUR_ON. Those it may be moved to are also sized against the target's usual detection rather
+than the box; where the box is on a car of other colours, they may lie anywhere in the frame; and a move
+settles the Siamese tracker (as a switch does). Why: the detector's word is "a car", and where the target
+drives under crowns as a car of another colour passes, the Siamese box can leave with that car (car-turns:
+a blue car past the red target), and its re-detection takes it back there after a move; on probed frames
+the box on the other car had likeness 0.0, the half-hidden target 0.45-0.95. And a box that slid onto a
+crown can grow over it to three times the car, so that the car, found 1.6 box sizes away, was refused as
+too small (car-dusk-trees); after a move, the Siamese re-detection took the box straight back onto a crown,
+seven times in 20 s (validation seed 103: 67.3 % in view with moves unsettled, 98.6 % settled).
 All of this applies only to a coloured target (colour_signature.coloured: at least MIN_COLOURED of its
 signature in hue bins): a white, grey or black car's colours are greys, which the road and pavement share
 at dusk, and for it the check is as without `colour`.
@@ -71,8 +62,7 @@ MIN_USUAL = 0.08
 USUAL_RATE = 0.2
 DETECT_THRESHOLD = 0.02
 REACH = 4.0  # box sizes (the geometric mean of its sides)
-SIZE_RANGE = 2.0  # a candidate at most this factor larger than the target's usual detection...
-SMALLER = 3.0  # ...and at most this factor smaller (half hidden under a crown, the car is seen smaller)
+SIZE_RANGE = 2.0  # a candidate's size within this factor of the box's (with `colour`: the target's)
 # The target's own detection, followed from check to check (`follow`):
 CLEAR = 1.5  # sizes: no other detection of the class this near the box's own, or the check is a crossing
 SWITCH_FAR = 1.0  # sizes: the box this far from where the target's detection was heading...
@@ -115,7 +105,7 @@ def _others(detections: list[Detection], box, kinds: tuple[str, ...], least: flo
         return
     for d in detections:
         if d.kind in kinds and d.score >= least and not _centred_in(d, box):
-            if 1 / SMALLER <= _size(d.box) / size <= SIZE_RANGE:
+            if 1 / SIZE_RANGE <= _size(d.box) / size <= SIZE_RANGE:
                 yield d
 
 
@@ -220,7 +210,6 @@ class DetectorChecked(Tracker):
         self.kind = (mine.kind,) if mine is not None else self.kinds
         self.checking = self.usual >= MIN_USUAL
         self.frames = self.strikes = self.doubts = self.moves = self.switches = 0
-        self.jumps = self.inner.redetections  # (the inner tracker's re-detection jumps up to the last check)
         self.colours = signature(image, box) if self.colour else None
         if not coloured(self.colours):  # (a white, grey or black target: colour does not tell it apart)
             self.colours = None
@@ -239,7 +228,6 @@ class DetectorChecked(Tracker):
         if not self.checking or self.frames % CHECK_EVERY or confidence <= 0.0:
             return box, confidence
         found = self.detector.detect(image)
-        jumped, self.jumps = self.inner.redetections > self.jumps, self.inner.redetections
         least = CHECK_RATIO * self.usual
         mine = under(found, box, self.kind)
         on_colour = self._alike(image, box, COLOUR_OFF)
@@ -266,19 +254,20 @@ class DetectorChecked(Tracker):
             self.usual += USUAL_RATE * (score - self.usual)
             self.size += USUAL_RATE * (_size(mine.box) - self.size)
             return box, confidence
-        self.strikes = max(self.strikes + 1, STRIKES if jumped else 0)  # (a jump not confirmed: at once)
+        self.strikes += 1
         if self.strikes < STRIKES:
             return box, confidence
         if self.strikes == STRIKES:
             self.doubts += 1
-        there = candidate(targets, box, self.kind, least, self.size, math.inf if other_car else REACH)
+        size = self.size if by_colour else None  # (the box's, without the colour check)
+        there = candidate(targets, box, self.kind, least, size, math.inf if other_car else REACH)
         if there is None:
             return box, confidence
         self.moves += 1
         self.strikes = 0
         if self.follow:
             self.followed = Followed(there, self.frames)
-        moved = self.inner.move_to(there.box, settle=by_colour or jumped)
+        moved = self.inner.move_to(there.box, settle=by_colour)
         return tuple(float(v) for v in moved), confidence
 
     def _follow(

@@ -44,21 +44,10 @@ def test_a_candidate_is_the_best_of_its_class_outside_the_box_near_it_and_of_its
     assert dc.candidate([], box, ("car",), 0.0) is None
 
 
-def test_a_candidate_may_be_smaller_than_the_target_down_to_a_third_but_larger_only_to_twice():
-    """Half hidden under a crown, the car is seen smaller than it is; nothing is seen much larger."""
-    box = (100, 100, 30, 30)
-    small = Detection((160, 100, 10.5, 10.5), "car", 0.5)  # a little over a third
-    tiny = Detection((160, 100, 9, 9), "car", 0.5)  # under a third
-    large = Detection((160, 100, 63, 63), "car", 0.5)  # a little over twice
-    assert dc.candidate([small], box, ("car",), 0.2) is small
-    assert dc.candidate([tiny], box, ("car",), 0.2) is None
-    assert dc.candidate([large], box, ("car",), 0.2) is None
-
-
 def test_a_candidate_may_be_sized_against_the_target_rather_than_a_box_grown_over_a_crown():
     grown = (100, 100, 90, 90)  # three times the target's size 30
-    car = Detection((260, 140, 24, 24), "car", 0.5)  # 127 pixels from the box's centre: 1.4 box sizes
-    assert dc.candidate([car], grown, ("car",), 0.2) is None  # (a quarter of the box's size)
+    car = Detection((260, 140, 30, 30), "car", 0.5)  # 130 pixels from the box's centre: 1.4 box sizes
+    assert dc.candidate([car], grown, ("car",), 0.2) is None  # (a third of the box's size)
     assert dc.candidate([car], grown, ("car",), 0.2, size=30.0) is car
     far = Detection((600, 400, 30, 30), "car", 0.5)
     assert dc.candidate([far], grown, ("car",), 0.2, size=30.0) is None
@@ -200,16 +189,15 @@ def test_a_tracker_that_cannot_be_moved_is_refused_by_name():
 
 
 def test_the_pid_through_dqn_checked_gets_the_dusk_car_back_from_the_background():
-    """Closed loop, car-dusk-trees, a validation seed. About 18 s in the white car drives under a crown and
-    the Siamese box leaves it for the background; through the check before a re-detection's jump was
-    doubted at once, the camera followed the box and the run kept the car in view 51.4 % of its minute.
-    The detector finds nothing under the box and the car near it: the box goes back to the car within a few
-    seconds and the camera keeps it."""
+    """Closed loop, car-dusk-trees, a validation seed. About 27 s in the white car drives under a crown and
+    the Siamese box slides onto the road beside it, confident; through `dqn` alone it stayed there and the
+    run kept the car in view 55 % of its minute. The detector finds nothing under the box and the car near
+    it when it comes out: the box goes back to the car and the camera keeps it to the end."""
     from skytrack.training.closed_loop import run_episode
 
-    trace = run_episode("pid", "car-dusk-trees", 156, 32.0, "dqn-checked")
+    trace = run_episode("pid", "car-dusk-trees", 106, 40.0, "dqn-checked")
     times, in_view = np.array(trace.times), np.array(trace.in_view)
-    assert in_view[times > 24.0].mean() > 0.9, in_view[times > 24.0].mean()
+    assert in_view[times > 33.0].mean() > 0.9, in_view[times > 33.0].mean()
 
 
 def test_the_pid_through_dqn_followed_keeps_the_red_car_when_a_red_one_drives_past():
@@ -246,43 +234,6 @@ class HeldTracker:
     def move_to(self, box, settle=False):
         self.box = tuple(box)
         return np.array(box, float)
-
-
-class JumpingTracker(HeldTracker):
-    """A held tracker whose move to `hold` was its own re-detection's jump (when `jumps`); it records the
-    moves it is told to make and whether they settle it."""
-
-    def __init__(self, hold, jumps):
-        super().__init__(hold)
-        self.jumps, self.settled = jumps, []
-
-    def update(self, image):
-        if self.hold is not None and self.jumps:
-            self.redetections += 1
-        return super().update(image)
-
-    def move_to(self, box, settle=False):
-        self.settled.append(settle)
-        return super().move_to(box, settle)
-
-
-@pytest.mark.parametrize("jumps", [True, False])
-def test_a_jump_the_detector_does_not_confirm_is_moved_from_at_its_first_check(jumps):
-    """The box leaves the target for the background at the first frame. Where that was the tracker's own
-    re-detection jump, the first check that finds nothing under the box moves it to the target it finds
-    near, and settles the tracker (its re-detection had just misled it); where the box drifted there, two
-    checks are needed, as before."""
-    frame = np.full((240, 320, 3), 90, np.uint8)
-    target, background = (40.0, 100.0, 32.0, 20.0), (120.0, 100.0, 32.0, 20.0)
-    tracker = JumpingTracker(background, jumps)
-    checked = dc.DetectorChecked(tracker, ScriptedDetector([[target]] * 3))
-    checked.init(frame, target)
-    boxes = [checked.update(frame)[0] for _ in range(dc.CHECK_EVERY)]
-    assert checked.moves == (1 if jumps else 0) and tracker.settled == ([True] if jumps else [])
-    assert boxes[-1] == (target if jumps else background)
-    for _ in range(dc.CHECK_EVERY):
-        checked.update(frame)
-    assert checked.moves == 1  # (without the jump: the second check's move)
 
 
 def _two_cars(colour, follow, checks=3, target=(30, 30, 200)):
