@@ -92,16 +92,29 @@ def wait_until(predicate, deadline_s: float, what: str, every_s: float = 0.05):
         time.sleep(every_s)
 
 
+# Every port handed out this session. A SITL sends to its remotes whether anyone listens or not, and the
+# kernel hands a port nobody has bound out again: the same port twice (a SITL's gcs and api remotes, or a
+# client's port and an earlier SITL's remote) doubles every message and reply the client reads, so a
+# command's late duplicate ACK answers the next command. A port is never handed out twice.
+_HANDED_OUT: set[tuple[int, int]] = set()
+
+
+def _free_port(kind: int) -> int:
+    while True:
+        with closing(socket.socket(socket.AF_INET, kind)) as s:
+            s.bind(("127.0.0.1", 0))
+            port = s.getsockname()[1]
+        if (kind, port) not in _HANDED_OUT:
+            _HANDED_OUT.add((kind, port))
+            return port
+
+
 def free_udp_port() -> int:
-    with closing(socket.socket(socket.AF_INET, socket.SOCK_DGRAM)) as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
+    return _free_port(socket.SOCK_DGRAM)
 
 
 def free_tcp_port() -> int:
-    with closing(socket.socket(socket.AF_INET, socket.SOCK_STREAM)) as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
+    return _free_port(socket.SOCK_STREAM)
 
 
 class SitlProcess:
