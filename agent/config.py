@@ -26,8 +26,9 @@ class AgentConfig:
     component_id: int = 100
     """MAVLink component id (MAV_COMP_ID_CAMERA): camera-tracking commands are addressed to a camera"""
     tracker: str | None = None
-    """tracking unit, any name of agent.trackers.TRACKERS (none: the policy's own, dqn; for the dqn policy,
-    cf-dqn-norefine, which its weights were trained through)"""
+    """tracking unit, any name of agent.trackers.TRACKERS (none: the policy's own, dqn-followed, the flight's
+    default, agent.policies.FLIGHT_DEFAULT_TRACKER; for the dqn policy, cf-dqn-norefine, which its weights
+    were trained through)"""
     policy: str = "pid"
     """flight policy, a live one of agent.policies.POLICIES (pid, dqn)"""
     altitude_m: float = 25.0

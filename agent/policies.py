@@ -114,9 +114,12 @@ FLIGHT_TRACKER = "cf-dqn-norefine"
 # Checked by the acquisition detector since 2026-12-24 (`dqn-checked`, agent/detector_check.py), chosen on
 # seeds 100-109 (car-dusk-trees, car-turns, look-alikes, under-trees: 95.3 -> 96.6 %, car-dusk-trees 90.7 ->
 # 96.0 %) and confirmed on seeds 110-125 it never saw (40 runs: 90.0 -> 91.2 %; worst run -1.0 point).
-# `dqn-followed` (it also follows the target's own detection through crossings) gained on validation seeds
-# (60 runs: 97.5 -> 98.8 %) but not on the held-out ones (91.2 -> 91.15 %), so it is not the default.
-FLIGHT_DEFAULT_TRACKER = "dqn-checked"
+# `dqn-followed` (it also follows the target's own detection through crossings) since 2026-12-25, decided
+# against `dqn-checked` by a keep rule written before flying, on seeds never flown before: validation
+# car-turns, look-alikes, car-sharp-turns, car-dusk-trees 170-179 (40 runs: 93.4 -> 93.6 %, no scenario worse
+# by a point), held-out car-turns, look-alikes, car-dusk-trees 180-189 (30 runs: 94.3 -> 95.2 %); on the
+# protocol, flown after the choice, 97.1 % either way (docs/tracking.md).
+FLIGHT_DEFAULT_TRACKER = "dqn-followed"
 
 
 def require_weights(path: Path) -> Path:

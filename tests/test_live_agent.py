@@ -383,13 +383,15 @@ def test_the_agent_stops_commanding_when_the_autopilot_never_enters_offboard(mon
 
 @pytest.mark.parametrize("detector,camera", [("sim", "simulator"), ("none", "simulator"), ("sim", "real")])
 def test_a_checked_tracker_is_checked_by_the_agents_own_detector_or_not_at_all(detector, camera):
-    """`--tracker dqn-checked`: the check runs the agent's detector (a second instance at the check's low
-    threshold; the agent's own keeps its threshold for acquisition). With `--detector none` nothing checks,
-    nor does the simulator's detector check a real camera's frames (their pose is NaN)."""
+    """The default tracking unit (`dqn-followed`, a checked `dqn`): the check runs the agent's detector (a
+    second instance at the check's low threshold; the agent's own keeps its threshold for acquisition). With
+    `--detector none` nothing checks, nor does the simulator's detector check a real camera's frames (their
+    pose is NaN)."""
     from types import SimpleNamespace
 
     from skytrack.agent import detector_check
     from skytrack.agent.live import AgentConfig, LiveAgent
+    from skytrack.agent.policies import FLIGHT_DEFAULT_TRACKER
     from skytrack.ground.zenoh_io import ZenohConfig
     from tests.conftest import free_udp_port
     from tests.test_siamdqn import _scene
@@ -399,7 +401,7 @@ def test_a_checked_tracker_is_checked_by_the_agents_own_detector_or_not_at_all(d
         mavlink=f"udpin:127.0.0.1:{free_udp_port()}",
         zenoh=ZenohConfig(),
         detector=detector,
-        tracker="dqn-checked",
+        tracker=FLIGHT_DEFAULT_TRACKER,
     )
     header = SimpleNamespace(
         width=320, height=240, position=(0.0, 0.0, -25.0) if camera == "simulator" else (float("nan"),) * 3
