@@ -43,6 +43,15 @@ seven times in 20 s (validation seed 103: 67.3 % in view with moves unsettled, 9
 All of this applies only to a coloured target (colour_signature.coloured: at least MIN_COLOURED of its
 signature in hue bins): a white, grey or black car's colours are greys, which the road and pavement share
 at dusk, and for it the check is as without `colour`.
+
+With `quick`, the check looks every QUICK_EVERY frames instead (the followed detection held and the usual
+objectness averaged over the same time as before), so a box that slid off the target is doubted after a
+sixth of a second; until QUICK_FULL_AFTER looks in a row found nothing under the box, it searches only within
+QUICK_REACH sizes of it, after that within REACH. Why: at dusk a quicker doubt finds the white car beside the
+drifted box before it is out of reach (development seeds 136-145: 73.4 -> 85.1 % in view), while the near
+search keeps a car hidden under a crown for more than a third of a second from having its box moved to
+another car further off (searching within REACH at once: under trees 97.8 -> 73.4 %). Not the default: on
+validation seeds it re-rolled runs both ways (docs/tracking.md).
 """
 
 from __future__ import annotations
@@ -72,6 +81,11 @@ VELOCITY_RATE = 0.5
 # The target's colours (`colour`):
 COLOUR_OFF = 0.25  # likeness below this: the box is not on the target, whatever is under it
 COLOUR_ON = 0.5  # likeness a detection needs to be taken for the target
+# Checking twice as often (`quick`), with the same doubt in time: the first searches only near the box
+QUICK_EVERY = 5  # frames
+QUICK_REACH = 2.0  # box sizes, until...
+QUICK_FULL_AFTER = 4  # ...this many looks in a row with nothing under the box (two thirds of a second)
+QUICK_USUAL_RATE = 0.106  # per look: the same time constant as USUAL_RATE every CHECK_EVERY frames
 
 
 def _centred_in(d: Detection, box) -> bool:
@@ -185,11 +199,19 @@ class DetectorChecked(Tracker):
         name: str | None = None,
         follow: bool = False,
         colour: bool = False,
+        quick: bool = False,
     ):
         if not hasattr(inner, "move_to"):
             raise ValueError(f"{inner.name}: the detector check needs a tracker whose box can be moved")
         self.inner, self.detector, self.kinds = inner, detector, kinds
         self.follow, self.colour = follow, colour
+        # how often it looks, and per look: how long the followed detection is held, how fast the usual learns
+        if quick:
+            self.every, self.hold = QUICK_EVERY, TRACK_HOLD * CHECK_EVERY // QUICK_EVERY
+            self.usual_rate = QUICK_USUAL_RATE
+        else:
+            self.every, self.hold, self.usual_rate = CHECK_EVERY, TRACK_HOLD, USUAL_RATE
+        self.quick = quick
         self.name = name or f"{inner.name}-checked"
 
     def __getattr__(self, name):  # (the inner tracker's counters: redetections, decided, ...)
@@ -225,7 +247,7 @@ class DetectorChecked(Tracker):
     def update(self, image: np.ndarray) -> tuple[Box, float]:
         box, confidence = self.inner.update(image)
         self.frames += 1
-        if not self.checking or self.frames % CHECK_EVERY or confidence <= 0.0:
+        if not self.checking or self.frames % self.every or confidence <= 0.0:
             return box, confidence
         found = self.detector.detect(image)
         least = CHECK_RATIO * self.usual
@@ -251,8 +273,8 @@ class DetectorChecked(Tracker):
         score = mine.score if mine is not None and on_colour else 0.0
         if score >= least:
             self.strikes = 0
-            self.usual += USUAL_RATE * (score - self.usual)
-            self.size += USUAL_RATE * (_size(mine.box) - self.size)
+            self.usual += self.usual_rate * (score - self.usual)
+            self.size += self.usual_rate * (_size(mine.box) - self.size)
             return box, confidence
         self.strikes += 1
         if self.strikes < STRIKES:
@@ -260,7 +282,8 @@ class DetectorChecked(Tracker):
         if self.strikes == STRIKES:
             self.doubts += 1
         size = self.size if by_colour else None  # (the box's, without the colour check)
-        there = candidate(targets, box, self.kind, least, size, math.inf if other_car else REACH)
+        reach = QUICK_REACH if self.quick and self.strikes < QUICK_FULL_AFTER else REACH
+        there = candidate(targets, box, self.kind, least, size, math.inf if other_car else reach)
         if there is None:
             return box, confidence
         self.moves += 1
@@ -288,6 +311,6 @@ class DetectorChecked(Tracker):
             self.followed.see(mine, self.frames)
         else:
             self.followed.held += 1
-            if self.followed.held > TRACK_HOLD:
+            if self.followed.held > self.hold:
                 self.followed = None
         return None

@@ -144,7 +144,11 @@ def _siam(
 
 
 def _checked(
-    name: str, inner: Callable[[Path | None], Tracker], follow: bool = False, colour: bool = False
+    name: str,
+    inner: Callable[[Path | None], Tracker],
+    follow: bool = False,
+    colour: bool = False,
+    quick: bool = False,
 ) -> Callable[[Path | None], Tracker]:
     def build(nanotrack_dir: Path | None) -> Tracker:
         from skytrack.agent import detector_check
@@ -155,7 +159,7 @@ def _checked(
         except DetectorError as e:
             raise TrackerError(str(e)) from None
         return detector_check.DetectorChecked(
-            inner(nanotrack_dir), found, name=name, follow=follow, colour=colour
+            inner(nanotrack_dir), found, name=name, follow=follow, colour=colour, quick=quick
         )
 
     return build
@@ -176,6 +180,11 @@ TRACKERS: dict[str, TrackerEntry] = {
         _checked("dqn-followed", _siam("dqn"), follow=True),
         "dqn-checked that also follows the target's own detection through crossings: a box that leaves it "
         "for another car is moved back",
+    ),
+    "dqn-quick": TrackerEntry(
+        _checked("dqn-quick", _siam("dqn"), follow=True, quick=True),
+        "dqn-followed checking twice as often, searching near the box first (an experiment: "
+        "docs/tracking.md)",
     ),
     "dqn-coloured": TrackerEntry(
         _checked("dqn-coloured", _siam("dqn"), follow=True, colour=True),

@@ -285,3 +285,24 @@ def test_the_pid_through_dqn_coloured_keeps_the_red_car_when_a_blue_one_passes_u
     trace = run_episode("pid", "car-turns", 149, 30.0, "dqn-coloured")
     times, in_view = np.array(trace.times), np.array(trace.in_view)
     assert in_view[times > 22.0].mean() > 0.9, in_view[times > 22.0].mean()
+
+
+@pytest.mark.parametrize(
+    "away, moved_at", [(1.5, dc.STRIKES * dc.QUICK_EVERY), (3.0, dc.QUICK_FULL_AFTER * dc.QUICK_EVERY)]
+)
+def test_a_quick_check_doubts_sooner_and_searches_near_the_box_first(away, moved_at):
+    """`quick` looks every QUICK_EVERY frames. The box stays where the target was; the detector finds the
+    target `away` box sizes off. The second look in a row with nothing under the box doubts it and searches
+    within QUICK_REACH sizes: a target 1.5 sizes off is taken there; one 3 sizes off only at the fourth look,
+    which searches within REACH as the check always does."""
+    frame = np.zeros((240, 320, 3), np.uint8)
+    box = (100.0, 100.0, 20.0, 20.0)
+    car = (100.0 + away * 20.0, 100.0, 20.0, 20.0)
+    checked = dc.DetectorChecked(
+        HeldTracker(None), ScriptedDetector([[box]] + [[car]] * 10), quick=True, follow=True
+    )
+    checked.init(frame, box)
+    boxes = [checked.update(frame)[0] for _ in range(moved_at)]
+    assert checked.detector.calls == 1 + moved_at // dc.QUICK_EVERY
+    assert boxes[-2] == box and boxes[-1] == car
+    assert (checked.doubts, checked.moves, checked.switches) == (1, 1, 0)
