@@ -50,8 +50,9 @@ sixth of a second; until QUICK_FULL_AFTER looks in a row found nothing under the
 QUICK_REACH sizes of it, after that within REACH. Why: at dusk a quicker doubt finds the white car beside the
 drifted box before it is out of reach (development seeds 136-145: 73.4 -> 85.1 % in view), while the near
 search keeps a car hidden under a crown for more than a third of a second from having its box moved to
-another car further off (searching within REACH at once: under trees 97.8 -> 73.4 %). Not the default: on
-validation seeds it re-rolled runs both ways (docs/tracking.md).
+another car further off (searching within REACH at once: under trees 97.8 -> 73.4 %). It still re-rolls runs
+both ways, but on 100 validation runs never flown before it gained 2.18 points in view (standard error 1.22),
+no scenario worse (docs/tracking.md): `dqn-quick` is the flight's default tracking unit.
 """
 
 from __future__ import annotations

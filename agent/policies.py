@@ -119,7 +119,12 @@ FLIGHT_TRACKER = "cf-dqn-norefine"
 # car-turns, look-alikes, car-sharp-turns, car-dusk-trees 170-179 (40 runs: 93.4 -> 93.6 %, no scenario worse
 # by a point), held-out car-turns, look-alikes, car-dusk-trees 180-189 (30 runs: 94.3 -> 95.2 %); on the
 # protocol, flown after the choice, 97.1 % either way (docs/tracking.md).
-FLIGHT_DEFAULT_TRACKER = "dqn-followed"
+# `dqn-quick` (checking twice as often, searching near the box first) since 2026-12-25, decided against
+# `dqn-followed` by a keep rule written before flying, on seeds never flown before: validation car-dusk-trees,
+# under-trees, car-turns, look-alikes, car-gusts 210-229 (100 runs: 90.74 -> 92.92 %, paired +2.18, standard
+# error 1.22, no scenario worse); on the protocol, flown after the choice, 97.09 -> 97.35 % (car-dusk-trees
+# 88.2 -> 93.3 %, car-turns 95.7 -> 93.3 %).
+FLIGHT_DEFAULT_TRACKER = "dqn-quick"
 
 
 def require_weights(path: Path) -> Path:

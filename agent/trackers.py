@@ -183,8 +183,8 @@ TRACKERS: dict[str, TrackerEntry] = {
     ),
     "dqn-quick": TrackerEntry(
         _checked("dqn-quick", _siam("dqn"), follow=True, quick=True),
-        "dqn-followed checking twice as often, searching near the box first (an experiment: "
-        "docs/tracking.md)",
+        "dqn-followed checking twice as often, searching near the box first (the flight's default tracking "
+        "unit)",
     ),
     "dqn-coloured": TrackerEntry(
         _checked("dqn-coloured", _siam("dqn"), follow=True, colour=True),

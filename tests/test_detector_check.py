@@ -306,3 +306,15 @@ def test_a_quick_check_doubts_sooner_and_searches_near_the_box_first(away, moved
     assert checked.detector.calls == 1 + moved_at // dc.QUICK_EVERY
     assert boxes[-2] == box and boxes[-1] == car
     assert (checked.doubts, checked.moves, checked.switches) == (1, 1, 0)
+
+
+def test_the_pid_through_dqn_quick_keeps_the_car_past_the_first_crown():
+    """Closed loop, under-trees, a validation seed. About 3.3 s in the car drives under the first crown;
+    through `dqn-followed`, which doubts the box only after two thirds of a second, the box was on something
+    else from 9 s on (12.5 % in view over the minute). Looking every 5th frame, the check doubts the box
+    sooner and finds the car near it: the camera keeps it (97.7 % over the minute)."""
+    from skytrack.training.closed_loop import run_episode
+
+    trace = run_episode("pid", "under-trees", 221, 12.0, "dqn-quick")
+    times, in_view = np.array(trace.times), np.array(trace.in_view)
+    assert in_view[times > 9.0].mean() > 0.9, in_view[times > 9.0].mean()

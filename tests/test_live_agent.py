@@ -383,7 +383,7 @@ def test_the_agent_stops_commanding_when_the_autopilot_never_enters_offboard(mon
 
 @pytest.mark.parametrize("detector,camera", [("sim", "simulator"), ("none", "simulator"), ("sim", "real")])
 def test_a_checked_tracker_is_checked_by_the_agents_own_detector_or_not_at_all(detector, camera):
-    """The default tracking unit (`dqn-followed`, a checked `dqn`): the check runs the agent's detector (a
+    """The default tracking unit (`dqn-quick`, a checked `dqn`): the check runs the agent's detector (a
     second instance at the check's low threshold; the agent's own keeps its threshold for acquisition). With
     `--detector none` nothing checks, nor does the simulator's detector check a real camera's frames (their
     pose is NaN)."""
