@@ -45,14 +45,15 @@ signature in hue bins): a white, grey or black car's colours are greys, which th
 at dusk, and for it the check is as without `colour`.
 
 With `quick`, the check looks every QUICK_EVERY frames instead (the followed detection held and the usual
-objectness averaged over the same time as before), so a box that slid off the target is doubted after a
-sixth of a second; until QUICK_FULL_AFTER looks in a row found nothing under the box, it searches only within
-QUICK_REACH sizes of it, after that within REACH. Why: at dusk a quicker doubt finds the white car beside the
-drifted box before it is out of reach (development seeds 136-145: 73.4 -> 85.1 % in view), while the near
-search keeps a car hidden under a crown for more than a third of a second from having its box moved to
-another car further off (searching within REACH at once: under trees 97.8 -> 73.4 %). It still re-rolls runs
-both ways, but on 100 validation runs never flown before it gained 2.18 points in view (standard error 1.22),
-no scenario worse (docs/tracking.md): `dqn-quick` is the flight's default tracking unit.
+objectness averaged over the same time as before), so a box that slid off the target is doubted within a
+third of a second (two looks; two thirds without `quick`); until QUICK_FULL_AFTER looks in a row found
+nothing under the box, it searches only within QUICK_REACH sizes of it, after that within REACH. Why: at
+dusk a quicker doubt finds the white car beside the drifted box before it is out of reach (development seeds
+136-145: 73.4 -> 85.1 % in view), while the near search keeps a car hidden under a crown for more than a
+third of a second from having its box moved to another car further off (searching within REACH at once:
+under trees 97.8 -> 73.4 %). It still re-rolls runs both ways, but on 100 validation runs never flown before
+it gained 2.18 points in view (standard error 1.22), no scenario worse (docs/tracking.md): `dqn-quick` is
+the flight's default tracking unit.
 """
 
 from __future__ import annotations
