@@ -666,6 +666,69 @@ def eval_closed_loop(
             console.print(f"plot: {p}")
 
 
+@eval_app.command("compare")
+def eval_compare(
+    before: Path = typer.Argument(..., help="A closed-loop report (eval closed-loop --json): the baseline."),
+    after: Path = typer.Argument(..., help="Another, of the same runs flown with the change."),
+    changed: float = typer.Option(1.0, min=0.0, help="List the runs whose in view changed by more points."),
+    json_out: Path | None = typer.Option(None, "--json", help="Write the comparison here as JSON."),
+) -> None:
+    """Compare two closed-loop reports run by run: in view paired by scenario and seed, with its standard
+    error (a gain of at least one is one the runs can tell from a re-roll), the runs that changed, centre
+    error and crashes."""
+    from rich.table import Table
+
+    from skytrack.training.closed_loop_compare import ReportError, compare, load_report
+
+    try:
+        result = compare(load_report(before), load_report(after), changed=changed)
+    except ReportError as exc:
+        _fail(str(exc))
+
+    def label(side: dict) -> str:
+        return f"{side.get('policy')} through {side.get('tracker')}"
+
+    def se(value: float | None) -> str:
+        return "-" if value is None else f"{value:.2f}"
+
+    table = Table(
+        title=f"in view: {label(result['after'])} ({after.name}) against {label(result['before'])} "
+        f"({before.name})"
+    )
+    for column in ("scenario", "runs", "before %", "after %", "paired", "SE", f"changed by > {changed:g}"):
+        table.add_column(column)
+    rows = [*result["per_scenario"].items(), ("all", result["overall"])]
+    for name, r in rows:
+        table.add_row(
+            name,
+            str(r["runs"]),
+            f"{r['in_view_before']:.2f}",
+            f"{r['in_view_after']:.2f}",
+            f"{r['paired_mean']:+.2f}",
+            se(r["standard_error"]),
+            ", ".join(
+                f"{c['run'].split('/seed')[-1]} {c['before']:.1f}->{c['after']:.1f}" for c in r["changed"]
+            )
+            if name != "all"
+            else str(len(r["changed"])),
+        )
+    console.print(table)
+    o = result["overall"]
+    ce = [("-" if v is None else f"{v:.3f}") for v in (o["centre_error_before"], o["centre_error_after"])]
+    print(
+        f"paired {o['paired_mean']:+.2f} points (standard error {se(o['standard_error'])}) "
+        f"over {o['runs']} runs; {o['better_by_big']} better and {o['worse_by_big']} worse by more than 10; "
+        f"centre error {ce[0]} -> {ce[1]} (lower in {o['centre_error_lower_in']}); "
+        f"crashes and geofence breaches {o['crashes_before']} -> {o['crashes_after']}"
+    )
+    for side, runs in (("before", result["only_before"]), ("after", result["only_after"])):
+        if runs:
+            print(f"{len(runs)} runs only in the {side} report, not compared: {', '.join(runs[:5])}")
+    if json_out:
+        json_out.parent.mkdir(parents=True, exist_ok=True)
+        json_out.write_text(json.dumps(result, indent=1))
+
+
 AGENT_FIELDS = [
     "mavlink",
     "vehicle",

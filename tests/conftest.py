@@ -32,6 +32,7 @@ TIERS = {
     "test_boxdqn": "unit",
     "test_siamdqn": "unit",
     "test_camera": "unit",
+    "test_closed_loop_compare": "unit",
     "test_colour_signature": "unit",
     "test_control_quality": "unit",
     "test_detector": "unit",
