@@ -721,6 +721,11 @@ def eval_compare(
         f"centre error {ce[0]} -> {ce[1]} (lower in {o['centre_error_lower_in']}); "
         f"crashes and geofence breaches {o['crashes_before']} -> {o['crashes_after']}"
     )
+    durations = (result["before"]["duration_s"], result["after"]["duration_s"])
+    if durations[0] != durations[1]:
+        print(
+            f"the reports' runs lasted {durations[0]} and {durations[1]} s: their figures differ by that too"
+        )
     for side, runs in (("before", result["only_before"]), ("after", result["only_after"])):
         if runs:
             print(f"{len(runs)} runs only in the {side} report, not compared: {', '.join(runs[:5])}")

@@ -62,6 +62,11 @@ def test_the_command_prints_the_paired_figures_and_writes_them(tmp_path):
         ("{not json", "not a readable JSON file"),
         ('{"runs": {"a/seed0": {}}}', "not a closed-loop report"),
         ("[1, 2]", "not a closed-loop report"),
+        (
+            '{"runs": {"a/seed0": {"in_view_fraction": NaN}}}',
+            "a/seed0: in_view_fraction nan is not within 0..1",
+        ),
+        ('{"runs": {"a/seed0": {"in_view_fraction": 3.0}}}', "in_view_fraction 3.0 is not within 0..1"),
     ],
 )
 def test_a_file_that_is_not_a_closed_loop_report_is_refused_by_name(tmp_path, text, why):

@@ -31,6 +31,9 @@ def load_report(path: Path) -> dict:
         isinstance(m, dict) and isinstance(m.get("in_view_fraction"), (int, float)) for m in runs.values()
     ):
         raise ReportError(f"{path}: not a closed-loop report (no runs with in_view_fraction)")
+    for run, m in runs.items():
+        if not 0.0 <= m["in_view_fraction"] <= 1.0:  # (NaN too)
+            raise ReportError(f"{path}: {run}: in_view_fraction {m['in_view_fraction']} is not within 0..1")
     return report
 
 
@@ -46,12 +49,14 @@ def _centre(runs: dict, keys: list[str]) -> float | None:
     return float(np.mean(values)) if values else None
 
 
-def _paired(a: dict, b: dict, keys: list[str], changed: float) -> dict:
+def _paired(a: dict, b: dict, keys: list[str], changed: float, big: float) -> dict:
     before = np.array([100 * a[k]["in_view_fraction"] for k in keys])
     after = np.array([100 * b[k]["in_view_fraction"] for k in keys])
     diff = after - before
     se = float(diff.std(ddof=1) / math.sqrt(len(diff))) if len(diff) > 1 else None
     return {
+        "better_by_big": int((diff > big).sum()),
+        "worse_by_big": int((diff < -big).sum()),
         "runs": len(keys),
         "in_view_before": float(before.mean()),
         "in_view_after": float(after.mean()),
@@ -73,11 +78,8 @@ def compare(a: dict, b: dict, changed: float = 1.0, big: float = 10.0) -> dict:
     keys = sorted(set(ra) & set(rb), key=_order)
     if not keys:
         raise ReportError("the two reports share no run (scenario and seed)")
-    overall = _paired(ra, rb, keys, changed)
-    diffs = [100 * (rb[k]["in_view_fraction"] - ra[k]["in_view_fraction"]) for k in keys]
+    overall = _paired(ra, rb, keys, changed, big)
     overall.update(
-        better_by_big=sum(d > big for d in diffs),
-        worse_by_big=sum(d < -big for d in diffs),
         centre_error_before=_centre(ra, keys),
         centre_error_after=_centre(rb, keys),
         centre_error_lower_in=sum(
@@ -91,7 +93,7 @@ def compare(a: dict, b: dict, changed: float = 1.0, big: float = 10.0) -> dict:
     )
     scenarios = {}
     for name in sorted({k.split("/")[0] for k in keys}):
-        scenarios[name] = _paired(ra, rb, [k for k in keys if k.split("/")[0] == name], changed)
+        scenarios[name] = _paired(ra, rb, [k for k in keys if k.split("/")[0] == name], changed, big)
     return {
         "before": {k: a.get(k) for k in ("policy", "tracker", "duration_s", "approach")},
         "after": {k: b.get(k) for k in ("policy", "tracker", "duration_s", "approach")},
