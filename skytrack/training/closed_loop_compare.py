@@ -92,8 +92,8 @@ def compare(a: dict, b: dict, changed: float = 1.0, big: float = 10.0) -> dict:
         crashes_after=sum(rb[k].get("crashes", 0) + rb[k].get("geofence_breaches", 0) for k in keys),
     )
     scenarios = {}
-    for name in sorted({k.split("/")[0] for k in keys}):
-        scenarios[name] = _paired(ra, rb, [k for k in keys if k.split("/")[0] == name], changed, big)
+    for name in sorted({_order(k)[0] for k in keys}):
+        scenarios[name] = _paired(ra, rb, [k for k in keys if _order(k)[0] == name], changed, big)
     return {
         "before": {k: a.get(k) for k in ("policy", "tracker", "duration_s", "approach")},
         "after": {k: b.get(k) for k in ("policy", "tracker", "duration_s", "approach")},
