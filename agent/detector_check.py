@@ -54,6 +54,15 @@ third of a second from having its box moved to another car further off (searchin
 under trees 97.8 -> 73.4 %). It still re-rolls runs both ways, but on 100 validation runs never flown before
 it gained 2.18 points in view (standard error 1.22), no scenario worse (docs/tracking.md): `dqn-quick` is
 the flight's default tracking unit.
+
+With `ground`, the check also reads the camera's pose (`see_camera`: the frame's header over Zenoh, the
+simulator's camera in training and evaluation) and follows the target on the ground (agent.ground_plane,
+agent.ground_track): the followed detection is extrapolated there rather than in the frame, a box the
+detector no longer confirms that fell behind where the target could have braked to is sent on where the
+target was heading, and the check moves the box only to a detection where the target could have driven
+since the detector last confirmed it. Why: at dusk the Siamese box sticks to the road under a crown while
+the car drives on at 10 m/s (docs/tracking.md, "The ground under the box"). Without a pose (a real camera
+that sends none) it checks as without `ground`.
 """
 
 from __future__ import annotations
@@ -64,6 +73,8 @@ import numpy as np
 
 from skytrack.agent.colour_signature import coloured, likeness, signature
 from skytrack.agent.detector import Detection, Detector, nearest
+from skytrack.agent.ground_plane import CameraView
+from skytrack.agent.ground_track import GroundTrack
 from skytrack.agent.interfaces import Box, Tracker
 
 CHECK_EVERY = 10  # frames (a third of a second at the simulator's 30 Hz)
@@ -146,35 +157,63 @@ def candidate(
 
 class Followed:
     """Where the target's own detection was and where it was heading, in frame pixels a frame: updated only
-    at clear checks (no other detection of the class near it), and extrapolated through crossings."""
+    at clear checks (no other detection of the class near it), and extrapolated through crossings. Given the
+    camera's view (`ground`), it is followed on the ground instead, in metres a frame, and its heading is
+    where that ground point is seen now."""
 
-    def __init__(self, d: Detection, frame: int):
+    def __init__(self, d: Detection, frame: int, view: CameraView | None = None):
         self.centre, self.size, self.frame = np.array(d.centre), _size(d.box), frame
         self.velocity: np.ndarray | None = None  # (not seen moving yet)
         self.held = 0
+        self.ground = view.to_ground(d.centre) if view is not None else None
+        self.ground_velocity: np.ndarray | None = None
 
-    def heading(self, frame: int) -> np.ndarray:
+    def heading(self, frame: int, view: CameraView | None = None) -> np.ndarray:
+        if self.ground is not None and view is not None:
+            ahead = self.ground
+            if self.ground_velocity is not None:
+                ahead = ahead + self.ground_velocity * (frame - self.frame)
+            seen = view.to_pixel(ahead)
+            if seen is not None:
+                return seen
         if self.velocity is None:
             return self.centre.copy()
         return self.centre + self.velocity * (frame - self.frame)
 
-    def see(self, d: Detection, frame: int) -> None:
+    def see(self, d: Detection, frame: int, view: CameraView | None = None) -> None:
         now = np.array(d.centre)
-        seen = (now - self.centre) / max(frame - self.frame, 1)
+        gap = max(frame - self.frame, 1)
+        seen = (now - self.centre) / gap
         if self.velocity is None:
             self.velocity = seen
         else:
             self.velocity = self.velocity + VELOCITY_RATE * (seen - self.velocity)
+        ground = view.to_ground(d.centre) if view is not None else None
+        if ground is not None and self.ground is not None:
+            moved = (ground - self.ground) / gap
+            if self.ground_velocity is None:
+                self.ground_velocity = moved
+            else:
+                self.ground_velocity = self.ground_velocity + VELOCITY_RATE * (moved - self.ground_velocity)
+        elif ground is None:
+            self.ground_velocity = None
+        self.ground = ground
         self.centre, self.size, self.frame, self.held = now, _size(d.box), frame, 0
 
 
 def switched(
-    detections: list[Detection], box, followed: Followed, frame: int, kinds: tuple[str, ...], least: float
+    detections: list[Detection],
+    box,
+    followed: Followed,
+    frame: int,
+    kinds: tuple[str, ...],
+    least: float,
+    view: CameraView | None = None,
 ) -> Detection | None:
     """The detection of `kinds` the followed target is heading for, when the box has left it for another: the
     box more than SWITCH_FAR sizes from the heading and a detection (scoring at least `least`, of about the
     target's size) within SWITCH_NEAR of it; or None."""
-    heading, size = followed.heading(frame), followed.size
+    heading, size = followed.heading(frame, view), followed.size
     if math.dist(_centre(box), heading) <= SWITCH_FAR * size:
         return None
     others = list(_others(detections, box, kinds, least, size))
@@ -202,6 +241,7 @@ class DetectorChecked(Tracker):
         follow: bool = False,
         colour: bool = False,
         quick: bool = False,
+        ground: bool = False,
     ):
         if not hasattr(inner, "move_to"):
             raise ValueError(f"{inner.name}: the detector check needs a tracker whose box can be moved")
@@ -213,7 +253,8 @@ class DetectorChecked(Tracker):
             self.usual_rate = QUICK_USUAL_RATE
         else:
             self.every, self.hold, self.usual_rate = CHECK_EVERY, TRACK_HOLD, USUAL_RATE
-        self.quick = quick
+        self.quick, self.ground = quick, ground
+        self.view: CameraView | None = None  # (the camera's, for this frame; `ground` only)
         self.name = name or f"{inner.name}-checked"
 
     def __getattr__(self, name):  # (the inner tracker's counters: redetections, decided, ...)
@@ -224,7 +265,7 @@ class DetectorChecked(Tracker):
     @property
     def redetections(self) -> int:
         """The box's jumps: the inner tracker's re-detections and the check's moves (closed-loop counts)."""
-        return self.inner.redetections + self.moves + self.switches
+        return self.inner.redetections + self.moves + self.switches + self.coasts
 
     def init(self, image: np.ndarray, box: Box) -> None:
         self.inner.init(image, box)
@@ -233,14 +274,36 @@ class DetectorChecked(Tracker):
         self.usual = mine.score if mine is not None else 0.0
         self.kind = (mine.kind,) if mine is not None else self.kinds
         self.checking = self.usual >= MIN_USUAL
-        self.frames = self.strikes = self.doubts = self.moves = self.switches = 0
+        self.frames = self.strikes = self.doubts = self.moves = self.switches = self.coasts = 0
+        self.track = GroundTrack()  # (`ground`)
         self.colours = signature(image, box) if self.colour else None
         if not coloured(self.colours):  # (a white, grey or black target: colour does not tell it apart)
             self.colours = None
         self.size = _size(mine.box) if mine is not None else _size(box)  # the target's detection's, as usual
         self.followed: Followed | None = None
         if self.follow and self.checking and clear(found, mine, self.kind, CHECK_RATIO * self.usual):
-            self.followed = Followed(mine, 0)
+            self.followed = Followed(mine, 0, self.view)
+
+    def see_camera(self, view: CameraView | None) -> None:
+        """The camera's view of the next frame (with `ground`; ignored without)."""
+        if self.ground:
+            self.view = view
+
+    def _on_ground(self, pixel) -> np.ndarray | None:
+        return self.view.to_ground(pixel) if self.view is not None else None
+
+    def _coast(self, box) -> Box:
+        """`box`, or (`ground`) where the target was heading on the ground if the box was left behind."""
+        if not self.ground or self.view is None:
+            return box
+        ahead = self.track.left_behind(self._on_ground(_centre(box)), self.frames)
+        seen = self.view.to_pixel(ahead) if ahead is not None else None
+        if seen is None:
+            return box
+        self.coasts += 1
+        w, h = box[2], box[3]
+        moved = self.inner.move_to((seen[0] - w / 2, seen[1] - h / 2, w, h), settle=True)
+        return tuple(float(v) for v in moved)
 
     def _alike(self, image: np.ndarray, box, least: float) -> bool:
         """`box`'s colours are at least `least` like the target's (always, without `colour`)."""
@@ -275,6 +338,8 @@ class DetectorChecked(Tracker):
         score = mine.score if mine is not None and on_colour else 0.0
         if score >= least:
             self.strikes = 0
+            if self.ground:
+                self.track.confirm(self._on_ground(mine.centre), self.frames)
             self.usual += self.usual_rate * (score - self.usual)
             self.size += self.usual_rate * (_size(mine.box) - self.size)
             return box, confidence
@@ -285,13 +350,15 @@ class DetectorChecked(Tracker):
             self.doubts += 1
         size = self.size if by_colour else None  # (the box's, without the colour check)
         reach = QUICK_REACH if self.quick and self.strikes < QUICK_FULL_AFTER else REACH
+        if self.ground:  # (only where the target could have driven since the detector last confirmed it)
+            targets = [d for d in targets if self.track.could_reach(self._on_ground(d.centre), self.frames)]
         there = candidate(targets, box, self.kind, least, size, math.inf if other_car else reach)
         if there is None:
-            return box, confidence
+            return self._coast(box), confidence
         self.moves += 1
         self.strikes = 0
         if self.follow:
-            self.followed = Followed(there, self.frames)
+            self.followed = Followed(there, self.frames, self.view)
         moved = self.inner.move_to(there.box, settle=by_colour)
         return tuple(float(v) for v in moved), confidence
 
@@ -303,14 +370,14 @@ class DetectorChecked(Tracker):
         seen = mine is not None and mine.score >= least and clear(found, mine, self.kind, least)
         if self.followed is None:
             if seen:
-                self.followed = Followed(mine, self.frames)
+                self.followed = Followed(mine, self.frames, self.view)
             return None
-        there = switched(targets, box, self.followed, self.frames, self.kind, least)
+        there = switched(targets, box, self.followed, self.frames, self.kind, least, self.view)
         if there is not None:
-            self.followed.see(there, self.frames)
+            self.followed.see(there, self.frames, self.view)
             return there
         if seen:
-            self.followed.see(mine, self.frames)
+            self.followed.see(mine, self.frames, self.view)
         else:
             self.followed.held += 1
             if self.followed.held > self.hold:

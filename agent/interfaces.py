@@ -14,6 +14,7 @@ from typing import Protocol
 import numpy as np
 
 from skytrack.agent.flight import Telemetry, VelocityCommand
+from skytrack.agent.ground_plane import CameraView
 
 Box = tuple[float, float, float, float]
 
@@ -31,6 +32,10 @@ class Tracker(ABC):
     def update(self, image: np.ndarray) -> tuple[Box, float]:
         """The target's box in the next image and a confidence in [0, 1] (0: lost; the box is the last
         one)."""
+
+    def see_camera(self, view: CameraView | None) -> None:  # noqa: B027 (most trackers read only frames)
+        """Where the camera is and how it is turned for the next `update`'s image (None: not known). A tracker
+        that can use the ground (agent.ground_plane) keeps it; the others read only the image."""
 
 
 class Policy(Protocol):

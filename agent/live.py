@@ -34,6 +34,7 @@ from pymavlink.dialects.v20 import common as M  # noqa: E402
 from skytrack.agent.config import AgentConfig  # noqa: E402, F401  (the live agent's configuration)
 from skytrack.agent.detector_check import DetectorChecked  # noqa: E402
 from skytrack.agent.flight import Telemetry, VelocityCommand  # noqa: E402
+from skytrack.agent.ground_plane import CameraView  # noqa: E402
 from skytrack.agent.interfaces import Policy  # noqa: E402
 from skytrack.agent.policies import policy_entry, require_weights  # noqa: E402
 from skytrack.agent.trackers import make_tracker  # noqa: E402
@@ -439,6 +440,7 @@ class LiveAgent:
                 self.tracker.detector = self._check_detector(
                     simulated=all(map(math.isfinite, header.position))
                 )
+            self.tracker.see_camera(CameraView.from_header(header))
             self.tracker.init(image, box)
             self.policy = policy_entry(self.config.policy).build(w, h, self.config.altitude_m)
             self.box, self.confidence, self.state = box, 1.0, "tracking"
@@ -446,6 +448,7 @@ class LiveAgent:
             return
         if self.state not in ("tracking", "lost"):
             return
+        self.tracker.see_camera(CameraView.from_header(header))  # (None: a real camera without a pose)
         box, conf = self.tracker.update(image)
         now = time.monotonic()
         if conf > 0:

@@ -149,6 +149,7 @@ def _checked(
     follow: bool = False,
     colour: bool = False,
     quick: bool = False,
+    ground: bool = False,
 ) -> Callable[[Path | None], Tracker]:
     def build(nanotrack_dir: Path | None) -> Tracker:
         from skytrack.agent import detector_check
@@ -159,7 +160,7 @@ def _checked(
         except DetectorError as e:
             raise TrackerError(str(e)) from None
         return detector_check.DetectorChecked(
-            inner(nanotrack_dir), found, name=name, follow=follow, colour=colour, quick=quick
+            inner(nanotrack_dir), found, name=name, follow=follow, colour=colour, quick=quick, ground=ground
         )
 
     return build
@@ -185,6 +186,11 @@ TRACKERS: dict[str, TrackerEntry] = {
         _checked("dqn-quick", _siam("dqn"), follow=True, quick=True),
         "dqn-followed checking twice as often, searching near the box first (the flight's default tracking "
         "unit)",
+    ),
+    "dqn-ground": TrackerEntry(
+        _checked("dqn-ground", _siam("dqn"), follow=True, quick=True, ground=True),
+        "dqn-quick following the target's detection on the ground, from the camera's pose "
+        "(agent.ground_plane)",
     ),
     "dqn-coloured": TrackerEntry(
         _checked("dqn-coloured", _siam("dqn"), follow=True, colour=True),

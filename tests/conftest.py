@@ -39,6 +39,7 @@ TIERS = {
     "test_detector_check": "unit",
     "test_determinism": "unit",
     "test_flight_agent": "unit",
+    "test_ground": "unit",
     "test_layers": "unit",
     "test_metrics": "unit",
     "test_refiner": "unit",

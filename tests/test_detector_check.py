@@ -318,3 +318,16 @@ def test_the_pid_through_dqn_quick_keeps_the_car_past_the_first_crown():
     trace = run_episode("pid", "under-trees", 221, 12.0, "dqn-quick")
     times, in_view = np.array(trace.times), np.array(trace.in_view)
     assert in_view[times > 9.0].mean() > 0.9, in_view[times > 9.0].mean()
+
+
+def test_the_pid_through_dqn_ground_sends_a_box_left_on_the_road_after_the_dusk_car():
+    """Closed loop, car-dusk-trees, a validation seed. About 23 s in the white car, at 10 m/s, drives under a
+    crown; through `dqn-quick` the Siamese box stuck to the road there, still on the ground, and the car drove
+    on out of the detector's reach and of the frame (41.9 % in view over the minute). On the ground the box
+    stopped dead, which no braking car does: the check sends it on where the car was heading, and the camera
+    keeps the car (99.2 % over the minute)."""
+    from skytrack.training.closed_loop import run_episode
+
+    trace = run_episode("pid", "car-dusk-trees", 231, 30.0, "dqn-ground")
+    times, in_view = np.array(trace.times), np.array(trace.in_view)
+    assert in_view[times > 25.0].mean() > 0.9, in_view[times > 25.0].mean()

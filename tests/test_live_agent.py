@@ -403,8 +403,16 @@ def test_a_checked_tracker_is_checked_by_the_agents_own_detector_or_not_at_all(d
         detector=detector,
         tracker=FLIGHT_DEFAULT_TRACKER,
     )
+    nan = float("nan")
     header = SimpleNamespace(
-        width=320, height=240, position=(0.0, 0.0, -25.0) if camera == "simulator" else (float("nan"),) * 3
+        width=320,
+        height=240,
+        position=(0.0, 0.0, -25.0) if camera == "simulator" else (nan,) * 3,
+        attitude=(0.7071, 0.0, 0.0, 0.7071) if camera == "simulator" else (nan,) * 4,  # (straight down)
+        fx=277.0,
+        fy=277.0,
+        cx=160.0,
+        cy=120.0,
     )
     agent = LiveAgent(config)
     try:

@@ -36,6 +36,7 @@ from skytrack.agent.flight import (
     reward,
     with_offset,
 )
+from skytrack.agent.ground_plane import CameraView
 from skytrack.agent.interfaces import Tracker
 from skytrack.agent.trackers import make_tracker
 from skytrack.service.autopilot import OffboardFrame, OffboardSetpoint
@@ -184,6 +185,7 @@ class TrackingEnv(gym.Env):
         else:
             raise RuntimeError(f"{scenario.name} seed {episode_seed}: the target is not in view after set-up")
         self.tracker = make_tracker(self.config.tracker)
+        self.tracker.see_camera(self._view(frame))
         self.tracker.init(frame.image, truth.box)
         self.box, self.confidence = truth.box, 1.0
         self.command = VelocityCommand()
@@ -363,6 +365,11 @@ class TrackingEnv(gym.Env):
     def _truth(self, frame):
         return next((t for t in frame.truths if t.id == self.sim.scenario.primary_target), None)
 
+    def _view(self, frame) -> CameraView | None:
+        """The camera's view of `frame`, as its Zenoh header gives it to the live agent."""
+        k, pose = self.sim.renderer.k, frame.pose
+        return CameraView.of(k.fx, k.fy, k.cx, k.cy, pose.position, pose.rotation)
+
     def advance(self, command: VelocityCommand | OffboardSetpoint):
         """Fly `command` until the next camera frame; returns (frame, truth). Used by step and by baselines.
 
@@ -381,6 +388,7 @@ class TrackingEnv(gym.Env):
             if sim.frame is not None and sim.frame.time_us != last:
                 break
         frame = sim.frame
+        self.tracker.see_camera(self._view(frame))
         box, conf = self.tracker.update(frame.image)
         self.box, self.confidence = (box if conf > 0 else None), conf
         self.frame = frame
