@@ -26,7 +26,7 @@ class AgentConfig:
     component_id: int = 100
     """MAVLink component id (MAV_COMP_ID_CAMERA): camera-tracking commands are addressed to a camera"""
     tracker: str | None = None
-    """tracking unit, any name of agent.trackers.TRACKERS (none: the policy's own, dqn-quick, the flight's
+    """tracking unit, any name of agent.trackers.TRACKERS (none: the policy's own, dqn-ground, the flight's
     default, agent.policies.FLIGHT_DEFAULT_TRACKER; for the dqn policy, cf-dqn-norefine, which its weights
     were trained through)"""
     policy: str = "pid"

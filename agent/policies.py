@@ -124,7 +124,11 @@ FLIGHT_TRACKER = "cf-dqn-norefine"
 # under-trees, car-turns, look-alikes, car-gusts 210-229 (100 runs: 90.74 -> 92.92 %, paired +2.18, standard
 # error 1.22, no scenario worse); on the protocol, flown after the choice, 97.09 -> 97.35 % (car-dusk-trees
 # 88.2 -> 93.3 %, car-turns 95.7 -> 93.3 %).
-FLIGHT_DEFAULT_TRACKER = "dqn-quick"
+# `dqn-ground` (the check follows the target on the ground, from the camera's pose) since 2026-12-25, decided
+# against `dqn-quick` by a keep rule written before flying, on seeds never flown before: car-dusk-trees,
+# under-trees, car-turns, look-alikes, car-gusts 250-269 (100 runs: 89.76 -> 93.55 %, paired +3.78, standard
+# error 1.41, no scenario worse by more than 2 points); the protocol, flown after it: docs/tracking.md.
+FLIGHT_DEFAULT_TRACKER = "dqn-ground"
 
 
 def require_weights(path: Path) -> Path:

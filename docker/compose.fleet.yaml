@@ -39,7 +39,7 @@ x-agent: &agent
   restart: unless-stopped
 
 x-agent-env: &agent-env
-  SKYTRACK_AGENT_TRACKER: ${SKYTRACK_AGENT_TRACKER:-dqn-quick}
+  SKYTRACK_AGENT_TRACKER: ${SKYTRACK_AGENT_TRACKER:-dqn-ground}
   SKYTRACK_AGENT_POLICY: ${SKYTRACK_AGENT_POLICY:-pid}
   SKYTRACK_AGENT_AUTO_ACQUIRE: car
 

@@ -383,10 +383,10 @@ def test_the_agent_stops_commanding_when_the_autopilot_never_enters_offboard(mon
 
 @pytest.mark.parametrize("detector,camera", [("sim", "simulator"), ("none", "simulator"), ("sim", "real")])
 def test_a_checked_tracker_is_checked_by_the_agents_own_detector_or_not_at_all(detector, camera):
-    """The default tracking unit (`dqn-quick`, a checked `dqn`): the check runs the agent's detector (a
-    second instance at the check's low threshold; the agent's own keeps its threshold for acquisition). With
-    `--detector none` nothing checks, nor does the simulator's detector check a real camera's frames (their
-    pose is NaN)."""
+    """The default tracking unit (`dqn-ground`, a checked `dqn`): the check runs the agent's detector (a
+    second instance at the check's low threshold; the agent's own keeps its threshold for acquisition), and
+    it sees the camera's view from the frame's header. With `--detector none` nothing checks, nor does the
+    simulator's detector check a real camera's frames (their pose is NaN, so there is no view either)."""
     from types import SimpleNamespace
 
     from skytrack.agent import detector_check
@@ -420,6 +420,9 @@ def test_a_checked_tracker_is_checked_by_the_agents_own_detector_or_not_at_all(d
         agent._on_new_frame(header, frames[0], command=False)
         checked = agent.tracker
         assert isinstance(checked, detector_check.DetectorChecked) and agent.state == "tracking"
+        assert (checked.view is not None) == (camera == "simulator")
+        if camera == "simulator":  # (25 m up, looking straight down: the frame's centre is under the camera)
+            assert checked.view.to_ground((160.0, 120.0)) == pytest.approx([0.0, 0.0], abs=1e-3)
         if detector == "none" or camera == "real":
             assert checked.detector is None and not checked.checking
         else:
