@@ -24,7 +24,8 @@ from __future__ import annotations
 
 import numpy as np
 
-FRAME_RATE_HZ = 30.0  # the check counts frames (the simulator's and the live camera's rate)
+FRAME_RATE_HZ = 30.0  # the check counts frames: the simulator's camera rate (a camera at another rate would
+# need the frames' times here; the live agent's real cameras send no pose, so their check has no track)
 BRAKE = 9.8  # m/s^2: no car brakes harder than about 1 g
 MARGIN_M = 1.5  # the box's ground point this much short of the least the car could have driven: left behind
 MIN_SPEED = 3.0  # m/s: a slower target's box is not coasted (a walking pace, a car pulling up)
@@ -56,8 +57,8 @@ class GroundTrack:
         self.point, self.frame = np.asarray(point, float), frame
 
     def _bounds(self, frame: int):
-        """(seconds since the last confirmation, speed, heading, the least and the most the target can have
-        driven along its heading since), or None without a track."""
+        """(seconds since the last confirmation, speed, heading, the least the target can have driven along
+        its heading since and the most it can have driven at all), or None without a track."""
         if self.point is None:
             return None
         dt = max(frame - self.frame, 0) / FRAME_RATE_HZ
