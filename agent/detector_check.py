@@ -52,8 +52,8 @@ dusk a quicker doubt finds the white car beside the drifted box before it is out
 136-145: 73.4 -> 85.1 % in view), while the near search keeps a car hidden under a crown for more than a
 third of a second from having its box moved to another car further off (searching within REACH at once:
 under trees 97.8 -> 73.4 %). It still re-rolls runs both ways, but on 100 validation runs never flown before
-it gained 2.18 points in view (standard error 1.22), no scenario worse (docs/tracking.md): `dqn-quick` is
-the flight's default tracking unit.
+it gained 2.18 points in view (standard error 1.22), no scenario worse (docs/tracking.md): `dqn-quick` was
+the flight's default tracking unit until `dqn-ground` (below).
 
 With `ground`, the check also reads the camera's pose (`see_camera`: the frame's header over Zenoh, the
 simulator's camera in training and evaluation) and follows the target on the ground (agent.ground_plane,
@@ -62,7 +62,7 @@ detector no longer confirms that fell behind where the target could have braked 
 target was heading, and the check moves the box only to a detection where the target could have driven
 since the detector last confirmed it. Why: at dusk the Siamese box sticks to the road under a crown while
 the car drives on at 10 m/s (docs/tracking.md, "The ground under the box"). Without a pose (a real camera
-that sends none) it checks as without `ground`.
+that sends none) it checks as without `ground`. `dqn-ground` is the flight's default tracking unit.
 """
 
 from __future__ import annotations

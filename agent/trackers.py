@@ -184,13 +184,12 @@ TRACKERS: dict[str, TrackerEntry] = {
     ),
     "dqn-quick": TrackerEntry(
         _checked("dqn-quick", _siam("dqn"), follow=True, quick=True),
-        "dqn-followed checking twice as often, searching near the box first (the flight's default tracking "
-        "unit)",
+        "dqn-followed checking twice as often, searching near the box first",
     ),
     "dqn-ground": TrackerEntry(
         _checked("dqn-ground", _siam("dqn"), follow=True, quick=True, ground=True),
-        "dqn-quick following the target's detection on the ground, from the camera's pose "
-        "(agent.ground_plane)",
+        "dqn-quick following the target on the ground, from the camera's pose (agent.ground_plane, "
+        "agent.ground_track; the flight's default tracking unit)",
     ),
     "dqn-coloured": TrackerEntry(
         _checked("dqn-coloured", _siam("dqn"), follow=True, colour=True),
